@@ -22,7 +22,8 @@ import time
 import numpy as np
 
 from vvn.geometry.rotations import random_rotations
-from vvn.network.build import BuildSettings, NetworkObject, build_graph
+from vvn.network.build import BuildSettings, build_graph
+from vvn.network.model import NetworkObject
 
 
 def synthetic_objects(n: int, m: int, dim: int = 128, z: int = 12, seed: int = 0) -> list[NetworkObject]:

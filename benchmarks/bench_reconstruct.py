@@ -41,7 +41,7 @@ def _make_problem(n_images: int, n_points: int, seed: int):
     from vvn.collection import Camera
     from vvn.geometry.rotations import MIRROR, rotation_to_viewpoint, viewpoint_to_rotation
     from vvn.network.align import AlignmentResult, ImageAlignment
-    from vvn.network.build import Network
+    from vvn.network.model import Network
     from vvn.network.dock import Docking, mirror_rotation
 
     rng = np.random.default_rng(seed)

@@ -89,7 +89,7 @@ def run_demo(out: str | os.PathLike, settings: DemoSettings = DemoSettings(), *,
     log(f"[3/6] network on {len(train)} training images and their mirrors ({st.backend} features, k={st.k})")
     net_dir = build_network(tdir, out / "network", BuildSettings(k=st.k, backend=st.backend), workers=st.workers,
                             overwrite=True, progress=progress)
-    from .network.build import load_network
+    from .network.model import load_network
 
     net = load_network(net_dir, mmap=True, edges=True)
     summary["network"] = {"objects": net.num_objects, "nodes": net.num_nodes, "edges": int(len(net.edge_src)),

@@ -13,9 +13,10 @@ from vvn.cameras import run_cameras
 from vvn.collection import Collection, save_collection
 from vvn.errors import VvnError
 from vvn.network.align import Aligner, align_image, align_instance, load_alignment, save_alignment
-from vvn.network.build import BuildSettings, build_network, load_network
+from vvn.network.build import BuildSettings, build_network
 from vvn.network.dock import DockSettings
 from vvn.network.geodesics import Alignment, compare_alignments
+from vvn.network.model import load_network
 from vvn.sources.cad import make_cad_collection
 
 K = 5

@@ -18,7 +18,8 @@ from vvn.network.geodesics import (
     nearest_sources,
     object_pass,
 )
-from vvn.network.graph import DockingEdges, PointGraph, synthetic_docking, synthetic_network
+from vvn.network.graph import DockingEdges, PointGraph
+from vvn.network.synthetic import synthetic_docking, synthetic_network
 from vvn.network.precompute import precompute_table
 
 

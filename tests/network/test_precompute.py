@@ -15,9 +15,9 @@ import pytest
 
 from vvn.errors import VvnError
 from vvn.network.geodesics import dense_table
-from vvn.network.graph import synthetic_network
+from vvn.network.synthetic import synthetic_network
 from vvn.network.precompute import _column_task, _Lock, precompute_table
-from vvn.network.store import TableLayout
+from vvn.network.table import TableLayout
 
 
 def tree_bytes(root: Path) -> dict[str, bytes]:
@@ -90,7 +90,7 @@ def test_resume_from_any_partial_state(net, reference, tmp_path):
 _KILLED_RUN = textwrap.dedent(
     """
     import sys
-    from vvn.network.graph import synthetic_network
+    from vvn.network.synthetic import synthetic_network
     from vvn.network.precompute import precompute_table
     if __name__ == "__main__":
         net = synthetic_network(160, 40, k=8, seed=5)

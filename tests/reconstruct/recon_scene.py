@@ -196,13 +196,13 @@ def grid_truth(inst: Instance, pos: np.ndarray, scale: float, offset: np.ndarray
 
 
 def make_network(scene: Scene, stride_points: int = 40, seed: int = 0):
-    """A :class:`vvn.network.build.Network` whose objects are the scene's images.
+    """A :class:`vvn.network.model.Network` whose objects are the scene's images.
 
     Each object gets a resized frame (scale, offset), its keypoints in that frame, and
     ``stride_points`` random descriptors (only used for the appearance of resampling neighbours).
     """
     from vvn.geometry.rotations import rotation_to_viewpoint
-    from vvn.network.build import Network
+    from vvn.network.model import Network
 
     rng = np.random.default_rng(seed)
     N = len(scene.cameras)

@@ -39,7 +39,8 @@ def build_command(collection, out, k, alpha, alpha_scale, backend, stride, weigh
 
     Running it again with the same settings resumes an interrupted precompute.
     """
-    from ..network.build import BuildSettings, build_network, read_network_settings
+    from ..network.build import BuildSettings, build_network
+    from ..network.model import read_network_settings
 
     if scheduler is not None and workers != 1:
         raise click.UsageError("give either --workers or --scheduler, not both")
@@ -69,7 +70,7 @@ def build_command(collection, out, k, alpha, alpha_scale, backend, stride, weigh
 @click.argument("net", metavar="NET", type=click.Path(file_okay=False))
 def info_command(net):
     """Print the settings and sizes of network NET as JSON."""
-    from ..network.build import read_network_settings
+    from ..network.model import read_network_settings
 
     st = read_network_settings(net)
     st = {k: v for k, v in st.items() if k not in ("keypoint_names", "mirror_pairs")}

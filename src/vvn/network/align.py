@@ -40,7 +40,7 @@ import numpy as np
 from ..errors import VvnError
 from ..geometry.rotations import viewpoint_to_rotation
 from ..geometry.warps import mask_box
-from .build import TABLE_DIR, Network, load_network
+from .model import TABLE_DIR, Network, load_network
 from .dock import DockSettings, Docking, dock, mirror_rotation
 
 __all__ = [
@@ -164,7 +164,7 @@ class Aligner:
     """
 
     def __init__(self, net_dir: str | os.PathLike, dock_settings: DockSettings = DockSettings()):
-        from .store import GeodesicTable
+        from .table import GeodesicTable
 
         self.path = Path(net_dir)
         self.network = load_network(self.path, mmap=True, edges=False)

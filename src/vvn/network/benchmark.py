@@ -19,7 +19,7 @@ import numpy as np
 
 from ..errors import VvnError
 from .geodesics import align, align_dijkstra, compare_alignments
-from .graph import synthetic_docking, synthetic_network
+from .synthetic import synthetic_docking, synthetic_network
 from .precompute import precompute_table
 
 __all__ = ["bench_precompute", "bench_align"]
@@ -92,7 +92,7 @@ def bench_precompute(
         "peak_rss_mb_main": round(_maxrss_mb(resource.RUSAGE_SELF), 1),
         "peak_rss_mb_worker": round(res.worker_peak_rss_mb, 1),
         "peak_memory_note": "main: ru_maxrss of the benchmark process (builds the synthetic network); worker: VmHWM of the largest task process",
-        "build": "synthetic VVN-shaped network (vvn.network.graph.synthetic_network)",
+        "build": "synthetic VVN-shaped network (vvn.network.synthetic.synthetic_network)",
         **_machine(),
     }
 

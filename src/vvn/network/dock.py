@@ -18,7 +18,7 @@ docking object, to ``argmin_v E(t, v)`` (ties to the lowest index). Then the doc
   has no edge at all; alignment then reports it as unmatched (index -1, cost inf).
 * ``"all"``: every candidate is kept (each test point has one edge into each docking object).
 
-All costs are computed in float64 and floored at :data:`vvn.network.build.MIN_COST`.
+All costs are computed in float64 and floored at :data:`vvn.network.edges.MIN_COST`.
 """
 
 from __future__ import annotations
@@ -32,7 +32,8 @@ from threadpoolctl import threadpool_limits
 from ..errors import VvnError
 from ..geometry.rotations import MIRROR, mirror_rotation, pairwise_pose_distance  # noqa: F401 (mirror_rotation re-exported)
 from ..geometry.warps import box_affine
-from .build import MIN_COST, Network
+from .edges import MIN_COST
+from .model import Network
 
 __all__ = ["DOCK_RULES", "DockSettings", "Docking", "docking_objects", "dock", "mirror_rotation"]
 

@@ -47,7 +47,7 @@ from ..errors import VvnError
 from .graph import DockingEdges, PointGraph
 
 if TYPE_CHECKING:  # pragma: no cover
-    from .store import GeodesicTable
+    from .table import GeodesicTable
 
 __all__ = [
     "DockingEdges",
@@ -344,7 +344,7 @@ def align(table: "GeodesicTable", edges: DockingEdges, positions: np.ndarray | N
     Parameters
     ----------
     table : GeodesicTable
-        A finished table (:func:`vvn.network.store.GeodesicTable.open`).
+        A finished table (:func:`vvn.network.table.GeodesicTable.open`).
     edges : DockingEdges
         Docking edges of the T test points (global node ids of the table's graph).
     positions : ndarray, shape (V, 2), optional

@@ -3,7 +3,7 @@ run in-process, on a local process pool, or on a Dask cluster; resumable; with a
 
 Each pass ``j`` (:func:`vvn.network.geodesics.object_pass`) is a multi-source Dijkstra on the
 reversed graph seeded with the points of object ``j``; it writes column ``j`` of the table and a
-marker (:mod:`vvn.network.store`). When every column is finished, the columns are consolidated
+marker (:mod:`vvn.network.table`). When every column is finished, the columns are consolidated
 into one row block per object (also in parallel, also with markers), the table is marked complete
 and the scratch is removed. Restarting after a crash or SIGKILL redoes only unfinished chunks; the
 result is byte-identical to an uninterrupted run, whatever the number of workers or the backend.
@@ -34,7 +34,7 @@ from tqdm import tqdm
 from ..errors import VvnError
 from .geodesics import object_pass
 from .graph import PointGraph
-from .store import GeodesicTable, TableLayout
+from .table import GeodesicTable, TableLayout
 
 __all__ = ["PrecomputeResult", "precompute_table"]
 
@@ -243,7 +243,7 @@ def precompute_table(
     graph : PointGraph
         The network (N objects, V nodes).
     out : path
-        Table directory (created; see :mod:`vvn.network.store` for its layout). If it already holds
+        Table directory (created; see :mod:`vvn.network.table` for its layout). If it already holds
         an unfinished table of the same graph, only the missing chunks are computed; if it holds a
         finished one, nothing is recomputed.
     workers : int

@@ -154,7 +154,7 @@ def reconstruct_from_alignment(
 
     Parameters
     ----------
-    net : the :class:`vvn.network.build.Network` the alignment was made on (rotations, keypoints,
+    net : the :class:`vvn.network.model.Network` the alignment was made on (rotations, keypoints,
         mirrored flags, descriptors are read).
     alignment : a :class:`vvn.network.align.AlignmentResult` (the image and, for the mirror view,
         its mirror; ``settings.mirror=False`` ignores the mirror), or a sequence of them for several

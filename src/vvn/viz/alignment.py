@@ -142,7 +142,7 @@ def alignment_panels(
     alignment : :class:`vvn.network.align.ImageAlignment` (its test frame maps ``test_image``).
     test_image : (H, W, 3) uint8 the test image the alignment was computed on (the mirrored image
         for a mirror alignment).
-    network : the :class:`vvn.network.build.Network`.
+    network : the :class:`vvn.network.model.Network`.
     object_images : ``{object id: (H, W, 3) uint8}`` images of the network objects (mirrored for
         ``"~m"`` objects); objects missing from it are not picked.
     exclude : object ids never shown (e.g. the test object itself when it is in the network).
@@ -199,7 +199,7 @@ def alignment_figure(
     The PNG path.
     """
     from ..collection import load_collection
-    from ..network.build import load_network
+    from ..network.model import load_network
 
     net = network if network is not None else load_network(result.network, edges=False)
     if collection is None:

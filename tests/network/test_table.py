@@ -11,9 +11,10 @@ import zarr
 
 from vvn.errors import VvnError
 from vvn.network.geodesics import align, align_dijkstra, compare_alignments, dense_table
-from vvn.network.graph import PointGraph, synthetic_docking, synthetic_network
+from vvn.network.graph import PointGraph
+from vvn.network.synthetic import synthetic_docking, synthetic_network
 from vvn.network.precompute import precompute_table
-from vvn.network.store import GeodesicTable, TableLayout
+from vvn.network.table import GeodesicTable, TableLayout
 
 
 @pytest.fixture(scope="module")

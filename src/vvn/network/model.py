@@ -1,0 +1,292 @@
+"""The virtual view network's data model and its storage on disk.
+
+A :class:`Network` holds the nodes (grid points of every network object: each collection instance
+followed by its mirror ``"<id>~m"``), their descriptors, the objects' estimated cameras and the
+directed edges; :class:`NetworkObject` is one object as the build sees it. The nodes of object ``j``
+are ``offsets[j]:offsets[j+1]``; node positions are in the features' *resized* frame
+(``resized = (original - offset) * scale``). :mod:`vvn.network.build` makes them.
+
+On disk (``NET/``)
+------------------
+::
+
+    settings.json     format, version, k, alpha (and how it was set), backend, stride, collection
+    nodes.npz         object ids, instance ids, mirrored flags, offsets (N+1,), positions (V, 2),
+                      rotations (N, 3, 3), camera scales/translations, viewpoints (N, 3) degrees,
+                      boxes (N, 4), keypoints (N, Z, 2), feature-frame scale/offset/size per object
+    descriptors.npy   (V, D) float32, memory-mapped at test time (docking reads 10 objects' rows)
+    edges.npz         pairs (P, 2) int64, src/dst (E,) int32, cost (E,) float64
+    table/            the point-to-point geodesic table (vvn.network.precompute / table)
+
+The graph files are written into a temporary sibling directory renamed to ``NET`` when complete
+(:func:`save_network`); the table is then computed chunk by chunk.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..errors import VvnError
+
+__all__ = [
+    "NetworkObject",
+    "Network",
+    "save_network",
+    "load_network",
+    "read_network_settings",
+    "TABLE_DIR",
+    "NETWORK_FORMAT",
+    "NETWORK_VERSION",
+]
+
+NETWORK_FORMAT = "vvn-network"
+NETWORK_VERSION = 1
+#: Subdirectory of NET holding the geodesic table.
+TABLE_DIR = "table"
+
+
+@dataclass(frozen=True)
+class NetworkObject:
+    """One network object (an instance or a mirrored copy) as the build sees it.
+
+    Attributes
+    ----------
+    object_id : the object's name (``"<instance id>"`` or ``"<instance id>~m"``).
+    instance_id : the collection instance it comes from.
+    mirrored : True for the mirrored copy.
+    positions : (M, 2) float64 grid points, resized frame.
+    descriptors : (M, D) float32.
+    keypoints : (Z, 2) float64 keypoints in the resized frame, NaN where missing.
+    box : (4,) float64 ``(x0, y0, x1, y1)`` bounding box of the mask in the resized frame.
+    rotation : (3, 3) float64 estimated camera rotation (object -> camera).
+    camera_scale : float, estimated camera scale (original pixels per object unit).
+    camera_t : (2,) float64 estimated camera translation (original pixels).
+    feature_scale : float, ``resized = (original - feature_offset) * feature_scale``.
+    feature_offset : (2,) float64.
+    size : (2,) int64 ``(H', W')`` of the resized frame.
+    """
+
+    object_id: str
+    instance_id: str
+    mirrored: bool
+    positions: np.ndarray
+    descriptors: np.ndarray
+    keypoints: np.ndarray
+    box: np.ndarray
+    rotation: np.ndarray
+    camera_scale: float = 1.0
+    camera_t: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    feature_scale: float = 1.0
+    feature_offset: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    size: np.ndarray = field(default_factory=lambda: np.array([150, 150]))
+
+
+@dataclass(frozen=True, eq=False)
+class Network:
+    """A virtual view network (in memory, or loaded from disk with memory-mapped descriptors).
+
+    Attributes
+    ----------
+    settings : the settings.json dictionary (k, alpha, backend, stride, collection, ...).
+    object_ids : (N,) object names, instances each followed by its mirror.
+    instance_ids : (N,) the collection instance of each object.
+    mirrored : (N,) bool.
+    offsets : (N+1,) int64, nodes of object j are ``offsets[j]:offsets[j+1]``.
+    positions : (V, 2) float64 node positions in their object's resized frame.
+    descriptors : (V, D) float32 node descriptors.
+    rotations : (N, 3, 3) float64 estimated rotations (object -> camera).
+    camera_scales : (N,) float64; camera_t : (N, 2) float64 (original pixels).
+    viewpoints : (N, 3) float64 (azimuth, elevation, theta) degrees of ``rotations``.
+    boxes : (N, 4) float64 mask bounding boxes in the resized frame.
+    keypoints : (N, Z, 2) float64 keypoints in the resized frame, NaN where missing.
+    feature_scales : (N,) float64; feature_offsets : (N, 2) float64; sizes : (N, 2) int64 (H', W').
+    pairs : (P, 2) int64 linked object pairs (i < j).
+    edge_src, edge_dst : (E,) int64 node indices of directed edges; edge_cost : (E,) float64 > 0.
+    path : the NET directory, or None in memory.
+    """
+
+    settings: dict[str, Any]
+    object_ids: tuple[str, ...]
+    instance_ids: tuple[str, ...]
+    mirrored: np.ndarray
+    offsets: np.ndarray
+    positions: np.ndarray
+    descriptors: np.ndarray
+    rotations: np.ndarray
+    camera_scales: np.ndarray
+    camera_t: np.ndarray
+    viewpoints: np.ndarray
+    boxes: np.ndarray
+    keypoints: np.ndarray
+    feature_scales: np.ndarray
+    feature_offsets: np.ndarray
+    sizes: np.ndarray
+    pairs: np.ndarray
+    edge_src: np.ndarray
+    edge_dst: np.ndarray
+    edge_cost: np.ndarray
+    path: Path | None = None
+
+    @property
+    def num_objects(self) -> int:
+        return len(self.object_ids)
+
+    @property
+    def num_nodes(self) -> int:
+        return int(self.offsets[-1])
+
+    @property
+    def alpha(self) -> float:
+        return float(self.settings["alpha"])
+
+    def object_index(self, object_id: str) -> int:
+        """Index of an object by name (raises VvnError when absent)."""
+        try:
+            return self.object_ids.index(object_id)
+        except ValueError:
+            raise VvnError(f"network has no object {object_id!r}") from None
+
+    def node_object(self) -> np.ndarray:
+        """(V,) int64 object index of every node."""
+        return np.repeat(np.arange(self.num_objects, dtype=np.int64), np.diff(self.offsets))
+
+    def adjacency(self) -> sp.csr_matrix:
+        """(V, V) float64 CSR adjacency, entry (u, v) = cost of the edge u -> v."""
+        V = self.num_nodes
+        A = sp.csr_matrix((self.edge_cost, (self.edge_src, self.edge_dst)), shape=(V, V), dtype=np.float64)
+        A.sort_indices()
+        return A
+
+    def graph(self):
+        """The :class:`vvn.network.graph.PointGraph` of this network."""
+        from .graph import PointGraph
+
+        return PointGraph(offsets=np.asarray(self.offsets, dtype=np.int64), adjacency=self.adjacency())
+
+
+
+
+_NODE_ARRAYS = (
+    "mirrored",
+    "offsets",
+    "positions",
+    "rotations",
+    "camera_scales",
+    "camera_t",
+    "viewpoints",
+    "boxes",
+    "keypoints",
+    "feature_scales",
+    "feature_offsets",
+    "sizes",
+)
+
+
+def _write_graph_files(net: Network, d: Path) -> None:
+    with open(d / "nodes.npz", "wb") as f:
+        np.savez(
+            f,
+            object_ids=np.array(net.object_ids, dtype=str),
+            instance_ids=np.array(net.instance_ids, dtype=str),
+            **{k: np.asarray(getattr(net, k)) for k in _NODE_ARRAYS},
+        )
+    np.save(d / "descriptors.npy", np.ascontiguousarray(net.descriptors, dtype=np.float32))
+    if net.num_nodes >= 2**31:
+        raise VvnError("network too large for int32 node indices")
+    with open(d / "edges.npz", "wb") as f:
+        np.savez(f, pairs=net.pairs, src=net.edge_src.astype(np.int32), dst=net.edge_dst.astype(np.int32), cost=net.edge_cost)
+    st = dict(net.settings)
+    st["graph_complete"] = True
+    tmp = d / "settings.json.tmp"
+    with open(tmp, "w") as f:
+        json.dump(st, f, indent=1, allow_nan=False)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, d / "settings.json")
+
+
+def save_network(net: Network, out: str | os.PathLike, overwrite: bool = False) -> Path:
+    """Write the graph of a network to directory ``out`` atomically (temp sibling, then rename).
+
+    An existing ``out`` is refused unless ``overwrite`` (it is then replaced whole, table included).
+    """
+    out = Path(out)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())) and not overwrite:
+        raise VvnError(f"{out}: already exists (use --overwrite to replace it)")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
+    try:
+        _write_graph_files(net, tmp)
+        if out.exists():
+            trash = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
+            os.replace(out, trash / "old")
+            os.replace(tmp, out)
+            shutil.rmtree(trash, ignore_errors=True)
+        else:
+            os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out
+
+
+def read_network_settings(path: str | os.PathLike) -> dict[str, Any]:
+    """The settings.json of a network directory (VvnError naming the file on any problem)."""
+    p = Path(path) / "settings.json"
+    try:
+        with open(p) as f:
+            st = json.load(f)
+    except FileNotFoundError:
+        raise VvnError(f"{p}: missing (not a vvn network; run `vvn network build` first)") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise VvnError(f"{p}: corrupt network settings ({exc})") from None
+    if not isinstance(st, dict) or st.get("format") != NETWORK_FORMAT:
+        raise VvnError(f"{p}: not a {NETWORK_FORMAT} settings file")
+    if st.get("version") != NETWORK_VERSION:
+        raise VvnError(f"{p}: unsupported network version {st.get('version')!r}")
+    if not st.get("graph_complete"):
+        raise VvnError(f"{p}: incomplete network (rebuild it)")
+    return st
+
+
+def load_network(path: str | os.PathLike, *, mmap: bool = True, edges: bool = True) -> Network:
+    """Read a network directory written by :func:`save_network`.
+
+    Parameters
+    ----------
+    mmap : memory-map the descriptors (test time reads only the docking objects' rows).
+    edges : load the edge list (not needed for fast test-time alignment; empty arrays otherwise).
+    """
+    root = Path(path)
+    st = read_network_settings(root)
+    try:
+        with np.load(root / "nodes.npz") as z:
+            arrays = {k: z[k] for k in _NODE_ARRAYS}
+            oids = tuple(str(s) for s in z["object_ids"])
+            iids = tuple(str(s) for s in z["instance_ids"])
+        desc = np.load(root / "descriptors.npy", mmap_mode="r" if mmap else None)
+        if edges:
+            with np.load(root / "edges.npz") as z:
+                pairs = z["pairs"]
+                src, dst, cost = z["src"].astype(np.int64), z["dst"].astype(np.int64), z["cost"]
+        else:
+            pairs = np.zeros((0, 2), np.int64)
+            src = dst = np.zeros(0, np.int64)
+            cost = np.zeros(0)
+    except FileNotFoundError as exc:
+        raise VvnError(f"{root}: network file missing ({exc.filename})") from None
+    except (KeyError, ValueError, OSError) as exc:
+        raise VvnError(f"{root}: corrupt network files ({exc})") from None
+    if len(desc) != int(arrays["offsets"][-1]):
+        raise VvnError(f"{root / 'descriptors.npy'}: {len(desc)} rows, expected {int(arrays['offsets'][-1])}")
+    return Network(settings=st, object_ids=oids, instance_ids=iids, descriptors=desc, pairs=pairs, edge_src=src,
+                   edge_dst=dst, edge_cost=cost, path=root, **arrays)
