@@ -66,6 +66,7 @@ def _time(fn, repeat: int) -> float:
 
 def _figure(col, path: Path) -> dict:
     from vvn.geometry.rotations import pose_distance
+    from vvn.features import make_config
     from vvn.viz.matches import feature_match_figure
 
     best = min(
@@ -77,7 +78,7 @@ def _figure(col, path: Path) -> dict:
     for backend in ("sift", "mobilenet"):
         rows.append(
             feature_match_figure(
-                a.image, a.mask, b.image, b.mask, backend=backend, stride=8, weights=WEIGHTS,
+                a.image, a.mask, b.image, b.mask, config=make_config(backend, 8, WEIGHTS),
                 titles=(f"{backend}: {a.id}", f"nearest neighbours in {b.id}"),
             )
         )

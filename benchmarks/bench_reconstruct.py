@@ -42,7 +42,8 @@ def _make_problem(n_images: int, n_points: int, seed: int):
     from vvn.geometry.rotations import MIRROR, rotation_to_viewpoint, viewpoint_to_rotation
     from vvn.network.align import AlignmentResult, ImageAlignment
     from vvn.network.model import Network
-    from vvn.network.dock import Docking, mirror_rotation
+    from vvn.geometry.rotations import mirror_rotation
+    from vvn.network.dock import Docking
 
     rng = np.random.default_rng(seed)
     K3 = np.array([[sx * 0.18, y, 0.05] for y in (-0.35, -0.1, 0.15, 0.35) for sx in (-1, 1)]

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from vvn.cameras import CameraSettings, camera_errors, estimate_cameras, fit_class_cameras, mirror_camera
+from vvn.cameras import CameraSettings, camera_errors, estimate_cameras, fit_class_cameras
 from vvn.cli import main
 from vvn.collection import Camera, Collection, Instance, Truth, load_collection, save_collection, with_camera
 from vvn.errors import VvnError
@@ -223,11 +223,16 @@ def test_camera_errors_conventions(rigid):
         camera_errors(col, {})
 
 
-def test_mirror_camera_matches_collection():
+def test_mirrored_camera():
     cam = Camera(viewpoint_to_rotation(30.0, 10.0, 5.0), 2.0, np.array([3.0, 4.0]))
-    m = mirror_camera(cam, 20)
+    m = cam.mirrored(20)
     assert np.allclose(m.t, [16.0, 4.0]) and np.isclose(np.linalg.det(m.R), 1.0)
-    assert np.allclose(mirror_camera(m, 20).R, cam.R)
+    assert np.allclose(m.mirrored(20).R, cam.R) and np.allclose(m.mirrored(20).t, cam.t)
+    X = np.array([[0.1, -0.2, 0.3], [0.0, 0.5, -0.4]])
+    XM = X * [-1.0, 1.0, 1.0]
+    # the mirrored camera sees the mirrored object at x' = W - 1 - x with the same depth
+    a, b = cam.to_camera_frame(X), m.to_camera_frame(XM)
+    assert np.allclose(b[:, 0], 19 - a[:, 0]) and np.allclose(b[:, 1:], a[:, 1:])
 
 
 # ----------------------------------------------------------------------------------------------

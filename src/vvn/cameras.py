@@ -16,7 +16,7 @@ consistent class frame, by structure from motion of the class's *mean keypoint s
 3. **Class frame.** The fitted shape is symmetric up to the factorization's gauge
    (``S[:, perm] = H S`` for a reflection ``H``, found by orthogonal Procrustes); its mirror plane
    (the -1 eigenvector of ``H``) becomes x = 0, so that a mirrored view's camera is exactly
-   ``F R M`` (``F = M = diag(-1, 1, 1)``, as in ``collection._mirror_camera``). The up axis z is
+   ``F R M`` (``F = M = diag(-1, 1, 1)``, as in :meth:`vvn.collection.Camera.mirrored`). The up axis z is
    the mean image-up direction of all frames (photos are mostly upright), made orthogonal to x; the
    sign of x puts the first (left) members of the mirror pairs on average at x < 0 (the PASCAL3D+
    CAD convention); y = z x x. Keypoints without a mirror partner are taken to lie on the mirror
@@ -61,7 +61,7 @@ from typing import Any
 
 import numpy as np
 
-from .collection import Camera, Collection, Instance, load_collection, update_cameras
+from .collection import Camera, Collection, Instance, load_collection, mirror_id, update_cameras
 from .errors import VvnError
 from .geometry.factorization import (
     _orthonormalize,
@@ -78,7 +78,6 @@ __all__ = [
     "fit_class_cameras",
     "estimate_cameras",
     "camera_errors",
-    "mirror_camera",
     "run_cameras",
 ]
 
@@ -168,16 +167,6 @@ class ClassCameras:
         """(Z, 3) the mean shape with the instance's fitted proportions: the shape its camera sees."""
         G = self.frame_rotation
         return ((self.shape @ G.T) * self.aspects[instance_id]) @ G
-
-
-def mirror_camera(cam: Camera, width: int) -> Camera:
-    """Camera of the mirrored image of the mirrored object (same as ``collection._mirror_camera``):
-    ``R' = F R M``, ``s' = s``, ``t' = (W - 1 - t_x, t_y)`` with ``F = M = diag(-1, 1, 1)``."""
-    return Camera(_FLIPX @ cam.R @ MIRROR, cam.s, np.array([width - 1 - cam.t[0], cam.t[1]]))
-
-
-def _mirror_id(inst_id: str) -> str:
-    return inst_id[: -len("~m")] if inst_id.endswith("~m") else inst_id + "~m"
 
 
 def _norm_frame(inst: Instance) -> tuple[np.ndarray, float]:
@@ -715,7 +704,7 @@ def fit_class_cameras(
     weights: dict[str, float] = {}
     asp = _aspect(d)
     for i, inst in enumerate(insts):
-        mid = _mirror_id(inst.id)
+        mid = mirror_id(inst.id)
         if not fr.usable[i]:
             cam = None
             aspects[inst.id] = np.full(3, np.nan)
@@ -728,7 +717,7 @@ def fit_class_cameras(
             weights[inst.id] = float(w[i])
         cams[inst.id] = cam
         if mid not in ids:
-            cams[mid] = mirror_camera(cam, inst.width) if cam is not None else None
+            cams[mid] = cam.mirrored(inst.width) if cam is not None else None
     return ClassCameras(cams, X, aspects, residuals, weights, score, G)
 
 

@@ -52,10 +52,39 @@ __all__ = [
     "read_manifest",
     "FORMAT",
     "VERSION",
+    "MIRROR_SUFFIX",
+    "is_mirror_id",
+    "base_id",
+    "mirror_id",
 ]
 
 FORMAT = "vvn-collection"
 VERSION = 1
+#: Suffix of a mirrored copy's id: the mirror of instance ``"<id>"`` is ``"<id>~m"``.
+MIRROR_SUFFIX = "~m"
+
+
+def is_mirror_id(object_id: str) -> bool:
+    """True for the id of a mirrored copy (``"<id>~m"``)."""
+    return object_id.endswith(MIRROR_SUFFIX)
+
+
+def base_id(object_id: str) -> str:
+    """The instance id of an object id: ``"<id>~m"`` -> ``"<id>"``; other ids unchanged.
+
+    >>> base_id("car01_v003~m"), base_id("car01_v003")
+    ('car01_v003', 'car01_v003')
+    """
+    return object_id[: -len(MIRROR_SUFFIX)] if is_mirror_id(object_id) else object_id
+
+
+def mirror_id(object_id: str) -> str:
+    """The id of the other side: ``"<id>"`` -> ``"<id>~m"`` and ``"<id>~m"`` -> ``"<id>"``.
+
+    >>> mirror_id("a"), mirror_id("a~m")
+    ('a~m', 'a')
+    """
+    return base_id(object_id) if is_mirror_id(object_id) else object_id + MIRROR_SUFFIX
 
 
 @dataclass(frozen=True)
@@ -92,6 +121,24 @@ class Camera:
     def depth(self, X: np.ndarray) -> np.ndarray:
         """Depth (N,) of object-frame points X (N, 3): ``(R @ X)[2]``, larger is farther."""
         return np.asarray(X, dtype=np.float64) @ self.R[2]
+
+    def to_camera_frame(self, X: np.ndarray) -> np.ndarray:
+        """Object-frame points X (N, 3) in this camera's frame: ``(s R[:2] X + t, s (R X)_z)`` (N, 3).
+
+        x, y are image pixels; z is depth in the same pixel units, larger is farther.
+        """
+        X = np.asarray(X, dtype=np.float64)
+        return np.concatenate([self.project(X), (self.s * self.depth(X))[:, None]], axis=1)
+
+    def mirrored(self, width: int) -> "Camera":
+        """Camera of the mirrored image (``width`` px wide) of the mirrored object.
+
+        The mirrored image shows the mirrored object X' = M X (M = diag(-1, 1, 1)) and has
+        x' = W - 1 - x. With F = diag(-1, 1, 1): R' = F R M (det +1), s' = s,
+        t' = (W - 1 - t_x, t_y). Depth is unchanged: (R' X')_z = (R X)_z. Mirroring twice gives
+        back the camera.
+        """
+        return Camera(R=mirror_rotation(self.R), s=self.s, t=np.array([width - 1 - self.t[0], self.t[1]]))
 
     def to_json(self) -> dict[str, Any]:
         return {"R": self.R.tolist(), "s": self.s, "t": self.t.tolist()}
@@ -222,16 +269,6 @@ def mirror_permutation(names: Sequence[str], pairs: Iterable[tuple[str, str]]) -
     return perm
 
 
-def _mirror_camera(cam: Camera, width: int) -> Camera:
-    """Camera of the mirrored image of the mirrored object.
-
-    The mirrored image shows the mirrored object X' = M X (M = diag(-1, 1, 1)) and has
-    x' = W - 1 - x. With F = diag(-1, 1, 1): R' = F R M (det +1), t' = (W - 1 - t_x, t_y).
-    Depth is unchanged: (R' X')_z = (R X)_z.
-    """
-    return Camera(R=mirror_rotation(cam.R), s=cam.s, t=np.array([width - 1 - cam.t[0], cam.t[1]]))
-
-
 def mirror_instance(inst: Instance, perm: np.ndarray) -> Instance:
     """Horizontally flipped copy of an instance, a valid instance of the same (symmetric) class.
 
@@ -242,11 +279,11 @@ def mirror_instance(inst: Instance, perm: np.ndarray) -> Instance:
     W = inst.width
     kp = inst.keypoints[perm].copy()
     kp[:, 0] = W - 1 - kp[:, 0]
-    cam = _mirror_camera(inst.camera, W) if inst.camera is not None else None
+    cam = inst.camera.mirrored(W) if inst.camera is not None else None
     truth = None
     if inst.truth is not None:
         tr = inst.truth
-        tcam = _mirror_camera(tr.camera, W)
+        tcam = tr.camera.mirrored(W)
         az, el, th = rotation_to_viewpoint(tcam.R)
         vp = tr.visible_points[:, ::-1].copy()
         vp[..., 0] *= -1.0
@@ -255,7 +292,7 @@ def mirror_instance(inst: Instance, perm: np.ndarray) -> Instance:
         k3 = tr.keypoints_3d[perm].copy()
         k3[:, 0] *= -1.0
         truth = Truth(tcam, az, el, th, k3, vp, ss)
-    mid = inst.id[: -len("~m")] if inst.mirrored and inst.id.endswith("~m") else inst.id + "~m"
+    mid = base_id(inst.id) if inst.mirrored and is_mirror_id(inst.id) else mirror_id(inst.id)
     return Instance(
         id=mid,
         image=np.ascontiguousarray(inst.image[:, ::-1]),

@@ -18,6 +18,8 @@ from typing import Any, Callable
 
 from .collection import Collection, load_collection, save_collection
 from .errors import VvnError
+from .features.extract import DEFAULT_BACKEND
+from .network.build import BuildSettings
 
 __all__ = ["DemoSettings", "run_demo"]
 
@@ -30,7 +32,7 @@ class DemoSettings:
     ----------
     class_name : procedural class; instances : collection size; seed : every random choice.
     test_models : held-out models; reconstructions : how many of them are aligned and reconstructed.
-    backend : grid features; k : pose neighbours; workers : precompute processes.
+    build : the network build (k, features); workers : precompute processes.
     """
 
     class_name: str = "car"
@@ -38,8 +40,7 @@ class DemoSettings:
     seed: int = 0
     test_models: int = 6
     reconstructions: int = 2
-    backend: str = "sift"
-    k: int = 30
+    build: BuildSettings = BuildSettings()
     workers: int = 2
 
 
@@ -48,7 +49,7 @@ def run_demo(out: str | os.PathLike, settings: DemoSettings = DemoSettings(), *,
     """Run the pipeline into ``out``; returns (and writes to ``out/summary.json``) a summary."""
     from .cameras import run_cameras
     from .network.align import Aligner
-    from .network.build import BuildSettings, build_network
+    from .network.build import build_network
     from .sources.procedural import make_procedural_collection
     from .viz.alignment import alignment_figure
     from .viz.sheets import contact_sheet, save_png
@@ -86,9 +87,9 @@ def run_demo(out: str | os.PathLike, settings: DemoSettings = DemoSettings(), *,
     tdir = save_collection(train, out / "train", overwrite=True)
     summary["split"] = {"train_instances": len(train), "test_models": split.test_sources}
 
-    log(f"[3/6] network on {len(train)} training images and their mirrors ({st.backend} features, k={st.k})")
-    net_dir = build_network(tdir, out / "network", BuildSettings(k=st.k, backend=st.backend), workers=st.workers,
-                            overwrite=True, progress=progress)
+    backend = st.build.features.backend if st.build.features is not None else DEFAULT_BACKEND
+    log(f"[3/6] network on {len(train)} training images and their mirrors ({backend} features, k={st.build.k})")
+    net_dir = build_network(tdir, out / "network", st.build, workers=st.workers, overwrite=True, progress=progress)
     from .network.model import load_network
 
     net = load_network(net_dir, mmap=True, edges=True)

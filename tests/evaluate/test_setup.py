@@ -5,6 +5,7 @@ import pytest
 from vvn.collection import save_collection
 from vvn.errors import VvnError
 from vvn.evaluate.setup import prepare_network, require_truth
+from vvn.network.build import BuildSettings
 from vvn.sources.procedural import make_procedural_collection
 
 from toydata import make_toy_collection
@@ -12,14 +13,14 @@ from toydata import make_toy_collection
 
 def test_prepare_network_refuses_a_different_split(tmp_path):
     c = save_collection(make_procedural_collection("chair", 12, seed=2, progress=False), tmp_path / "C")
-    prep = prepare_network(c, tmp_path / "R", k=4, workers=1, seed=0, test_fraction=0.25, progress=False)
+    prep = prepare_network(c, tmp_path / "R", BuildSettings(k=4), workers=1, seed=0, test_fraction=0.25, progress=False)
     assert set(prep.split.test_sources).isdisjoint(i.source_id for i in prep.train.instances)
     assert prep.net_dir.is_dir()
     # the same settings reuse the training split and network
-    again = prepare_network(c, tmp_path / "R", k=4, workers=1, seed=0, test_fraction=0.25, progress=False)
+    again = prepare_network(c, tmp_path / "R", BuildSettings(k=4), workers=1, seed=0, test_fraction=0.25, progress=False)
     assert again.split == prep.split
     with pytest.raises(VvnError, match="another split"):
-        prepare_network(c, tmp_path / "R", k=4, workers=1, seed=1, test_fraction=0.25, progress=False)
+        prepare_network(c, tmp_path / "R", BuildSettings(k=4), workers=1, seed=1, test_fraction=0.25, progress=False)
 
 
 def test_require_truth(tmp_path):

@@ -10,11 +10,14 @@ from PIL import Image
 from vvn.collection import save_collection
 from vvn.errors import VvnError
 from vvn.features import (
+    FeatureConfig,
+    cached_config,
     compute_collection_features,
     extract_features,
     features_dir,
     load_collection_features,
     load_features,
+    make_config,
     update_collection_features,
 )
 
@@ -31,7 +34,7 @@ def _mtimes(d):
 
 
 def test_layout_and_values(col_dir, toy_collection):
-    out = compute_collection_features(col_dir, "sift", 8, progress=False)
+    out = compute_collection_features(col_dir, make_config("sift", 8), progress=False)
     assert out == features_dir(col_dir, "sift", 8) == col_dir / "features" / "sift-s8"
     ids = [i.id for i in toy_collection.instances]
     assert sorted(f.name for f in out.glob("*.npz")) == sorted(f"{i}.npz" for i in ids + [i + "~m" for i in ids])
@@ -52,51 +55,51 @@ def test_layout_and_values(col_dir, toy_collection):
 
 
 def test_reuse_and_invalidation(col_dir, toy_collection):
-    r1 = update_collection_features(col_dir, "sift", 8, progress=False)
+    r1 = update_collection_features(col_dir, make_config("sift", 8), progress=False)
     assert len(r1.computed) == 8 and r1.reused == 0
     out = r1.path
     before = _mtimes(out)
-    r2 = update_collection_features(col_dir, "sift", 8, progress=False)
+    r2 = update_collection_features(col_dir, make_config("sift", 8), progress=False)
     assert r2.computed == () and r2.reused == 8 and _mtimes(out) == before
     # a setting changes: everything is recomputed, and the stored settings follow
-    r3 = update_collection_features(col_dir, "sift", 8, progress=False, size=7.0)
+    r3 = update_collection_features(col_dir, make_config("sift", 8, size=7.0), progress=False)
     assert len(r3.computed) == 8
     assert json.loads((out / "settings.json").read_text())["record"]["settings"]["size"] == 7.0
     # another stride is another directory, the first is untouched
-    r4 = update_collection_features(col_dir, "sift", 4, progress=False, size=7.0)
+    r4 = update_collection_features(col_dir, make_config("sift", 4, size=7.0), progress=False)
     assert r4.path.name == "sift-s4" and len(r4.computed) == 8
-    assert update_collection_features(col_dir, "sift", 8, progress=False, size=7.0).computed == ()
+    assert update_collection_features(col_dir, make_config("sift", 8, size=7.0), progress=False).computed == ()
 
 
 def test_changed_and_removed_instances(col_dir, toy_collection):
-    update_collection_features(col_dir, "sift", 8, progress=False)
+    update_collection_features(col_dir, make_config("sift", 8), progress=False)
     first, last = toy_collection.instances[0], toy_collection.instances[-1]
     # edit the collection in place (save_collection(overwrite=True) replaces the whole directory)
     Image.fromarray(255 - first.image).save(col_dir / f"images/{first.id}.png")
     manifest = json.loads((col_dir / "manifest.json").read_text())
     manifest["instances"] = [e for e in manifest["instances"] if e["id"] != last.id]
     (col_dir / "manifest.json").write_text(json.dumps(manifest))
-    r = update_collection_features(col_dir, "sift", 8, progress=False)
+    r = update_collection_features(col_dir, make_config("sift", 8), progress=False)
     assert sorted(r.computed) == sorted([first.id, first.id + "~m"])
     assert r.reused == 4 and r.removed == 2
     assert not (r.path / f"{last.id}.npz").exists() and not (r.path / f"{last.id}~m.npz").exists()
 
 
 def test_no_mirrors_and_existing_mirrors(col_dir, toy_collection, tmp_path):
-    r = update_collection_features(col_dir, "sift", 8, mirrors=False, progress=False)
+    r = update_collection_features(col_dir, make_config("sift", 8), mirrors=False, progress=False)
     assert len(r.computed) == 4 and not list(r.path.glob("*~m.npz"))
     # a collection that already holds a mirrored instance: its mirror (the original) is not duplicated
     col = toy_collection
     col.instances = [col.instances[0], col.mirrored(col.instances[0])]
     d = save_collection(col, tmp_path / "withmirror")
-    r = update_collection_features(d, "sift", 8, progress=False)
+    r = update_collection_features(d, make_config("sift", 8), progress=False)
     assert sorted(r.computed) == sorted([col.instances[0].id, col.instances[0].id + "~m"])
 
 
 def test_load_errors(col_dir):
     with pytest.raises(VvnError, match="no sift features at stride 8.*vvn features"):
         load_features(col_dir, "m0_v000", "sift", 8)
-    update_collection_features(col_dir, "sift", 8, progress=False, mirrors=False)
+    update_collection_features(col_dir, make_config("sift", 8), progress=False, mirrors=False)
     with pytest.raises(VvnError, match="'nope'"):
         load_features(col_dir, "nope", "sift", 8)
     with pytest.raises(VvnError, match="bad instance id"):
@@ -112,7 +115,7 @@ def test_load_errors(col_dir):
     with pytest.raises(VvnError, match="unreadable"):
         load_features(col_dir, "m0_v000", "sift", 8)
     # ... and the next run repairs it: settings.json rewritten, only the broken file recomputed
-    r = update_collection_features(col_dir, "sift", 8, progress=False, mirrors=False)
+    r = update_collection_features(col_dir, make_config("sift", 8), progress=False, mirrors=False)
     assert r.computed == ("m0_v000",) and r.reused == 3
     load_features(col_dir, "m0_v000", "sift", 8)
 
@@ -120,27 +123,40 @@ def test_load_errors(col_dir):
 def test_bad_settings_and_weights(col_dir, tmp_path, monkeypatch):
     monkeypatch.delenv("VVN_MOBILENET_WEIGHTS", raising=False)
     with pytest.raises(VvnError, match="VVN_MOBILENET_WEIGHTS"):
-        update_collection_features(col_dir, "mobilenet", 8, progress=False)
+        update_collection_features(col_dir, make_config("mobilenet", 8), progress=False)
     with pytest.raises(VvnError, match="no such file"):
-        update_collection_features(col_dir, "mobilenet", 8, weights=tmp_path / "x.tflite", progress=False)
+        update_collection_features(col_dir, make_config("mobilenet", 8, weights=tmp_path / "x.tflite"), progress=False)
     with pytest.raises(VvnError, match="workers"):
-        update_collection_features(col_dir, "sift", 8, workers=0, progress=False)
+        update_collection_features(col_dir, make_config("sift", 8), workers=0, progress=False)
     with pytest.raises(VvnError, match="not a collection"):
-        update_collection_features(tmp_path / "nothing", "sift", 8, progress=False)
+        update_collection_features(tmp_path / "nothing", make_config("sift", 8), progress=False)
     assert not (col_dir / "features").exists()  # nothing written on a user error
 
 
 def test_mobilenet_and_workers(col_dir, weights, monkeypatch):
     monkeypatch.setenv("VVN_MOBILENET_WEIGHTS", str(weights))
-    r1 = update_collection_features(col_dir, "mobilenet", 8, mirrors=False, progress=False)
+    r1 = update_collection_features(col_dir, make_config("mobilenet", 8), mirrors=False, progress=False)
     meta = json.loads((r1.path / "settings.json").read_text())
     assert len(meta["record"]["weights_sha256"]) == 64 and len(r1.computed) == 4
     one = load_collection_features(col_dir, "mobilenet", 8)
     # the same with two worker processes, into a fresh directory: identical bytes
     for f in r1.path.glob("*.npz"):
         f.unlink()
-    r2 = update_collection_features(col_dir, "mobilenet", 8, mirrors=False, workers=2, progress=False)
+    r2 = update_collection_features(col_dir, make_config("mobilenet", 8), mirrors=False, workers=2, progress=False)
     assert sorted(r2.computed) == sorted(one)
     two = load_collection_features(col_dir, "mobilenet", 8)
     for k in one:
         np.testing.assert_array_equal(one[k].descriptors, two[k].descriptors)
+
+
+def test_cached_config_and_from_record(col_dir):
+    # nothing cached: the defaults; cached with other settings: those settings
+    assert cached_config(col_dir) == make_config()
+    update_collection_features(col_dir, make_config("sift", 4, size=7.0), mirrors=False, progress=False)
+    got = cached_config(col_dir, "sift", 4)
+    assert got == make_config("sift", 4, size=7.0) and got != make_config("sift", 4)
+    assert FeatureConfig.from_record(got.record()) == got
+    with pytest.raises(VvnError, match="malformed"):
+        FeatureConfig.from_record({"backend": "sift"})
+    with pytest.raises(TypeError, match="FeatureConfig"):
+        update_collection_features(col_dir, "sift", progress=False)

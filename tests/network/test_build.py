@@ -45,7 +45,8 @@ def test_build_is_deterministic_whatever_the_threads():
 
 
 
-@pytest.mark.parametrize("kw", [{"k": 0}, {"alpha": -1.0}, {"stride": 0}, {"alpha_scale": float("nan")}])
+@pytest.mark.parametrize("kw", [{"k": 0}, {"alpha": -1.0}, {"features": "sift"}, {"alpha_scale": float("nan")},
+                                {"median_samples": 0}])
 def test_bad_settings(kw):
     with pytest.raises(VvnError):
         BuildSettings(**kw)

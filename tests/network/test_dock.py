@@ -7,10 +7,10 @@ import pytest
 
 from vvn.collection import Camera, Instance, mirror_instance
 from vvn.errors import VvnError
-from vvn.geometry.rotations import pairwise_pose_distance, random_rotations, viewpoint_to_rotation
+from vvn.geometry.rotations import mirror_rotation, pairwise_pose_distance, random_rotations, viewpoint_to_rotation
 from vvn.geometry.warps import box_affine
 from vvn.network.build import BuildSettings, build_graph
-from vvn.network.dock import DockSettings, dock, docking_objects, mirror_rotation
+from vvn.network.dock import DockSettings, dock, docking_objects
 from vvn.network.edges import MIN_COST
 from vvn.network.model import NetworkObject
 

@@ -96,7 +96,6 @@ def test_two_images_of_the_same_object(scene, target):
     from recon_scene import make_instance
 
     from vvn.evaluate.reconstruction import fit_scale_translation
-    from vvn.reconstruct.recon import camera_frame
 
     other = make_instance("other_v000", 120.0, 20.0, -3.0)
     net = make_network(scene, seed=2)
@@ -106,7 +105,7 @@ def test_two_images_of_the_same_object(scene, target):
     assert set(rec.view.tolist()) == {0, 1, 2, 3} and set(rec.image_index.tolist()) == {0, 1}
     assert rec.mirror.tolist() == [v in (1, 3) for v in rec.view.tolist()]
     truths = {0: t0[0], 1: t0[1], 2: t1[0], 3: t1[1]}
-    want = np.concatenate([camera_frame(truths[v][i][None], target.truth.camera) for v, i in zip(rec.view, rec.index)])
+    want = np.concatenate([target.truth.camera.to_camera_frame(truths[v][i][None]) for v, i in zip(rec.view, rec.index)])
     s, t = fit_scale_translation(rec.points, want)
     err = np.linalg.norm(s * rec.points + t - want, axis=1)
     assert err.max() < 1e-3 * np.linalg.norm(np.ptp(want, axis=0)) and abs(s - 1) < 1e-4

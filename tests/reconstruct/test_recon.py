@@ -14,7 +14,6 @@ from vvn.reconstruct.recon import (
     ReconstructionSettings,
     anchored_factorization,
     appearance_descriptor,
-    camera_frame,
     method_settings,
     mirror_rotation,
     resampling_weights,
@@ -50,7 +49,7 @@ def _views(tgt, scene, noise=0.0, seed=0, mirror=True):
 
 
 def _score(vr, views, tgt):
-    pts = camera_frame(vr.object_points, vr.cameras[0])
+    pts = vr.cameras[0].to_camera_frame(vr.object_points)
     pos = np.concatenate([views[t].positions[vr.index[vr.view == t]] for t in range(len(views))])
     return score_points(pts, pos, vr.view == 1, vr.view == 0, tgt.truth)
 
@@ -86,7 +85,7 @@ def test_noisy_correspondences_small_error(scene, target):
     sc = _score(vr, views, target)
     assert sc.depth_error < 0.01 and sc.point_error < 0.015 and sc.rotation_deg < 2.0
     # the flat baseline is far worse on this object
-    tp = camera_frame(vr.object_points, vr.cameras[0])[vr.view == 0]
+    tp = vr.cameras[0].to_camera_frame(vr.object_points)[vr.view == 0]
     tp[:, 2] = tp[:, 2].mean()
     flat = score_points(tp, views[0].positions[vr.index[vr.view == 0]], np.zeros(len(tp), bool),
                         np.ones(len(tp), bool), target.truth)
@@ -106,8 +105,8 @@ def test_several_target_images_each_their_own_block(scene):
     assert set(vr.view.tolist()) == {0, 1, 2}
     # view 2's points, expressed in view 0's camera frame, match their truth there
     Xb = b.truth.visible_points[views[2].positions[:, 1].astype(int), views[2].positions[:, 0].astype(int)]
-    got = camera_frame(vr.object_points[vr.view == 2], vr.cameras[0])
-    want = camera_frame(Xb.astype(float), a.truth.camera)
+    got = vr.cameras[0].to_camera_frame(vr.object_points[vr.view == 2])
+    want = a.truth.camera.to_camera_frame(Xb.astype(float))
     off = (want - got).mean(0)
     assert np.abs(want - got - off).max() < 1e-3
     assert abs(off[0]) < 1e-3 and abs(off[1]) < 1e-3  # xy agree exactly; depth up to the common offset

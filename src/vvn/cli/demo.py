@@ -22,8 +22,11 @@ __all__ = ["register"]
 def demo(out, class_name, instances, seed, backend, workers, overwrite, as_json, quiet) -> None:
     """Make a procedural collection, build its network, reconstruct held-out objects, score them."""
     from ..demo import DemoSettings, run_demo
+    from ..features import make_config
+    from ..network.build import BuildSettings
 
-    st = DemoSettings(class_name=class_name, instances=instances, seed=seed, backend=backend, workers=workers)
+    st = DemoSettings(class_name=class_name, instances=instances, seed=seed,
+                      build=BuildSettings(features=make_config(backend)), workers=workers)
     summary = run_demo(out, st, overwrite=overwrite, progress=not quiet, log=lambda m: click.echo(m, err=as_json))
     if as_json:
         click.echo(json.dumps(summary, indent=1))

@@ -49,8 +49,12 @@ def align_cmd(path, backend, weights, methods, out, test_fraction, seed, k, sift
     """Keypoint-transfer error by viewpoint difference (paper eq. 5) for NN, SIFT flow and VVN."""
     from ..evaluate.alignment import AlignEvalSettings, evaluate_alignment
 
-    st = AlignEvalSettings(backend=backend, weights=weights, methods=tuple(m.strip() for m in methods.split(",") if m.strip()),
-                           test_fraction=test_fraction, seed=seed, k=k, siftflow_pairs=siftflow_pairs, workers=workers,
+    from ..features import make_config
+    from ..network.build import BuildSettings
+
+    build = BuildSettings(k=k, features=make_config(backend, weights=weights))
+    st = AlignEvalSettings(build=build, methods=tuple(m.strip() for m in methods.split(",") if m.strip()),
+                           test_fraction=test_fraction, seed=seed, siftflow_pairs=siftflow_pairs, workers=workers,
                            dock_rule=dock_rule)
     out = out or f"{Path(path).resolve()}.eval-align-{backend}"
     report = evaluate_alignment(path, out, st, progress=not quiet)
@@ -82,10 +86,12 @@ def register(group: click.Group) -> None:
 def recon_cmd(path, backend, weights, out, methods, test_fraction, seed, k, max_instances, workers, as_json, quiet) -> None:
     """Shape error of single-image reconstructions against the true surface, with the ablations."""
     from ..evaluate.reconstruction import run_reconstruction_experiment
+    from ..features import make_config
+    from ..network.build import BuildSettings
 
     out = out or f"{Path(path).resolve()}.eval-recon-{backend}"
-    rep = run_reconstruction_experiment(path, out, backend=backend, weights=weights, k=k, test_fraction=test_fraction,
-                                        seed=seed, workers=workers, max_instances=max_instances,
+    build = BuildSettings(k=k, features=make_config(backend, weights=weights))
+    rep = run_reconstruction_experiment(path, out, build, test_fraction=test_fraction, seed=seed, workers=workers, max_instances=max_instances,
                                         methods=[m.strip() for m in methods.split(",") if m.strip()], progress=not quiet)
     if as_json:
         slim = {k: v for k, v in rep.items() if k != "per_instance"}

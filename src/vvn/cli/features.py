@@ -28,7 +28,7 @@ def features_command(collection, backend, stride, weights, workers, height, sift
     Features go to DIR/features/<backend>-s<stride>/; cached instances are kept unless a setting
     (or the instance's image) changed.
     """
-    from ..features import update_collection_features
+    from ..features import make_config, update_collection_features
 
     settings: dict = {"height": height}
     given = {"--sift-size": sift_size, "--sift-norm": sift_norm, "--sampling": sampling}
@@ -41,9 +41,8 @@ def features_command(collection, backend, stride, weights, workers, height, sift
         settings["sampling"] = sampling
     if weights is not None and backend != "mobilenet":
         raise click.UsageError("--weights applies to --backend mobilenet only")
-    res = update_collection_features(
-        collection, backend, stride, weights, mirrors=not no_mirrors, workers=workers, progress=not quiet, **settings
-    )
+    config = make_config(backend, stride, weights, **settings)
+    res = update_collection_features(collection, config, mirrors=not no_mirrors, workers=workers, progress=not quiet)
     click.echo(f"{res.path}: {len(res.computed)} computed, {res.reused} cached, {res.removed} stale removed")
 
 

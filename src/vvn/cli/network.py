@@ -39,6 +39,7 @@ def build_command(collection, out, k, alpha, alpha_scale, backend, stride, weigh
 
     Running it again with the same settings resumes an interrupted precompute.
     """
+    from ..features import cached_config
     from ..network.build import BuildSettings, build_network
     from ..network.model import read_network_settings
 
@@ -47,8 +48,9 @@ def build_command(collection, out, k, alpha, alpha_scale, backend, stride, weigh
     if weights is not None and backend != "mobilenet":
         raise click.UsageError("--weights applies to --backend mobilenet only")
     t0 = time.perf_counter()
-    settings = BuildSettings(k=k, alpha=alpha, alpha_scale=alpha_scale, backend=backend, stride=stride)
-    path = build_network(collection, out, settings, mirrors=not no_mirrors, weights=weights, workers=workers,
+    features = cached_config(collection, backend, stride, weights)
+    settings = BuildSettings(k=k, alpha=alpha, alpha_scale=alpha_scale, features=features)
+    path = build_network(collection, out, settings, mirrors=not no_mirrors, workers=workers,
                          scheduler=scheduler, precompute=not no_precompute, overwrite=overwrite, progress=not quiet)
     st = read_network_settings(path)
     summary = {

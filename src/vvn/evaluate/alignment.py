@@ -38,6 +38,8 @@ import numpy as np
 
 from ..collection import Collection
 from ..errors import VvnError
+from ..features.extract import FeatureConfig
+from ..network.build import BuildSettings
 from .protocol import BINS_DEG, bin_index, bin_means, transfer_error
 from .setup import prepare_network, require_truth
 
@@ -52,24 +54,19 @@ class AlignEvalSettings:
 
     Attributes
     ----------
-    backend : grid features, "sift" or "mobilenet"; stride : grid stride.
-    weights : MobileNet weights path (mobilenet only).
+    build : the network build on the training split (k, features: backend, stride, weights, ...).
     methods : which of :data:`METHODS` to run.
     test_fraction : share of source models held out; seed : split and sampling seed.
-    k : pose neighbours of the network.
     siftflow_pairs : SIFT flow pairs per viewpoint bin (a stratified sample).
     workers : processes for the network precompute.
     examples : test objects drawn as example alignment figures.
     dock_rule : docking rule, "cheapest_incoming" (the paper's) or "all" (see vvn.network.dock).
     """
 
-    backend: str = "sift"
-    stride: int = 8
-    weights: str | None = None
+    build: BuildSettings = BuildSettings()
     methods: tuple[str, ...] = METHODS
     test_fraction: float = 0.2
     seed: int = 0
-    k: int = 30
     siftflow_pairs: int = 20
     workers: int = 2
     examples: int = 2
@@ -129,8 +126,8 @@ def evaluate_alignment(
     out = Path(out)
     st = settings
     require_truth(cpath, "alignment evaluation")
-    prep = prepare_network(cpath, out, backend=st.backend, stride=st.stride, weights=st.weights, k=st.k,
-                           test_fraction=st.test_fraction, seed=st.seed, workers=st.workers, progress=progress)
+    prep = prepare_network(cpath, out, st.build, test_fraction=st.test_fraction, seed=st.seed, workers=st.workers,
+                           progress=progress)
     col, split, train_col, net_dir = prep.collection, prep.split, prep.train, prep.net_dir
     by_id = {i.id: i for i in col.instances}
     aligner = Aligner(net_dir, DockSettings(rule=st.dock_rule))
@@ -209,14 +206,14 @@ def evaluate_alignment(
     if "siftflow" in st.methods:
         sample = _stratified_pairs(bins, st.siftflow_pairs, st.seed)
         sf_pairs = len(sample)
-        errors["siftflow"] = _siftflow_errors(sample, tests, train, by_id, st, progress)
+        errors["siftflow"] = _siftflow_errors(sample, tests, train, by_id, aligner.feature_config, progress)
 
     keys = list(bins)
     report: dict[str, Any] = {
         "class": col.class_name,
         "collection": str(cpath),
-        "backend": st.backend,
-        "stride": st.stride,
+        "backend": aligner.feature_config.backend,
+        "stride": aligner.feature_config.stride,
         "bins_deg": [list(b) for b in BINS_DEG],
         "methods": {},
         "pairs": len(keys),
@@ -225,7 +222,7 @@ def evaluate_alignment(
         "pose_accuracy": pose_acc,
         "split": {"train_models": split.train_sources, "test_models": split.test_sources,
                   "train_instances": len(train_col), "test_instances": len(tests), "test_skipped_no_camera": skipped},
-        "network": {"objects": net.num_objects, "nodes": net.num_nodes, "k": int(net.settings.get("k", st.k)),
+        "network": {"objects": net.num_objects, "nodes": net.num_nodes, "k": int(net.settings["k"]),
                     "dock_rule": st.dock_rule},
         "timings_s": {"cameras_network": round(t_build, 2), "methods": round(t_methods, 2)},
     }
@@ -263,7 +260,7 @@ def _stratified_pairs(bins: dict, per_bin: int, seed: int) -> list[tuple[str, st
     return out
 
 
-def _siftflow_errors(sample, tests, train, by_id, st: AlignEvalSettings, progress: bool) -> dict:
+def _siftflow_errors(sample, tests, train, by_id, config: FeatureConfig, progress: bool) -> dict:
     from tqdm import tqdm
 
     from ..baselines.siftflow import dense_sift, siftflow_match, siftflow_match_grid
@@ -283,12 +280,12 @@ def _siftflow_errors(sample, tests, train, by_id, st: AlignEvalSettings, progres
 
     for tid, rid in tqdm(sample, desc="siftflow", disable=not progress, leave=False):
         t, r = tmap[tid], train[rid]
-        if st.backend == "sift":
+        if config.backend == "sift":
             da, ma = frame(tid)
             db, mb = frame(rid)
             matched = siftflow_match(da, ma, db, mb, t.positions, normalize=False)
         else:
-            idx = siftflow_match_grid(t.positions, t.descriptors, r.positions, r.descriptors, st.stride)
+            idx = siftflow_match_grid(t.positions, t.descriptors, r.positions, r.descriptors, config.stride)
             matched = r.positions[idx]
         out[(tid, rid)] = transfer_error(t.positions, t.keypoints, matched, r.keypoints)
     return out

@@ -51,6 +51,8 @@ from tqdm import tqdm
 from ..collection import Collection, Truth
 from ..errors import VvnError
 from ..geometry.rotations import MIRROR, project_to_so3, rotation_angle_deg
+from ..network.build import BuildSettings
+from ..network.model import read_network_settings
 
 __all__ = [
     "ShapeScore",
@@ -95,12 +97,6 @@ class ShapeScore:
         return asdict(self)
 
 
-def _camera_frame(X: np.ndarray, truth: Truth) -> np.ndarray:
-    c = truth.camera
-    X = np.asarray(X, np.float64)
-    return np.concatenate([c.project(X), (c.s * c.depth(X))[:, None]], axis=1)
-
-
 def true_points(positions: np.ndarray, mirror: np.ndarray, truth: Truth) -> np.ndarray:
     """(P, 3) true camera-frame point of each grid point, NaN where its pixel is background.
 
@@ -117,7 +113,7 @@ def true_points(positions: np.ndarray, mirror: np.ndarray, truth: Truth) -> np.n
     pos[m, 0] = W - 1 - pos[m, 0]
     X = _surface_at(vp, pos)
     X[m] = X[m] @ MIRROR  # M X (M is diagonal)
-    return _camera_frame(X, truth)
+    return truth.camera.to_camera_frame(X)
 
 
 def _surface_at(vp: np.ndarray, pos: np.ndarray) -> np.ndarray:
@@ -149,7 +145,7 @@ def reference_surface(truth: Truth, mirror: bool = True) -> np.ndarray:
     if len(V) == 0:
         raise VvnError("truth has no visible surface points")
     pts = [V, V @ MIRROR] if mirror else [V]
-    return _camera_frame(np.concatenate(pts), truth)
+    return truth.camera.to_camera_frame(np.concatenate(pts))
 
 
 def fit_scale_translation(p: np.ndarray, q: np.ndarray) -> tuple[float, np.ndarray]:
@@ -349,10 +345,8 @@ def evaluate_reconstruction(
 def run_reconstruction_experiment(
     collection: str | os.PathLike,
     out: str | os.PathLike,
+    build: BuildSettings = BuildSettings(),
     *,
-    backend: str = "sift",
-    weights: str | None = None,
-    k: int = 30,
     test_fraction: float = 0.2,
     seed: int = 0,
     workers: int = 2,
@@ -372,14 +366,14 @@ def run_reconstruction_experiment(
     from .setup import prepare_network, require_truth
 
     require_truth(collection, "reconstruction evaluation")
-    prep = prepare_network(collection, out, backend=backend, weights=weights, k=k, test_fraction=test_fraction,
-                           seed=seed, workers=workers, progress=progress)
+    prep = prepare_network(collection, out, build, test_fraction=test_fraction, seed=seed, workers=workers,
+                           progress=progress)
     if not prep.collection.has_truth:
         raise VvnError(f"{collection}: reconstruction evaluation needs ground truth (a procedural or CAD collection)")
     rep = evaluate_reconstruction(prep.collection, prep.net_dir, split=prep.split, methods=methods, pose="estimated",
                                   max_instances=max_instances, progress=progress)
     rep["split"] = {"train_models": prep.split.train_sources, "test_models": prep.split.test_sources}
-    rep["backend"] = backend
+    rep["backend"] = read_network_settings(prep.net_dir)["backend"]
     path = Path(out) / "report.json"
     tmp = path.with_name(f".report.json.tmp{os.getpid()}")
     tmp.write_text(json.dumps(rep, indent=1, default=float))

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from ..collection import Collection, load_collection, save_collection
 from ..errors import VvnError
+from ..network.build import BuildSettings, build_network
 from .protocol import Split, split_by_source
 
 __all__ = ["Prepared", "prepare_network", "require_truth"]
@@ -43,11 +44,8 @@ class Prepared:
 def prepare_network(
     collection: str | os.PathLike,
     out: str | os.PathLike,
+    build: BuildSettings = BuildSettings(),
     *,
-    backend: str = "sift",
-    stride: int = 8,
-    weights: str | None = None,
-    k: int = 30,
     test_fraction: float = 0.2,
     seed: int = 0,
     workers: int = 2,
@@ -57,9 +55,9 @@ def prepare_network(
 
     The test objects' keypoint cameras come from the same estimation (the paper's setting); the
     true cameras are not used here. Re-running with the same settings reuses ``out/train`` and the
-    network (the build resumes its precompute).
+    network (the build resumes its precompute). ``build.k`` is clipped to the training objects
+    (``2 * instances - 1`` with mirrors).
     """
-    from ..network.build import BuildSettings, build_network
 
     cpath = Path(collection)
     out = Path(out)
@@ -91,7 +89,6 @@ def prepare_network(
                            f"use another --out")
     else:
         save_collection(train, train_dir)
-    net_dir = build_network(train_dir, out / "net", BuildSettings(k=min(k, 2 * len(train_ids) - 1), backend=backend,
-                                                                stride=stride),
-                            weights=weights, workers=workers, progress=progress)
+    build = replace(build, k=min(build.k, 2 * len(train_ids) - 1))
+    net_dir = build_network(train_dir, out / "net", build, workers=workers, progress=progress)
     return Prepared(col, split, train, Path(net_dir))

@@ -9,19 +9,22 @@ from __future__ import annotations
 
 from .cache import (
     FeatureUpdate,
+    cached_config,
     compute_collection_features,
     features_dir,
     load_collection_features,
     load_features,
     update_collection_features,
 )
-from .extract import BACKENDS, FeatureConfig, extract_features, make_config
+from .extract import BACKENDS, DEFAULT_BACKEND, DEFAULT_STRIDE, FeatureConfig, extract_features, make_config
 from .grid import GridFeatures, Preprocessed, grid_points, preprocess
 from .mobilenet import WEIGHTS_ENV, MobileNetSettings
 from .sift import SiftSettings
 
 __all__ = [
     "BACKENDS",
+    "DEFAULT_BACKEND",
+    "DEFAULT_STRIDE",
     "FeatureConfig",
     "FeatureUpdate",
     "GridFeatures",
@@ -29,6 +32,7 @@ __all__ = [
     "Preprocessed",
     "SiftSettings",
     "WEIGHTS_ENV",
+    "cached_config",
     "compute_collection_features",
     "extract_features",
     "features_dir",

@@ -34,7 +34,7 @@ import numpy as np
 
 from ..collection import Collection, Instance, load_collection
 from ..errors import VvnError
-from .extract import FeatureConfig, _extract, make_config
+from .extract import DEFAULT_BACKEND, DEFAULT_STRIDE, FeatureConfig, _extract, make_config
 from .grid import GridFeatures
 
 __all__ = [
@@ -44,10 +44,9 @@ __all__ = [
     "update_collection_features",
     "load_features",
     "load_collection_features",
-    "MIRROR_SUFFIX",
+    "cached_config",
 ]
 
-MIRROR_SUFFIX = "~m"
 _SETTINGS_FILE = "settings.json"
 
 
@@ -69,7 +68,7 @@ class FeatureUpdate:
     removed: int
 
 
-def features_dir(path: str | os.PathLike, backend: str = "sift", stride: int = 8) -> Path:
+def features_dir(path: str | os.PathLike, backend: str = DEFAULT_BACKEND, stride: int = DEFAULT_STRIDE) -> Path:
     """``DIR/features/<backend>-s<stride>``."""
     return Path(path) / "features" / f"{backend}-s{int(stride)}"
 
@@ -156,20 +155,18 @@ def _work(iid: str, image: np.ndarray, mask: np.ndarray) -> tuple[str, GridFeatu
 
 def update_collection_features(
     path: str | os.PathLike,
-    backend: str = "sift",
-    stride: int = 8,
-    weights: str | os.PathLike | None = None,
+    config: FeatureConfig | None = None,
+    *,
     mirrors: bool = True,
     workers: int = 1,
     progress: bool = True,
-    **settings: Any,
 ) -> FeatureUpdate:
     """Compute (or reuse) the features of every instance of the collection at ``path``.
 
     Parameters
     ----------
     path : collection directory.
-    backend, stride, weights, **settings : as :func:`vvn.features.extract_features`.
+    config : the feature configuration (:func:`vvn.features.make_config`; default: the defaults).
     mirrors : also compute the mirrored copies (ids ``<id>~m``).
     workers : worker processes (1 = in this process). Each builds its own backend once.
     progress : show a progress bar on stderr (only when it is a terminal).
@@ -178,7 +175,10 @@ def update_collection_features(
     -------
     FeatureUpdate
     """
-    config = make_config(backend, stride, weights, **settings)
+    if config is None:
+        config = make_config()
+    if not isinstance(config, FeatureConfig):
+        raise TypeError(f"config must be a FeatureConfig (vvn.features.make_config), got {type(config).__name__}")
     if int(workers) != workers or workers < 1:
         raise VvnError(f"workers must be an integer >= 1, got {workers!r}")
     col = load_collection(path, with_truth=False)
@@ -246,16 +246,32 @@ def update_collection_features(
 
 def compute_collection_features(
     path: str | os.PathLike,
-    backend: str = "sift",
-    stride: int = 8,
-    weights: str | os.PathLike | None = None,
+    config: FeatureConfig | None = None,
+    *,
     mirrors: bool = True,
     workers: int = 1,
     progress: bool = True,
-    **settings: Any,
 ) -> Path:
     """As :func:`update_collection_features`; returns the features directory."""
-    return update_collection_features(path, backend, stride, weights, mirrors, workers, progress, **settings).path
+    return update_collection_features(path, config, mirrors=mirrors, workers=workers, progress=progress).path
+
+
+def cached_config(
+    path: str | os.PathLike,
+    backend: str = DEFAULT_BACKEND,
+    stride: int = DEFAULT_STRIDE,
+    weights: str | os.PathLike | None = None,
+) -> FeatureConfig:
+    """The configuration the collection's cached ``backend`` stride-``stride`` features were made with.
+
+    The backend's default settings when nothing is cached there (so that a build after
+    ``vvn features DIR --sift-size 7`` reuses those features instead of recomputing them).
+    """
+    fdir = features_dir(path, backend, stride)
+    if not (fdir / _SETTINGS_FILE).exists():
+        return make_config(backend, stride, weights)
+    meta = _read_settings(fdir, Path(path), backend, int(stride))
+    return FeatureConfig.from_record(meta["record"], weights)
 
 
 def _read_settings(fdir: Path, collection: Path, backend: str, stride: int) -> dict[str, Any]:
@@ -302,7 +318,9 @@ def _load_one(fpath: Path, iid: str, meta: dict[str, Any], backend: str, stride:
         raise VvnError(f"{fpath}: unreadable features ({exc!r})") from None
 
 
-def load_features(path: str | os.PathLike, instance_id: str, backend: str = "sift", stride: int = 8) -> GridFeatures:
+def load_features(
+    path: str | os.PathLike, instance_id: str, backend: str = DEFAULT_BACKEND, stride: int = DEFAULT_STRIDE
+) -> GridFeatures:
     """Cached features of one instance (``instance_id`` may end in ``~m`` for a mirrored copy)."""
     if not instance_id or "/" in instance_id or instance_id.startswith("."):
         raise VvnError(f"bad instance id {instance_id!r}")
@@ -312,7 +330,7 @@ def load_features(path: str | os.PathLike, instance_id: str, backend: str = "sif
 
 
 def load_collection_features(
-    path: str | os.PathLike, backend: str = "sift", stride: int = 8, ids: list[str] | None = None
+    path: str | os.PathLike, backend: str = DEFAULT_BACKEND, stride: int = DEFAULT_STRIDE, ids: list[str] | None = None
 ) -> dict[str, GridFeatures]:
     """Cached features of many instances: ``ids`` (default: every cached file), by id."""
     fdir = features_dir(path, backend, stride)

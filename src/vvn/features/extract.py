@@ -11,6 +11,7 @@ Every backend also takes ``height`` (object height after resizing, default 150).
 
 from __future__ import annotations
 
+import json
 import os
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -23,10 +24,22 @@ from .grid import DEFAULT_HEIGHT, GridFeatures, grid_points, preprocess
 from .mobilenet import MobileNetSettings, get_extractor, resolve_weights, weights_digest
 from .sift import SiftSettings, sift_descriptors
 
-__all__ = ["BACKENDS", "FeatureConfig", "make_config", "extract_features", "FORMAT_VERSION"]
+__all__ = [
+    "BACKENDS",
+    "DEFAULT_BACKEND",
+    "DEFAULT_STRIDE",
+    "FeatureConfig",
+    "make_config",
+    "extract_features",
+    "FORMAT_VERSION",
+]
 
 #: Backend names.
 BACKENDS = ("sift", "mobilenet")
+#: The default descriptor backend (the paper's SIFT).
+DEFAULT_BACKEND = "sift"
+#: The default grid step of the network, pixels of the resized frame (the paper's 8).
+DEFAULT_STRIDE = 8
 #: Bumped whenever the descriptors of unchanged settings would change (invalidates caches).
 FORMAT_VERSION = 1
 _SETTINGS = {"sift": SiftSettings, "mobilenet": MobileNetSettings}
@@ -51,6 +64,34 @@ class FeatureConfig:
     settings: SiftSettings | MobileNetSettings
     weights: str | None = None
 
+    @classmethod
+    def from_record(cls, record: dict[str, Any], weights: str | os.PathLike | None = None) -> "FeatureConfig":
+        """The configuration a :meth:`record` describes (``weights``: the mobilenet file it names by digest).
+
+        VvnError when the record is malformed, or when ``weights`` is not the file it was made with.
+
+        Examples
+        --------
+        >>> c = make_config("sift", 4, size=7.0)
+        >>> FeatureConfig.from_record(c.record()) == c
+        True
+        """
+        try:
+            kw = dict(record["settings"])
+            kw["height"] = record["height"]
+            backend, stride = record["backend"], record["stride"]
+        except (KeyError, TypeError, ValueError) as exc:
+            raise VvnError(f"malformed feature settings record {record!r} ({exc!r})") from None
+        config = make_config(backend, stride, weights, **kw)
+        if json.loads(json.dumps(config.record())) != json.loads(json.dumps(record)):
+            raise VvnError(f"feature settings {record} cannot be reproduced here (they come out as "
+                           f"{config.record()}; other weights or another format version?)")
+        return config
+
+    def extract(self, image: np.ndarray, mask: np.ndarray) -> GridFeatures:
+        """Dense grid features of one object with this configuration (see :func:`extract_features`)."""
+        return _extract(image, mask, self)
+
     def record(self) -> dict[str, Any]:
         """JSON-able description of the settings that change the result (the cache key)."""
         rec: dict[str, Any] = {
@@ -66,7 +107,7 @@ class FeatureConfig:
 
 
 def make_config(
-    backend: str = "sift", stride: int = 8, weights: str | os.PathLike | None = None, **settings: Any
+    backend: str = DEFAULT_BACKEND, stride: int = DEFAULT_STRIDE, weights: str | os.PathLike | None = None, **settings: Any
 ) -> FeatureConfig:
     """Validate backend, stride and settings; raises VvnError naming a bad one."""
     if backend not in BACKENDS:
@@ -112,12 +153,15 @@ def _extract(image: np.ndarray, mask: np.ndarray, config: FeatureConfig) -> Grid
 def extract_features(
     image: np.ndarray,
     mask: np.ndarray,
-    backend: str = "sift",
-    stride: int = 8,
+    backend: str = DEFAULT_BACKEND,
+    stride: int = DEFAULT_STRIDE,
     weights: str | os.PathLike | None = None,
     **settings: Any,
 ) -> GridFeatures:
-    """Dense grid features of one object.
+    """Dense grid features of one object (``make_config(backend, stride, weights, **settings).extract``).
+
+    Library code that carries a configuration passes a :class:`FeatureConfig` and calls
+    :meth:`FeatureConfig.extract`; this is the one-off convenience.
 
     Parameters
     ----------

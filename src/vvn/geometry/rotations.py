@@ -21,6 +21,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..errors import VvnError
+
 __all__ = [
     "viewpoint_to_rotation",
     "rotation_to_viewpoint",
@@ -33,6 +35,7 @@ __all__ = [
     "MIRROR",
     "parse_viewpoint",
     "mirror_rotation",
+    "check_rotation",
 ]
 
 #: The class-frame mirror (x -> -x) that maps an object onto its bilateral mirror image.
@@ -130,8 +133,6 @@ def parse_viewpoint(text: str) -> tuple[float, float, float]:
     >>> parse_viewpoint("30,10,0")
     (30.0, 10.0, 0.0)
     """
-    from ..errors import VvnError
-
     try:
         vals = [float(v) for v in str(text).split(",")]
     except ValueError:
@@ -152,3 +153,16 @@ def mirror_rotation(R: np.ndarray) -> np.ndarray:
     True
     """
     return np.diag([-1.0, 1.0, 1.0]) @ np.asarray(R, dtype=np.float64) @ MIRROR
+
+
+def check_rotation(rotation: np.ndarray) -> np.ndarray:
+    """The rotation as a (3, 3) float64 array; VvnError unless it is a proper rotation matrix.
+
+    >>> check_rotation(np.eye(3)).dtype
+    dtype('float64')
+    """
+    R = np.asarray(rotation, dtype=np.float64)
+    if R.shape != (3, 3) or not np.all(np.isfinite(R)) or not np.allclose(R @ R.T, np.eye(3), atol=1e-6) \
+            or np.linalg.det(R) < 0:
+        raise VvnError("test rotation must be a proper rotation matrix (3, 3)")
+    return R

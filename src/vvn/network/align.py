@@ -10,7 +10,7 @@ test image, its mask and its viewpoint (rotation object -> camera), :class:`Alig
    docking objects' rows of the precomputed table (the table is never loaded whole);
 
 and does the same for the mirrored test image docked with the mirrored viewpoint
-(:func:`vvn.network.dock.mirror_rotation`). :meth:`Aligner.reference` recomputes an alignment by
+(:func:`vvn.geometry.rotations.mirror_rotation`). :meth:`Aligner.reference` recomputes an alignment by
 Dijkstra on the network augmented with the test nodes (:func:`vvn.network.geodesics.align_dijkstra`),
 the reference the fast path is tested against.
 
@@ -29,19 +29,19 @@ them back, :meth:`ImageAlignment.original_locations`).
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
+from ..collection import mirror_id
 from ..errors import VvnError
-from ..geometry.rotations import viewpoint_to_rotation
+from ..features.extract import FeatureConfig
+from ..geometry.rotations import check_rotation, mirror_rotation, viewpoint_to_rotation
 from ..geometry.warps import mask_box
+from .dock import DockSettings, Docking, dock
 from .model import TABLE_DIR, Network, load_network
-from .dock import DockSettings, Docking, dock, mirror_rotation
 
 __all__ = [
     "ImageAlignment",
@@ -49,7 +49,6 @@ __all__ = [
     "Aligner",
     "align_image",
     "align_instance",
-    "check_rotation",
     "instance_rotation",
     "feature_box",
     "save_alignment",
@@ -176,25 +175,26 @@ class Aligner:
         if self.table.n_nodes != self.network.num_nodes or not np.array_equal(self.table.offsets, self.network.offsets):
             raise VvnError(f"{tpath}: table does not belong to the network in {self.path}")
         self._graph = None
+        self._features: FeatureConfig | None = None
 
     # ------------------------------------------------------------------ features
-    def features(self, image: np.ndarray, mask: np.ndarray):
-        """Grid features of a test image with the network's backend and feature settings."""
-        from ..features import extract_features
+    @property
+    def feature_config(self) -> FeatureConfig:
+        """The network's feature configuration (from its stored record)."""
+        if self._features is None:
+            st = self.network.settings
+            try:
+                self._features = FeatureConfig.from_record(st["features"], st.get("weights"))
+            except KeyError:
+                raise VvnError(f"{self.path}: network settings hold no feature record (rebuild it)") from None
+            except VvnError as exc:
+                raise VvnError(f"{self.path}: {exc} (rebuild the network with `vvn network build --overwrite`)") \
+                    from None
+        return self._features
 
-        st = self.network.settings
-        rec = st.get("features") or {}
-        kw: dict[str, Any] = dict(rec.get("settings", {}))
-        if "height" in rec:
-            kw["height"] = rec["height"]
-        feats = extract_features(image, mask, st["backend"], int(st["stride"]), st.get("weights"), **kw)
-        want = st.get("features")
-        if want is not None and json.loads(json.dumps(feats.settings)) != want:
-            raise VvnError(
-                f"{self.path}: the network's features were made with settings {want}, test features now come "
-                f"out with {feats.settings} (rebuild the network with `vvn network build --overwrite`)"
-            )
-        return feats
+    def features(self, image: np.ndarray, mask: np.ndarray):
+        """Grid features of a test image with the network's feature configuration."""
+        return self.feature_config.extract(image, mask)
 
     # ------------------------------------------------------------------ alignment
     def align_features(
@@ -267,7 +267,7 @@ class Aligner:
         if mirror:
             mir, d1 = self._align_one(np.ascontiguousarray(np.asarray(image)[:, ::-1]),
                                       np.ascontiguousarray(np.asarray(mask, bool)[:, ::-1]),
-                                      mirror_rotation(R), test_id + "~m", True)
+                                      mirror_rotation(R), mirror_id(test_id), True)
             descs.append(d1)
         return AlignmentResult(orig, mir, str(self.path)), descs
 
@@ -299,15 +299,6 @@ class Aligner:
         d = alignment.docking
         edges = DockingEdges.from_arrays(d.src, d.dst, d.cost, d.num_points)
         return align_dijkstra(self.graph(), edges, positions=self.network.positions, points=points)
-
-
-def check_rotation(rotation: np.ndarray) -> np.ndarray:
-    """The rotation as a (3, 3) float64 array; VvnError unless it is a proper rotation matrix."""
-    R = np.asarray(rotation, dtype=np.float64)
-    if R.shape != (3, 3) or not np.all(np.isfinite(R)) or not np.allclose(R @ R.T, np.eye(3), atol=1e-6) \
-            or np.linalg.det(R) < 0:
-        raise VvnError("test rotation must be a proper rotation matrix (3, 3)")
-    return R
 
 
 def align_image(

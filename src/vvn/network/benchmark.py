@@ -18,9 +18,10 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import VvnError
+from .edges import DEFAULT_K
 from .geodesics import align, align_dijkstra, compare_alignments
-from .synthetic import synthetic_docking, synthetic_network
 from .precompute import precompute_table
+from .synthetic import synthetic_docking, synthetic_network
 
 __all__ = ["bench_precompute", "bench_align"]
 
@@ -48,7 +49,7 @@ def _build(objects: int, points: int, k: int, seed: int):
 def bench_precompute(
     objects: int,
     points: int,
-    k: int = 30,
+    k: int = DEFAULT_K,
     *,
     workers: int = 2,
     scheduler: str | None = None,
@@ -100,7 +101,7 @@ def bench_precompute(
 def bench_align(
     objects: int,
     points: int,
-    k: int = 30,
+    k: int = DEFAULT_K,
     *,
     tests: int = 5,
     dijkstra_points: int = 4,

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import json
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -27,9 +27,10 @@ import numpy as np
 from tqdm import tqdm
 
 from ..errors import VvnError
+from ..features.extract import DEFAULT_BACKEND, DEFAULT_STRIDE, FeatureConfig
 from ..geometry.rotations import rotation_to_viewpoint
 from ..geometry.warps import COLLINEAR_TOL, DUPLICATE_TOL, mask_box
-from .edges import DEFAULT_ALPHA_SCALE, build_edges, default_alpha, median_descriptor_distance, pose_neighbours
+from .edges import DEFAULT_ALPHA_SCALE, DEFAULT_K, build_edges, default_alpha, median_descriptor_distance, pose_neighbours
 from .model import (
     NETWORK_FORMAT,
     NETWORK_VERSION,
@@ -59,17 +60,18 @@ class BuildSettings:
     k : pose neighbours per object (paper: 30).
     alpha : warp weight; None -> ``alpha_scale * median descriptor distance / height``.
     alpha_scale : the constant c of the default alpha (see the module docstring).
-    backend, stride : the grid features (``vvn.features``).
+    features : the grid features' configuration (:func:`vvn.features.make_config`); None: the one
+        the collection's cached default-backend features were made with, else the defaults
+        (:func:`vvn.features.cached_config`).
     median_samples : random node pairs for the median descriptor distance.
     seed : seed of that sample.
     duplicate_tol, collinear_tol : TPS degeneracy tests (``vvn.geometry.warps``).
     """
 
-    k: int = 30
+    k: int = DEFAULT_K
     alpha: float | None = None
     alpha_scale: float = DEFAULT_ALPHA_SCALE
-    backend: str = "sift"
-    stride: int = 8
+    features: FeatureConfig | None = None
     median_samples: int = 20000
     seed: int = 0
     duplicate_tol: float = DUPLICATE_TOL
@@ -82,8 +84,8 @@ class BuildSettings:
             raise VvnError(f"alpha must be >= 0, got {self.alpha!r}")
         if not (np.isfinite(self.alpha_scale) and self.alpha_scale >= 0):
             raise VvnError(f"alpha_scale must be >= 0, got {self.alpha_scale!r}")
-        if int(self.stride) != self.stride or self.stride < 1:
-            raise VvnError(f"stride must be a positive integer, got {self.stride!r}")
+        if self.features is not None and not isinstance(self.features, FeatureConfig):
+            raise VvnError(f"features must be a FeatureConfig (vvn.features.make_config), got {self.features!r}")
         if self.median_samples < 1:
             raise VvnError(f"median_samples must be >= 1, got {self.median_samples!r}")
 
@@ -156,8 +158,8 @@ def build_graph(objects: Sequence[NetworkObject], settings: BuildSettings = Buil
         "height": float(np.median(heights)),
         "median_samples": int(settings.median_samples),
         "seed": int(settings.seed),
-        "backend": settings.backend,
-        "stride": int(settings.stride),
+        "backend": None if settings.features is None else settings.features.backend,
+        "stride": None if settings.features is None else settings.features.stride,
         "duplicate_tol": float(settings.duplicate_tol),
         "collinear_tol": float(settings.collinear_tol),
         "objects": len(objects),
@@ -199,8 +201,8 @@ def build_graph(objects: Sequence[NetworkObject], settings: BuildSettings = Buil
 def collection_objects(
     collection,
     *,
-    backend: str = "sift",
-    stride: int = 8,
+    backend: str = DEFAULT_BACKEND,
+    stride: int = DEFAULT_STRIDE,
     cameras: dict | None = None,
     mirrors: bool = True,
     missing_cameras: str = "error",
@@ -225,7 +227,7 @@ def collection_objects(
     """
     if missing_cameras not in ("error", "skip"):
         raise VvnError(f"missing_cameras must be 'error' or 'skip', got {missing_cameras!r}")
-    from ..collection import Instance, mirror_instance
+    from ..collection import Instance, base_id, mirror_instance
     from ..features import load_features
 
     if collection.path is None:
@@ -257,7 +259,7 @@ def collection_objects(
         f = load_features(collection.path, inst.id, backend=backend, stride=stride)
         box = mask_box(inst.mask)
         box_r = f.to_resized(box.reshape(2, 2)).reshape(4)
-        base = inst.id[: -len("~m")] if inst.id.endswith("~m") and inst.mirrored else inst.id
+        base = base_id(inst.id) if inst.mirrored else inst.id
         objects.append(
             NetworkObject(
                 object_id=inst.id,
@@ -315,22 +317,6 @@ def _cameras_sha256(cameras: dict | None) -> str | None:
     return h.hexdigest()
 
 
-def _feature_kwargs(cpath: Path, first_id: str, backend: str, stride: int, given: dict | None) -> dict[str, Any]:
-    """Feature settings to use: the given ones, else those the cached features were made with, else defaults."""
-    if given is not None:
-        return dict(given)
-    from ..features import load_features
-
-    try:
-        rec = load_features(cpath, first_id, backend=backend, stride=stride).settings
-    except VvnError:
-        return {}
-    kw = dict(rec.get("settings", {}))
-    if "height" in rec:
-        kw["height"] = rec["height"]
-    return kw
-
-
 def build_network(
     collection: str | os.PathLike,
     out: str | os.PathLike,
@@ -338,8 +324,6 @@ def build_network(
     *,
     cameras: dict | None = None,
     mirrors: bool = True,
-    weights: str | os.PathLike | None = None,
-    feature_settings: dict[str, Any] | None = None,
     workers: int = 1,
     scheduler: str | None = None,
     precompute: bool = True,
@@ -358,11 +342,9 @@ def build_network(
     ----------
     collection : the collection directory (cameras estimated: ``vvn cameras``).
     out : the network directory NET.
-    settings : build settings (k, alpha, backend, stride, ...).
+    settings : build settings (k, alpha, the feature configuration, ...).
     cameras : optional camera override (see :func:`collection_objects`).
     mirrors : add the mirrored copy of every instance (the paper's network; default).
-    weights, feature_settings : feature backend weights and settings (``vvn.features``); by default
-        the settings the collection's cached features were computed with, or the backend defaults.
     workers, scheduler : parallelism of the feature extraction (workers) and of the precompute.
     precompute : False to stop after writing the graph.
     overwrite : replace an existing ``out`` built with other settings.
@@ -371,24 +353,23 @@ def build_network(
     -------
     The NET path.
     """
-    from ..collection import read_manifest
-    from ..features import compute_collection_features, load_features
+    from ..collection import load_collection, read_manifest
+    from ..features import cached_config, compute_collection_features, load_features
 
     cpath = Path(collection).resolve()
     out = Path(out)
     manifest = read_manifest(cpath)
     if not manifest["instances"]:
         raise VvnError(f"{cpath}: the collection has no instances")
-    from ..features import make_config
-
-    fkw = _feature_kwargs(cpath, manifest["instances"][0]["id"], settings.backend, settings.stride, feature_settings)
-    record = make_config(settings.backend, settings.stride, weights, **dict(fkw)).record()
+    config = settings.features if settings.features is not None else cached_config(cpath)
+    settings = replace(settings, features=config)
+    record = config.record()
     key = {
         "k": int(settings.k),
         "alpha_given": settings.alpha,
         "alpha_scale": float(settings.alpha_scale),
-        "backend": settings.backend,
-        "stride": int(settings.stride),
+        "backend": config.backend,
+        "stride": config.stride,
         "collection": str(cpath),
         "collection_sha256": _file_sha256(cpath / "manifest.json"),
         "cameras_sha256": _cameras_sha256(cameras),
@@ -396,7 +377,7 @@ def build_network(
         "median_samples": int(settings.median_samples),
         "seed": int(settings.seed),
         "features": record,
-        "weights": None if weights is None else str(Path(weights).resolve()),
+        "weights": None if config.weights is None else str(Path(config.weights).resolve()),
     }
     reuse = False
     if out.exists() and not overwrite and (out / "settings.json").exists():
@@ -406,12 +387,9 @@ def build_network(
                            "(use --overwrite to replace it)")
         reuse = True
     if not reuse:
-        from ..collection import load_collection
-
         col = load_collection(cpath, with_truth=False)
-        compute_collection_features(cpath, backend=settings.backend, stride=settings.stride, weights=weights,
-                                    mirrors=mirrors, workers=workers, progress=progress, **fkw)
-        objects, skipped = collection_objects(col, backend=settings.backend, stride=settings.stride,
+        compute_collection_features(cpath, config, mirrors=mirrors, workers=workers, progress=progress)
+        objects, skipped = collection_objects(col, backend=config.backend, stride=config.stride,
                                               cameras=cameras, mirrors=mirrors, missing_cameras="skip",
                                               progress=progress)
         if len(objects) < 2:
@@ -421,7 +399,7 @@ def build_network(
         extra["keypoint_names"] = list(col.keypoint_names)
         extra["mirror_pairs"] = [list(p) for p in col.mirror_pairs]
         extra["skipped_instances"] = skipped
-        got = load_features(cpath, objects[0].object_id, settings.backend, settings.stride).settings
+        got = load_features(cpath, objects[0].object_id, config.backend, config.stride).settings
         if json.loads(json.dumps(got)) != json.loads(json.dumps(record)):
             raise VvnError(f"{cpath}: cached features have settings {got}, expected {record}")
         net = build_graph(objects, settings, progress=progress, extra_settings=extra)

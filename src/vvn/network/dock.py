@@ -30,12 +30,12 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from ..errors import VvnError
-from ..geometry.rotations import MIRROR, mirror_rotation, pairwise_pose_distance  # noqa: F401 (mirror_rotation re-exported)
+from ..geometry.rotations import pairwise_pose_distance
 from ..geometry.warps import box_affine
 from .edges import MIN_COST
 from .model import Network
 
-__all__ = ["DOCK_RULES", "DockSettings", "Docking", "docking_objects", "dock", "mirror_rotation"]
+__all__ = ["DOCK_RULES", "DockSettings", "Docking", "docking_objects", "dock"]
 
 DOCK_RULES = ("cheapest_incoming", "all")
 

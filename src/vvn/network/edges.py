@@ -61,10 +61,13 @@ __all__ = [
     "default_alpha",
     "pair_costs",
     "build_edges",
+    "DEFAULT_K",
     "MIN_COST",
     "DEFAULT_ALPHA_SCALE",
 ]
 
+#: Pose neighbours per network object (the paper's k = 30).
+DEFAULT_K = 30
 #: Floor on edge costs: shortest-path code needs strictly positive weights.
 MIN_COST = 1e-9
 #: The constant c of the default ``alpha = c * median descriptor distance / height`` (see above).

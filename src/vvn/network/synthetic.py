@@ -16,6 +16,7 @@ import scipy.sparse
 
 from ..errors import VvnError
 from ..geometry.rotations import pairwise_pose_distance, random_rotations
+from .edges import DEFAULT_K
 from .graph import DockingEdges, PointGraph
 
 __all__ = [
@@ -119,7 +120,7 @@ def _class_field(seed: int, dim: int) -> tuple[np.ndarray, np.ndarray]:
 def synthetic_network(
     objects: int,
     points: int,
-    k: int = 30,
+    k: int = DEFAULT_K,
     *,
     seed: int = 0,
     descriptor_dim: int = 8,

@@ -33,7 +33,6 @@ from .recon import (
     ReconstructionSettings,
     _single_thread_blas,
     appearance_descriptor,
-    camera_frame,
     resampling_weights,
     solve_views,
 )
@@ -220,7 +219,7 @@ def _reconstruct_from_alignment(net, alignment, image, settings, descriptors, cl
                      snapping=settings.snap(cls))
     cam = vr.cameras[0]
     cam_o = Camera(cam.R, cam.s / scales[0], cam.t / scales[0] + offsets[0])
-    pts = camera_frame(vr.object_points, cam_o)
+    pts = cam_o.to_camera_frame(vr.object_points)
     P = len(vr.view)
     pos = np.empty((P, 2))
     colours = np.empty((P, 3), np.uint8)
@@ -301,7 +300,8 @@ def reconstruct(
     aligner : an open :class:`vvn.network.align.Aligner` to reuse (``net_dir`` is then ignored).
     test_id : name of the target (its mirror is ``test_id + "~m"``).
     """
-    from ..network.align import Aligner, check_rotation
+    from ..geometry.rotations import check_rotation
+    from ..network.align import Aligner
 
     if (viewpoint is None) == (rotation is None):
         raise VvnError("give exactly one of viewpoint and rotation for the target")

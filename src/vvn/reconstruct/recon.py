@@ -39,7 +39,7 @@ Each target view's rows are in that view's own pixel frame (the features' resize
 so that target and network rows have comparable residual scales). The factorization's object frame
 is the collection's (z up, mirror across x = 0) up to the accuracy of the reference rotations. A
 target view's *camera frame* is ``(x, y, z) = (s R[:2] X + t, s (R X)_z)``: x, y are its image
-pixels and z its depth in the same pixel units (larger is farther), see :func:`camera_frame`.
+pixels and z its depth in the same pixel units (larger is farther), see :meth:`vvn.collection.Camera.to_camera_frame`.
 """
 
 from __future__ import annotations
@@ -71,7 +71,6 @@ __all__ = [
     "solve_views",
     "anchored_factorization",
     "xy_snap",
-    "camera_frame",
     "mirror_rotation",
 ]
 
@@ -326,17 +325,8 @@ class ViewReconstruction:
     weights: np.ndarray = field(repr=False)
 
     def in_camera_frame(self, t: int = 0) -> np.ndarray:
-        """(P, 3) the points in target view t's camera frame (:func:`camera_frame`)."""
-        return camera_frame(self.object_points, self.cameras[t])
-
-
-def camera_frame(X: np.ndarray, camera: Camera) -> np.ndarray:
-    """Object-frame points X (P, 3) in a camera's frame: ``(s R[:2] X + t, s (R X)_z)`` (P, 3).
-
-    x, y are image pixels; z is depth in the same pixel units, larger is farther.
-    """
-    X = np.asarray(X, dtype=np.float64)
-    return np.concatenate([camera.project(X), (camera.s * camera.depth(X))[:, None]], axis=1)
+        """(P, 3) the points in target view t's camera frame (:meth:`Camera.to_camera_frame`)."""
+        return self.cameras[t].to_camera_frame(self.object_points)
 
 
 def _single_thread_blas():

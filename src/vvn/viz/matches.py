@@ -13,11 +13,13 @@ from __future__ import annotations
 import colorsys
 import os
 from pathlib import Path
-from typing import Any
 
 import cv2
 import numpy as np
 from PIL import Image
+
+from ..features.extract import FeatureConfig, make_config
+from ..features.grid import preprocess
 
 __all__ = ["position_colors", "draw_correspondences", "nearest_neighbours", "feature_match_figure"]
 
@@ -161,23 +163,19 @@ def feature_match_figure(
     mask_b: np.ndarray,
     out_path: str | os.PathLike | None = None,
     *,
-    backend: str = "sift",
-    stride: int = 8,
-    weights: str | os.PathLike | None = None,
+    config: FeatureConfig | None = None,
     titles: tuple[str, str] | None = None,
-    **settings: Any,
 ) -> np.ndarray:
     """Nearest-neighbour matches of every grid point of A in B, drawn on the preprocessed frames.
 
-    Both objects are preprocessed and described as :func:`vvn.features.extract_features` does; the
-    figure shows the grey frames (150 px tall by default) with each grid point of A and its nearest
-    neighbour (Euclidean descriptor distance) in B in the same colour. Returns the RGB figure.
+    Both objects are preprocessed and described with ``config`` (default: the default features,
+    :func:`vvn.features.make_config`); the figure shows the grey frames (150 px tall by default)
+    with each grid point of A and its nearest neighbour (Euclidean descriptor distance) in B in the
+    same colour. Returns the RGB figure.
     """
-    from ..features import extract_features, preprocess
-
-    height = settings.get("height", 150)
-    fa = extract_features(image_a, mask_a, backend, stride, weights, **settings)
-    fb = extract_features(image_b, mask_b, backend, stride, weights, **settings)
+    config = make_config() if config is None else config
+    fa = config.extract(image_a, mask_a)
+    fb = config.extract(image_b, mask_b)
     idx, _ = nearest_neighbours(fa.descriptors, fb.descriptors)
-    pre_a, pre_b = preprocess(image_a, mask_a, height), preprocess(image_b, mask_b, height)
+    pre_a, pre_b = preprocess(image_a, mask_a, config.height), preprocess(image_b, mask_b, config.height)
     return draw_correspondences(pre_a.image, fa.positions, pre_b.image, fb.positions[idx], out_path, titles=titles)
