@@ -130,14 +130,14 @@ def _markdown(results: dict[str, dict]) -> str:
         lines.append("")
     if any("recon" in r for r in results.values()):
         lines += ["### Reconstruction: shape error against the true visible surface", "",
-                  "| collection | method | chamfer / bbox diagonal | depth error / bbox diagonal | residual rotation (deg) |",
-                  "|---|---|---|---|---|"]
+                  "| collection | method | chamfer / bbox diagonal | depth error / bbox diagonal | rotation (deg) | depth scale |",
+                  "|---|---|---|---|---|---|"]
         for name, r in results.items():
             if "recon" not in r:
                 continue
             for m, s in r["recon"]["methods"].items():
                 lines.append(f"| {name} | {m} | {s['chamfer']:.4f} | {s['depth_error']:.4f} | "
-                             f"{s.get('rotation_deg', float('nan')):.1f} |")
+                             f"{s.get('rotation_deg', float('nan')):.1f} | {s.get('depth_scale', float('nan')):.2f} |")
         lines.append("")
     return "\n".join(lines)
 

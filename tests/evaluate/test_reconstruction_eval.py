@@ -12,6 +12,7 @@ from vvn.collection import mirror_instance
 from vvn.errors import VvnError
 from vvn.evaluate.reconstruction import (
     chamfer_distance,
+    fit_rotation_depth_scale,
     fit_scale_translation,
     reference_surface,
     score_points,
@@ -51,6 +52,17 @@ def test_chamfer_and_fit_basics():
     q = 2.5 * a + np.array([1.0, -2.0, 3.0])
     s, t = fit_scale_translation(a, q)
     assert np.isclose(s, 2.5) and np.allclose(t, [1, -2, 3])
+
+
+def test_fit_rotation_depth_scale_recovers_a_known_transform():
+    rng = np.random.default_rng(3)
+    q = rng.normal(size=(300, 3)) * [3.0, 2.0, 1.0]
+    from scipy.spatial.transform import Rotation
+
+    R = Rotation.from_rotvec([0.1, -0.15, 0.05]).as_matrix()
+    p = (q @ R.T) * np.array([1.7, 1.7, 1.7 * 0.4]) + [3.0, 1.0, -2.0]
+    Rf, d, a = fit_rotation_depth_scale(p, q)
+    assert np.allclose(Rf, R, atol=1e-6) and np.isclose(d, 0.4) and np.isclose(a, 1.7)
 
 
 def test_true_points_sub_pixel_and_mirror(target):
@@ -95,6 +107,28 @@ def test_exact_points_score_zero_after_scale_and_translation(target):
     c = pts.mean(0)
     tilt = score_points((pts - c) @ Ry.T + c, pos, m, tgt, target.truth)
     assert abs(tilt.rotation_deg - 10.0) < 0.5 and tilt.depth_error > 0.01
+    assert abs(tilt.depth_scale - 1.0) < 0.02 and abs(tilt.similarity_rotation_deg - 10.0) < 0.5
+
+
+def test_depth_scale_separates_flattening_from_tilt(target):
+    """A reconstruction squashed in depth and tilted: the similarity's rotation mixes the two, the
+    depth-scale fit returns each (the issue's measurement)."""
+    pts, pos, m = _truth_cloud(target)
+    ok = np.isfinite(pts).all(1)
+    pts, pos, m = pts[ok], pos[ok], m[ok]
+    tgt = ~m
+    c = pts.mean(0)
+    squash = (pts - c) * np.array([1.0, 1.0, 0.5]) + c
+    sq = score_points(squash, pos, m, tgt, target.truth)
+    assert abs(sq.depth_scale - 0.5) < 1e-6 and sq.rotation_deg < 1e-3
+    a = np.deg2rad(8.0)
+    Rx = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+    both = score_points(((pts - c) @ Rx.T) * np.array([1.0, 1.0, 0.6]) + c, pos, m, tgt, target.truth)
+    assert abs(both.depth_scale - 0.6) < 0.02 and abs(both.rotation_deg - 8.0) < 0.5
+    # flat: depth scale 0
+    flat = pts.copy()
+    flat[:, 2] = flat[tgt, 2].mean()
+    assert abs(score_points(flat, pos, m, tgt, target.truth).depth_scale) < 1e-9
 
 
 def test_flat_and_no_mirror_are_penalised(target):

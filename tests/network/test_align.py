@@ -63,7 +63,7 @@ def test_network_from_collection(cad):
 def test_fast_alignment_equals_dijkstra(cad, rule):
     al = Aligner(cad["net"], DockSettings(objects=10, rule=rule))
     inst = cad["test_col"].instances[1]
-    res = align_instance(al, cad["test_col"], inst.id)
+    res = align_instance(al, cad["test_col"], inst.id, pose="truth")
     for a in (res.original, res.mirror):
         ref = al.reference(a)
         cmp = compare_alignments(_as_geodesic(a), ref)
@@ -96,9 +96,29 @@ def test_network_instance_aligns_to_itself(cad):
         assert a.cost[j].max() < 1e-6
 
 
+def test_default_pose_is_the_estimated_camera(cad):
+    """Docking uses the keypoint-estimated camera unless truth is asked for."""
+    import dataclasses
+
+    from vvn.collection import Camera
+    from vvn.geometry.rotations import viewpoint_to_rotation
+    from vvn.network.align import instance_rotation
+
+    inst = cad["test_col"].instances[0]
+    with pytest.raises(VvnError, match="no estimated camera"):
+        instance_rotation(inst)
+    R_est = viewpoint_to_rotation(17.0, 8.0, 0.0)
+    tc = inst.truth.camera
+    est = dataclasses.replace(inst, camera=Camera(R=R_est, s=tc.s, t=tc.t))
+    np.testing.assert_array_equal(instance_rotation(est), R_est)
+    np.testing.assert_array_equal(instance_rotation(est, "truth"), tc.R)
+    with pytest.raises(VvnError, match="pose setting"):
+        instance_rotation(est, "auto")
+
+
 def test_unmatched_points_under_the_paper_rule(cad):
     al = Aligner(cad["net"], DockSettings(objects=1))
-    a = align_instance(al, cad["test_col"], cad["test_col"].instances[0].id, mirror=False).original
+    a = align_instance(al, cad["test_col"], cad["test_col"].instances[0].id, pose="truth", mirror=False).original
     un = a.unmatched()
     assert un.any()  # one docking object has about as many points as the test: some lose every edge
     assert (a.index[:, un] == -1).all() and np.isinf(a.cost[:, un]).all()
@@ -106,7 +126,7 @@ def test_unmatched_points_under_the_paper_rule(cad):
 
 
 def test_alignment_file_round_trip(cad, tmp_path):
-    res = align_instance(cad["net"], cad["test"], cad["test_col"].instances[0].id)
+    res = align_instance(cad["net"], cad["test"], cad["test_col"].instances[0].id, pose="truth")
     p = save_alignment(tmp_path / "m.npz", res)
     back = load_alignment(p)
     for a, b in ((res.original, back.original), (res.mirror, back.mirror)):
@@ -167,8 +187,13 @@ def test_cli_build_and_align(cad, tmp_path):
     inst = cad["test_col"].instances[0]
     out = tmp_path / "m.npz"
     fig = tmp_path / "fig.png"
+    # the default docks with the ESTIMATED camera: this test collection has none, so it refuses
     r = runner.invoke(main, ["align", str(net), "--collection", str(cad["test"]), "--instance", inst.id,
-                             "--out", str(out), "--figure", str(fig)])
+                             "--out", str(out)])
+    assert r.exit_code == 2 and "no estimated camera" in r.output and inst.id in r.output
+    assert not out.exists()
+    r = runner.invoke(main, ["align", str(net), "--collection", str(cad["test"]), "--instance", inst.id,
+                             "--pose", "truth", "--out", str(out), "--figure", str(fig)])
     assert r.exit_code == 0, r.output
     res = load_alignment(out)
     assert res.original.test_id == inst.id and res.mirror is not None
@@ -204,7 +229,7 @@ def test_alignment_figure_colours(cad, tmp_path):
 
     al = Aligner(cad["net"], DockSettings(rule="all"))
     inst = cad["test_col"].instances[0]
-    a = align_instance(al, cad["test_col"], inst.id, mirror=False).original
+    a = align_instance(al, cad["test_col"], inst.id, pose="truth", mirror=False).original
     picks = pick_objects(a.rotation, al.network.rotations, (0.0, 90.0, 180.0))
     assert [p[1] for p in picks] == sorted(p[1] for p in picks) and len(picks) == 3
     from vvn.collection import load_collection

@@ -12,14 +12,16 @@ from vvn.reconstruct.inliers import inlier_layout, synthetic_inliers
 
 def test_layout_counts_and_fractions():
     lay = inlier_layout(5, per_pair=10)
-    assert len(lay) == 5 + 10 * 8
+    assert len(lay) == 5 + 10 * 10  # the keypoints once, then 10 NEW points per pair (paper)
     own = lay.a == lay.b
     assert own.sum() == 5 and np.all(lay.alpha[own] == 1.0)
-    # every pair (a < b) has the 8 interior fractions k / 9
+    # every pair (a < b) has the 10 interior fractions k / 11
     for i in range(5):
         for j in range(i + 1, 5):
             sel = (lay.a == i) & (lay.b == j)
-            assert np.allclose(np.sort(lay.alpha[sel]), np.arange(1, 9) / 9)
+            assert sel.sum() == 10
+            assert np.allclose(np.sort(lay.alpha[sel]), np.arange(1, 11) / 11)
+            assert ((lay.alpha[sel] > 0) & (lay.alpha[sel] < 1)).all()
 
 
 def test_inliers_lie_equally_spaced_on_segments():
@@ -34,7 +36,7 @@ def test_inliers_lie_equally_spaced_on_segments():
                 sel = np.flatnonzero((lay.a == i) & (lay.b == j))
                 seg = np.concatenate([[kp[f, j]], pts[f, sel[np.argsort(lay.alpha[sel])]], [kp[f, i]]])
                 steps = np.diff(seg, axis=0)
-                # 10 points including both keypoints: 9 equal steps along the same direction
+                # 10 new points between the two keypoints: 11 equal steps along the same direction
                 assert np.allclose(steps, steps[0], atol=1e-9)
                 assert np.allclose(steps.sum(0), kp[f, i] - kp[f, j])
         # a keypoint's own column is the keypoint itself
@@ -69,6 +71,6 @@ def test_same_column_is_the_same_3d_point_in_every_image():
 
 def test_bad_input():
     with pytest.raises(VvnError, match="per pair"):
-        inlier_layout(4, per_pair=1)
+        inlier_layout(4, per_pair=0)
     with pytest.raises(VvnError, match="shape"):
         synthetic_inliers(np.zeros((4, 2)))

@@ -18,8 +18,9 @@ __all__ = ["register"]
 @click.option("--collection", "collection", metavar="DIR", type=click.Path(file_okay=False), default=None,
               help="Collection holding the test instance.")
 @click.option("--instance", "instance", metavar="I", default=None, help="Test instance id in --collection.")
-@click.option("--pose", type=click.Choice(["auto", "truth", "estimated"]), default="auto", show_default=True,
-              help="Camera of the instance used for docking (auto: truth when known).")
+@click.option("--pose", type=click.Choice(["estimated", "truth"]), default="estimated", show_default=True,
+              help="Camera of the instance used for docking: its keypoint-estimated camera, or its true "
+                   "camera (only when asked).")
 @click.option("--image", "image", metavar="IMG", type=click.Path(dir_okay=False), default=None, help="Test image.")
 @click.option("--mask", "mask", metavar="MASK", type=click.Path(dir_okay=False), default=None,
               help="Foreground mask of --image (white = object).")

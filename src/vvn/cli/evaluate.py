@@ -103,7 +103,7 @@ def recon_cmd(path, backend, weights, out, methods, test_fraction, seed, k, max_
 
     for m, s in rep["methods"].items():
         click.echo(f"  {m:14s} chamfer {f(s.get('chamfer'), '.4f')}  depth {f(s.get('depth_error'), '.4f')}  "
-                   f"rotation {f(s.get('rotation_deg'), '.1f')} deg")
+                   f"rotation {f(s.get('rotation_deg'), '.1f')} deg  depth scale {f(s.get('depth_scale'), '.2f')}")
     if rep.get("failures"):
         click.echo(f"  not reconstructed: {len(rep['failures'])} ({', '.join(sorted(rep['failures'])[:5])})")
     click.echo(f"report in {out}")

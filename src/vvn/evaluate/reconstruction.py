@@ -24,9 +24,23 @@ Fit
 The reconstruction's frame matches the true camera frame up to the factorization's gauge: a global
 scale (the estimated camera's scale vs the true one) and a translation (depth is only known up to an
 offset). Both are fitted by least squares on the target points, whose truth is exact:
-``min_{sigma, tau} sum_i ||sigma p_i + tau - q_i||^2``, and applied to every point. A full
-similarity (with rotation) is fitted on the same pairs only to report its rotation
-(``rotation_deg``), which should be near zero: a large one means the reconstruction is tilted.
+``min_{sigma, tau} sum_i ||sigma p_i + tau - q_i||^2``, and applied to every point.
+
+Tilt and depth scale
+--------------------
+A similarity fit reports depth compression as rotation. So the truth is fitted INTO the
+reconstruction's frame with a rotation, a scale, a separate scale of depth and a translation
+(:func:`fit_rotation_depth_scale`)::
+
+    min_{R, a, b, tau} sum_i || p_i - (D(a, b) R q_i + tau) ||^2,   D(a, b) = diag(a, a, b)
+
+on the target points (p reconstructed, q true; both in the target camera frame, depth along z).
+``depth_scale = b / a`` is the reconstruction's depth over the true depth once rotation is free
+(1 = true depth, 0 = flat, 0.5 = squashed to half), and ``rotation_deg`` is the angle of R: the tilt
+that remains once depth may scale on its own. (For fixed R, a and b are closed-form least squares;
+R is found by Gauss-Newton over its rotation vector from the identity and from the similarity's
+rotation, keeping the better.) ``similarity_rotation_deg`` is the rotation of a plain similarity
+fit on the same pairs, which mixes the two.
 
 Metrics (all lengths divided by the diagonal of the reference surface's bounding box)
 -----------------------------------------------------------------------------------
@@ -60,6 +74,7 @@ __all__ = [
     "true_points",
     "reference_surface",
     "fit_scale_translation",
+    "fit_rotation_depth_scale",
     "chamfer_distance",
     "score_points",
     "score_reconstruction",
@@ -67,7 +82,8 @@ __all__ = [
 ]
 
 #: Metric names of :class:`ShapeScore` averaged by :func:`evaluate_reconstruction`.
-METRICS = ("chamfer", "chamfer_visible", "depth_error", "point_error", "rotation_deg", "scale")
+METRICS = ("chamfer", "chamfer_visible", "depth_error", "point_error", "rotation_deg", "depth_scale",
+           "similarity_rotation_deg", "scale")
 
 
 @dataclass(frozen=True)
@@ -77,7 +93,10 @@ class ShapeScore:
     Attributes
     ----------
     chamfer, chamfer_visible, depth_error, point_error : errors over the reference bounding-box diagonal.
-    rotation_deg : angle (degrees) of the rotation of a similarity fitted on the target points.
+    rotation_deg : angle (degrees) of the rotation once depth may scale on its own
+        (:func:`fit_rotation_depth_scale`).
+    depth_scale : reconstructed depth over true depth (1 = true, 0 = flat).
+    similarity_rotation_deg : angle (degrees) of a plain similarity fitted on the target points.
     scale : the fitted scale sigma.
     n_points, n_target : number of points scored, and of target points among them.
     diagonal : the reference bounding-box diagonal (pixels).
@@ -88,6 +107,8 @@ class ShapeScore:
     depth_error: float
     point_error: float
     rotation_deg: float
+    depth_scale: float
+    similarity_rotation_deg: float
     scale: float
     n_points: int
     n_target: int
@@ -164,6 +185,58 @@ def _similarity_rotation(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     return project_to_so3(C)
 
 
+def _depth_fit(p: np.ndarray, q: np.ndarray, R: np.ndarray) -> tuple[float, float, np.ndarray]:
+    """Closed-form ``a, b`` and residual (3K,) of ``p ~ diag(a, a, b) R q + tau`` (p, q centred)."""
+    r = q @ R.T
+    den_xy = float((r[:, :2] ** 2).sum())
+    den_z = float((r[:, 2] ** 2).sum())
+    a = float((p[:, :2] * r[:, :2]).sum() / den_xy) if den_xy > 0 else 0.0
+    b = float((p[:, 2] * r[:, 2]).sum() / den_z) if den_z > 0 else 0.0
+    res = p - r * np.array([a, a, b])
+    return a, b, res.ravel()
+
+
+def fit_rotation_depth_scale(p: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, float, float]:
+    """Fit ``p ~ diag(a, a, b) R q + tau`` (see the module docstring): the tilt and depth scale of p.
+
+    Parameters
+    ----------
+    p : (K, 3) reconstructed points, camera frame (depth = z).
+    q : (K, 3) their true points, same frame.
+
+    Returns
+    -------
+    R : (3, 3) rotation; depth_scale : ``b / a``; a : the scale of the x and y axes.
+
+    >>> rng = np.random.default_rng(0)
+    >>> q = rng.normal(size=(200, 3))
+    >>> R, d, a = fit_rotation_depth_scale(q * [2.0, 2.0, 1.0], q)  # depth squashed to half
+    >>> round(d, 6), round(a, 6), round(float(rotation_angle_deg(R)), 6)
+    (0.5, 2.0, 0.0)
+    """
+    from scipy.optimize import least_squares
+    from scipy.spatial.transform import Rotation
+
+    p = np.asarray(p, np.float64)
+    q = np.asarray(q, np.float64)
+    p = p - p.mean(0)
+    q = q - q.mean(0)
+
+    def fun(w):
+        return _depth_fit(p, q, Rotation.from_rotvec(w).as_matrix())[2]
+
+    best = None
+    for R0 in (np.eye(3), _similarity_rotation(p, q)):
+        w0 = Rotation.from_matrix(R0).as_rotvec()
+        sol = least_squares(fun, w0, method="lm", xtol=1e-12, ftol=1e-12)
+        cost = float(sol.fun @ sol.fun)
+        if best is None or cost < best[0] - 1e-12:
+            best = (cost, sol.x)
+    R = Rotation.from_rotvec(best[1]).as_matrix()
+    a, b, _ = _depth_fit(p, q, R)
+    return R, (b / a if a != 0 else float("nan")), a
+
+
 def chamfer_distance(a: np.ndarray, b: np.ndarray) -> float:
     """Symmetric Chamfer distance: mean of the two directed mean nearest-neighbour distances."""
     a = np.asarray(a, np.float64)
@@ -198,6 +271,7 @@ def score_points(points: np.ndarray, positions: np.ndarray, mirror: np.ndarray, 
     sigma, tau = fit_scale_translation(pts[fit], tru[fit])
     aligned = sigma * pts + tau
     R = _similarity_rotation(pts[fit], tru[fit])
+    Rd, depth_scale, _ = fit_rotation_depth_scale(pts[fit], tru[fit])
     ref = reference_surface(truth, mirror=True)
     vis = reference_surface(truth, mirror=False)
     diag = float(np.linalg.norm(ref.max(0) - ref.min(0)))
@@ -206,7 +280,9 @@ def score_points(points: np.ndarray, positions: np.ndarray, mirror: np.ndarray, 
         chamfer_visible=chamfer_distance(aligned[ok_rec & target], vis) / diag,
         depth_error=float(np.abs(aligned[fit, 2] - tru[fit, 2]).mean()) / diag,
         point_error=float(np.linalg.norm(aligned[ok] - tru[ok], axis=1).mean()) / diag,
-        rotation_deg=float(rotation_angle_deg(R)),
+        rotation_deg=float(rotation_angle_deg(Rd)),
+        depth_scale=float(depth_scale),
+        similarity_rotation_deg=float(rotation_angle_deg(R)),
         scale=sigma,
         n_points=int(ok_rec.sum()),
         n_target=int((ok_rec & target).sum()),

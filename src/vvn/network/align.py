@@ -319,15 +319,18 @@ def align_image(
     return Aligner(net_dir, dock_settings).align_image(image, mask, R, test_id=test_id, mirror=mirror)
 
 
-def instance_rotation(inst, pose: str = "auto") -> np.ndarray:
-    """Rotation of a collection instance: ``pose`` = "truth", "estimated" or "auto" (truth if known)."""
-    if pose not in ("auto", "truth", "estimated"):
-        raise VvnError(f"pose setting must be auto, truth or estimated, got {pose!r}")
-    if pose in ("auto", "truth") and inst.truth is not None:
-        return inst.truth.camera.R
-    if pose in ("auto", "estimated") and inst.camera is not None:
-        return inst.camera.R
-    raise VvnError(f"instance {inst.id}: no {'' if pose == 'auto' else pose + ' '}camera to dock it with")
+def instance_rotation(inst, pose: str = "estimated") -> np.ndarray:
+    """Rotation of a collection instance: ``pose`` = "estimated" (its keypoint-estimated camera, the
+    default: what a user has at test time) or "truth" (its true camera, only when asked)."""
+    if pose not in ("truth", "estimated"):
+        raise VvnError(f"pose setting must be estimated or truth, got {pose!r}")
+    cam = inst.truth.camera if (pose == "truth" and inst.truth is not None) else (
+        inst.camera if pose == "estimated" else None)
+    if cam is None:
+        hint = "run vvn cameras on its collection, or dock with the true camera (pose truth)" if pose == "estimated" \
+            else "the collection has no ground truth"
+        raise VvnError(f"instance {inst.id}: no {pose} camera to dock it with ({hint})")
+    return cam.R
 
 
 def align_instance(
@@ -335,7 +338,7 @@ def align_instance(
     collection,
     instance_id: str,
     *,
-    pose: str = "auto",
+    pose: str = "estimated",
     rotation: np.ndarray | None = None,
     mirror: bool = True,
     dock_settings: DockSettings = DockSettings(),
@@ -346,8 +349,8 @@ def align_instance(
     ----------
     net_dir : NET directory, or an open :class:`Aligner` (reuse it for many instances).
     collection : a :class:`vvn.collection.Collection` or its directory.
-    pose : which camera docks it: "truth", "estimated" or "auto" (truth when the instance has it);
-        ``rotation`` overrides it (e.g. a predicted pose).
+    pose : which camera docks it: "estimated" (default, its keypoint-estimated camera) or "truth"
+        (its true camera, only when asked); ``rotation`` overrides it (e.g. a predicted pose).
     """
     from ..collection import Collection, load_collection
 

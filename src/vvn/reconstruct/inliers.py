@@ -8,11 +8,11 @@ outliers of the virtual views in the factorization.
 
 Layout of the synthetic columns
 -------------------------------
-For ``per_pair`` points per pair (10 in the paper) the points of pair ``(a, b)`` are at
-``alpha = k / (per_pair - 1)``, ``k = 0 .. per_pair - 1``: equally spaced along the closed segment,
-both keypoints included. A keypoint is an end point of every pair it belongs to, so it is kept once, as
-its own column ``(a, a, 1.0)``; each pair then adds its ``per_pair - 2`` interior points. With Z
-keypoints that is ``Z + Z (Z - 1) / 2 * (per_pair - 2)`` columns. A column is the same semantic point
+Each pair of keypoints adds ``per_pair`` NEW points (10 in the paper: "10 synthetic inliers per
+keypoint pair"), strictly between its two keypoints: pair ``(a, b)`` gets
+``alpha = k / (per_pair + 1)``, ``k = 1 .. per_pair``, equally spaced along the segment. The keypoints
+themselves are columns too, each kept once as its own column ``(a, a, 1.0)`` (a keypoint is an end
+point of every pair it belongs to). With Z keypoints that is ``Z + Z (Z - 1) / 2 * per_pair`` columns. A column is the same semantic point
 (same pair, same fraction) in every training image; it is present in an image exactly when both of its
 keypoints are visible there, and it is never present in a target image (no keypoints at test time).
 """
@@ -50,18 +50,18 @@ def inlier_layout(n_keypoints: int, per_pair: int = 10) -> InlierLayout:
     """The synthetic inlier columns for ``n_keypoints`` keypoints (see the module docstring).
 
     >>> lay = inlier_layout(3, per_pair=10)
-    >>> len(lay)  # 3 keypoints + 3 pairs * 8 interior points
-    27
+    >>> len(lay)  # 3 keypoints + 3 pairs * 10 new points
+    33
     """
     if n_keypoints < 0:
         raise VvnError(f"n_keypoints must be >= 0, got {n_keypoints}")
-    if per_pair < 2:
-        raise VvnError(f"inliers per pair must be >= 2 (the two keypoints), got {per_pair}")
+    if per_pair < 1:
+        raise VvnError(f"inliers per pair (new points between two keypoints) must be >= 1, got {per_pair}")
     Z = int(n_keypoints)
     a = list(range(Z))
     b = list(range(Z))
     alpha = [1.0] * Z
-    interior = np.arange(1, per_pair - 1) / (per_pair - 1)
+    interior = np.arange(1, per_pair + 1) / (per_pair + 1)
     for i in range(Z):
         for j in range(i + 1, Z):
             a.extend([i] * len(interior))
@@ -76,16 +76,16 @@ def synthetic_inliers(keypoints: np.ndarray, per_pair: int = 10, layout: InlierL
     Parameters
     ----------
     keypoints : (F, Z, 2) float keypoints of F images (NaN = missing), each in its image's frame.
-    per_pair : points per keypoint pair (both keypoints included), 10 in the paper.
+    per_pair : new points per keypoint pair (the keypoints not counted), 10 in the paper.
     layout : the column layout; default :func:`inlier_layout` ``(Z, per_pair)``.
 
     Returns
     -------
     (F, Q, 2) float64 positions, NaN where either keypoint of the column's pair is missing.
 
-    >>> kp = np.array([[[0.0, 0.0], [9.0, 18.0]]])
-    >>> synthetic_inliers(kp)[0, 2:4].tolist()  # first two interior points of pair (0, 1)
-    [[8.0, 16.0], [7.0, 14.0]]
+    >>> kp = np.array([[[0.0, 0.0], [11.0, 22.0]]])
+    >>> synthetic_inliers(kp)[0, 2:4].tolist()  # first two new points of pair (0, 1)
+    [[10.0, 20.0], [9.0, 18.0]]
     """
     kp = np.asarray(keypoints, dtype=np.float64)
     if kp.ndim != 3 or kp.shape[2] != 2:

@@ -97,7 +97,7 @@ class ReconstructionSettings:
     Attributes
     ----------
     inliers : add the synthetic inlier columns (section 4.1).
-    inliers_per_pair : points per keypoint pair, both keypoints included (paper: 10).
+    inliers_per_pair : new points per keypoint pair, strictly between the two keypoints (paper: 10).
     resampling : weight the target rows and their neighbours' rows (section 4.3).
     target_weight : target and mirror rows weigh ``max(1, target_weight * N)`` (paper: 0.05).
     neighbour_weight : neighbour rows weigh ``max(1, neighbour_weight * N)`` (paper: 0.02);
@@ -131,8 +131,8 @@ class ReconstructionSettings:
     tol: float | None = 1e-6
 
     def __post_init__(self) -> None:
-        if int(self.inliers_per_pair) != self.inliers_per_pair or self.inliers_per_pair < 2:
-            raise VvnError(f"inliers_per_pair setting must be an integer >= 2, got {self.inliers_per_pair!r}")
+        if int(self.inliers_per_pair) != self.inliers_per_pair or self.inliers_per_pair < 1:
+            raise VvnError(f"inliers_per_pair setting must be an integer >= 1, got {self.inliers_per_pair!r}")
         for name in ("target_weight", "neighbour_weight"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
