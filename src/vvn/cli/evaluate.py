@@ -107,3 +107,47 @@ def recon_cmd(path, backend, weights, out, methods, test_fraction, seed, k, max_
     if rep.get("failures"):
         click.echo(f"  not reconstructed: {len(rep['failures'])} ({', '.join(sorted(rep['failures'])[:5])})")
     click.echo(f"report in {out}")
+
+
+@eval_group.command("dense")
+@click.argument("path", metavar="DIR", type=click.Path())
+@click.option("--features", "backend", type=click.Choice(["sift", "mobilenet"]), default="sift", show_default=True)
+@click.option("--weights", type=click.Path(dir_okay=False), default=None, help="MobileNet weights (.tflite).")
+@click.option("--out", "out", type=click.Path(file_okay=False), default=None,
+              help="Report folder [default: DIR.eval-recon-<features>, shared with eval recon].")
+@click.option("--test-fraction", type=click.FloatRange(0, 1, min_open=True, max_open=True), default=0.2, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--k", type=click.IntRange(min=1), default=30, show_default=True)
+@click.option("--max-instances", type=click.IntRange(min=1), default=None, help="Score only the first N test objects.")
+@click.option("--workers", type=click.IntRange(min=1), default=2, show_default=True)
+@click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
+@click.option("-q", "--quiet", is_flag=True, help="No progress bars.")
+def dense_cmd(path, backend, weights, out, test_fraction, seed, k, max_instances, workers, as_json, quiet) -> None:
+    """Dense correspondence error of the network's matches against truth, by viewpoint difference.
+
+    Every grid point of every test object, against a truth correspondence in each network object
+    (fit on shared 3D keypoints, nearest visible surface point; see vvn.evaluate.correspondence).
+    """
+    from ..evaluate.correspondence import run_correspondence_experiment
+
+    out = out or f"{Path(path).resolve()}.eval-recon-{backend}"
+    rep = run_correspondence_experiment(path, out, backend=backend, weights=weights, k=k, test_fraction=test_fraction,
+                                        seed=seed, workers=workers, max_instances=max_instances, progress=not quiet)
+    if as_json:
+        click.echo(json.dumps(rep, indent=1, default=float))
+        return
+    bins = "  ".join(f"{a:>3}-{b:<3}" for a, b in rep["bins_deg"])
+    click.echo(f"{rep['class']} ({rep['backend']}), {rep['instances']} test objects; dense match error "
+               f"(px of the 150-px frame) by viewpoint difference")
+    click.echo(f"  {'':22s}{bins}")
+
+    def row(name, vals, spec):
+        click.echo(f"  {name:22s}" + "  ".join(f"{'-':>7}" if v is None else f"{v:7{spec}}" for v in vals))
+
+    row("median error", rep["median_error"], ".1f")
+    row("median error visible", rep["median_error_visible"], ".1f")
+    row("2D warp error", rep["tps_error"], ".1f")
+    row("warp coefficient", rep["warp_coefficient"], ".2f")
+    row("warp share", rep["warp_share"], ".2f")
+    row("hidden share", rep["hidden_share"], ".2f")
+    click.echo(f"report in {Path(out) / 'dense.json'}")
