@@ -239,9 +239,9 @@ def summarise_pairs(pairs: Sequence[PairCorrespondence]) -> dict:
         w = np.concatenate([p.warp_error for p in ps])
         hid = np.concatenate([p.hidden for p in ps])
         ww = float((w * w).sum())
-        beta = float((e * w).sum() / ww) if ww > 0 else float("nan")
+        beta = float((e * w).sum() / ww) if ww > 0 else None  # None (not NaN): strict JSON
         ee = float((e * e).sum())
-        share = 1.0 - float(((e - beta * w) ** 2).sum()) / ee if ee > 0 else float("nan")
+        share = 1.0 - float(((e - beta * w) ** 2).sum()) / ee if (ee > 0 and beta is not None) else None
         vis = [float(np.median(p.error[~p.hidden])) for p in ps if (~p.hidden).any()]
         return {
             "pairs": len(ps),
@@ -360,8 +360,7 @@ def run_correspondence_experiment(
     """``vvn eval dense``: cameras, split by model and training network as in ``vvn eval recon``
     (:func:`vvn.evaluate.setup.prepare_network`), then :func:`evaluate_correspondence` of every test
     object docked with its keypoint-estimated camera. The report is written to ``out/dense.json``."""
-    import json
-
+    from ..io import write_json
     from .setup import prepare_network, require_truth
 
     require_truth(collection, "dense correspondence evaluation")
@@ -372,8 +371,5 @@ def run_correspondence_experiment(
     rep["class"] = prep.collection.class_name
     rep["backend"] = backend
     rep["split"] = {"train_models": prep.split.train_sources, "test_models": prep.split.test_sources}
-    path = Path(out) / "dense.json"
-    tmp = path.with_name(f".dense.json.tmp{os.getpid()}")
-    tmp.write_text(json.dumps(rep, indent=1, default=float))
-    os.replace(tmp, path)
+    write_json(Path(out) / "dense.json", rep)
     return rep
