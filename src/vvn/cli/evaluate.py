@@ -129,10 +129,13 @@ def dense_cmd(path, backend, weights, out, test_fraction, seed, k, max_instances
     (fit on shared 3D keypoints, nearest visible surface point; see vvn.evaluate.correspondence).
     """
     from ..evaluate.correspondence import run_correspondence_experiment
+    from ..features import make_config
+    from ..network.build import BuildSettings
 
     out = out or f"{Path(path).resolve()}.eval-recon-{backend}"
-    rep = run_correspondence_experiment(path, out, backend=backend, weights=weights, k=k, test_fraction=test_fraction,
-                                        seed=seed, workers=workers, max_instances=max_instances, progress=not quiet)
+    build = BuildSettings(k=k, features=make_config(backend, weights=weights))
+    rep = run_correspondence_experiment(path, out, build, test_fraction=test_fraction, seed=seed, workers=workers,
+                                        max_instances=max_instances, progress=not quiet)
     if as_json:
         click.echo(json.dumps(rep, indent=1, default=float))
         return

@@ -347,10 +347,8 @@ def evaluate_correspondence(
 def run_correspondence_experiment(
     collection: str | os.PathLike,
     out: str | os.PathLike,
+    build=None,
     *,
-    backend: str = "sift",
-    weights: str | None = None,
-    k: int = 30,
     test_fraction: float = 0.2,
     seed: int = 0,
     workers: int = 2,
@@ -358,18 +356,21 @@ def run_correspondence_experiment(
     progress: bool = True,
 ) -> dict:
     """``vvn eval dense``: cameras, split by model and training network as in ``vvn eval recon``
-    (:func:`vvn.evaluate.setup.prepare_network`), then :func:`evaluate_correspondence` of every test
-    object docked with its keypoint-estimated camera. The report is written to ``out/dense.json``."""
+    (:func:`vvn.evaluate.setup.prepare_network`, ``build`` a :class:`vvn.network.build.BuildSettings`,
+    default the paper's), then :func:`evaluate_correspondence` of every test object docked with its
+    keypoint-estimated camera. The report is written to ``out/dense.json``."""
     from ..io import write_json
+    from ..network.build import BuildSettings
+    from ..network.model import read_network_settings
     from .setup import prepare_network, require_truth
 
     require_truth(collection, "dense correspondence evaluation")
-    prep = prepare_network(collection, out, backend=backend, weights=weights, k=k, test_fraction=test_fraction,
-                           seed=seed, workers=workers, progress=progress)
+    prep = prepare_network(collection, out, build if build is not None else BuildSettings(),
+                           test_fraction=test_fraction, seed=seed, workers=workers, progress=progress)
     rep = evaluate_correspondence(prep.collection, prep.net_dir, prep.split, pose="estimated",
                                   max_instances=max_instances, progress=progress)
     rep["class"] = prep.collection.class_name
-    rep["backend"] = backend
+    rep["backend"] = read_network_settings(prep.net_dir)["backend"]
     rep["split"] = {"train_models": prep.split.train_sources, "test_models": prep.split.test_sources}
     write_json(Path(out) / "dense.json", rep)
     return rep
