@@ -1,11 +1,67 @@
-"""vvn: Virtual View Networks for single-image object reconstruction (Carreira et al., CVPR 2015)."""
+"""vvn: Virtual View Networks for single-image object reconstruction (Carreira et al., CVPR 2015).
+
+The stages, in pipeline order, are reachable from here (loaded on first use, so ``import vvn`` stays
+light)::
+
+    col = vvn.make_procedural_collection("car", 120, seed=0)      # or make_cad_collection, ...
+    vvn.save_collection(col, "C")
+    vvn.run_cameras("C")                                          # cameras from keypoints
+    vvn.build_network("C", "NET", vvn.BuildSettings(k=30))        # network + geodesic table
+    result = vvn.Aligner("NET").align_image(image, mask, R)       # dense matches to every object
+    rec = vvn.reconstruct("NET", image, mask, rotation=R)         # single-image reconstruction
+    vvn.evaluate_alignment("C", "EVAL")                           # the paper's protocols
+
+Subpackages: :mod:`vvn.features`, :mod:`vvn.network`, :mod:`vvn.reconstruct`, :mod:`vvn.evaluate`,
+:mod:`vvn.baselines`, :mod:`vvn.geometry`, :mod:`vvn.sources`, :mod:`vvn.viz`.
+"""
 
 from __future__ import annotations
+
+import importlib
 
 from .collection import Camera, Collection, Instance, Truth, load_collection, save_collection
 from .errors import VvnError
 
 __version__ = "0.1.0"
+
+#: Lazily exposed stage entry points: name -> module that defines it.
+_LAZY = {
+    # collections
+    "make_procedural_collection": "vvn.sources.procedural",
+    "make_cad_collection": "vvn.sources.cad",
+    "make_pascal_collection": "vvn.sources.pascal",
+    # cameras
+    "CameraSettings": "vvn.cameras",
+    "estimate_cameras": "vvn.cameras",
+    "run_cameras": "vvn.cameras",
+    # features
+    "FeatureConfig": "vvn.features.extract",
+    "make_config": "vvn.features.extract",
+    "extract_features": "vvn.features.extract",
+    "update_collection_features": "vvn.features.cache",
+    # network
+    "BuildSettings": "vvn.network.build",
+    "build_network": "vvn.network.build",
+    "Network": "vvn.network.model",
+    "load_network": "vvn.network.model",
+    "Aligner": "vvn.network.align",
+    "align_image": "vvn.network.align",
+    "align_instance": "vvn.network.align",
+    # reconstruction
+    "Reconstruction": "vvn.reconstruct.pipeline",
+    "ReconstructionSettings": "vvn.reconstruct.recon",
+    "reconstruct": "vvn.reconstruct.pipeline",
+    "reconstruct_from_alignment": "vvn.reconstruct.pipeline",
+    # evaluation
+    "AlignEvalSettings": "vvn.evaluate.alignment",
+    "evaluate_alignment": "vvn.evaluate.alignment",
+    "evaluate_reconstruction": "vvn.evaluate.reconstruction",
+    "run_reconstruction_experiment": "vvn.evaluate.reconstruction",
+    "score_reconstruction": "vvn.evaluate.reconstruction",
+    # the whole pipeline
+    "DemoSettings": "vvn.demo",
+    "run_demo": "vvn.demo",
+}
 
 __all__ = [
     "Camera",
@@ -15,15 +71,19 @@ __all__ = [
     "VvnError",
     "load_collection",
     "save_collection",
-    "extract_features",
+    *_LAZY,
     "__version__",
 ]
 
 
 def __getattr__(name: str):
-    # Lazily expose stage entry points so that `import vvn` stays light.
-    if name == "extract_features":
-        from .features import extract_features
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'vvn' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value  # later look-ups skip this function
+    return value
 
-        return extract_features
-    raise AttributeError(f"module 'vvn' has no attribute {name!r}")
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))

@@ -16,10 +16,20 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
+from .cameras import run_cameras
 from .collection import Collection, load_collection, save_collection
 from .errors import VvnError
+from .evaluate.protocol import split_by_source
+from .evaluate.reconstruction import score_reconstruction
 from .features.extract import DEFAULT_BACKEND
-from .network.build import BuildSettings
+from .network.align import Aligner
+from .network.build import BuildSettings, build_network
+from .network.model import load_network
+from .reconstruct import flat_reconstruction, reconstruct_from_alignment
+from .sources.procedural import make_procedural_collection
+from .viz.alignment import alignment_figure
+from .viz.pointcloud import save_reconstruction
+from .viz.sheets import contact_sheet, save_png
 
 __all__ = ["DemoSettings", "run_demo"]
 
@@ -47,13 +57,6 @@ class DemoSettings:
 def run_demo(out: str | os.PathLike, settings: DemoSettings = DemoSettings(), *, overwrite: bool = False,
              log: Callable[[str], None] = print, progress: bool = True) -> dict[str, Any]:
     """Run the pipeline into ``out``; returns (and writes to ``out/summary.json``) a summary."""
-    from .cameras import run_cameras
-    from .network.align import Aligner
-    from .network.build import build_network
-    from .sources.procedural import make_procedural_collection
-    from .viz.alignment import alignment_figure
-    from .viz.sheets import contact_sheet, save_png
-
     st = settings
     out = Path(out)
     if out.exists() and not out.is_dir():
@@ -78,8 +81,6 @@ def run_demo(out: str | os.PathLike, settings: DemoSettings = DemoSettings(), *,
     summary["cameras"] = {k: cam[k] for k in ("instances", "median_rotation_error_deg", "p90_rotation_error_deg") if k in cam}
     col = load_collection(cdir)
 
-    from .evaluate.protocol import split_by_source
-
     split = split_by_source(col, st.test_models / len(col.source_ids), seed=st.seed)
     by_id = {i.id: i for i in col.instances}
     train = Collection(col.class_name, col.keypoint_names, col.mirror_pairs,
@@ -90,7 +91,6 @@ def run_demo(out: str | os.PathLike, settings: DemoSettings = DemoSettings(), *,
     backend = st.build.features.backend if st.build.features is not None else DEFAULT_BACKEND
     log(f"[3/6] network on {len(train)} training images and their mirrors ({backend} features, k={st.build.k})")
     net_dir = build_network(tdir, out / "network", st.build, workers=st.workers, overwrite=True, progress=progress)
-    from .network.model import load_network
 
     net = load_network(net_dir, mmap=True, edges=True)
     summary["network"] = {"objects": net.num_objects, "nodes": net.num_nodes, "edges": int(len(net.edge_src)),
@@ -117,10 +117,6 @@ def run_demo(out: str | os.PathLike, settings: DemoSettings = DemoSettings(), *,
 def _reconstruct(out: Path, tests, aligner, aligned, col, log) -> list[dict[str, Any]]:
     """Steps 5-6: reconstruction of each held-out object from its one image (the step-4 alignments
     of it and its mirror), scored against truth."""
-    from .evaluate.reconstruction import score_reconstruction
-    from .reconstruct import flat_reconstruction, reconstruct_from_alignment
-    from .viz.pointcloud import save_reconstruction
-
     log("[5/6] reconstruction by network-centred factorization (image + mirror + virtual views)")
     rows = []
     for inst in tests:

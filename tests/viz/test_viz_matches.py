@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from vvn.viz.matches import draw_correspondences, feature_match_figure, nearest_neighbours, position_colors
+from vvn.viz.matches import draw_correspondences, feature_match_figure, position_colors
 
 
 def test_position_colors():
@@ -39,12 +39,8 @@ def test_draw_correspondences_same_colour_both_sides(tmp_path):
         draw_correspondences(a, pa, b, pb[:2])
 
 
-def test_nearest_neighbours_and_feature_figure():
+def test_feature_figure():
     rng = np.random.default_rng(0)
-    da = rng.normal(size=(20, 8))
-    idx, dist = nearest_neighbours(da, da[::-1])
-    np.testing.assert_array_equal(idx, np.arange(20)[::-1])
-    np.testing.assert_allclose(dist, 0, atol=1e-6)
     img = rng.integers(0, 256, (80, 100, 3), dtype=np.uint8)
     mask = np.zeros((80, 100), bool)
     mask[10:70, 15:90] = True

@@ -37,7 +37,8 @@ def reconstruct_cmd(net, image_path, mask_path, viewpoint, out, mirror, inliers,
     """
     from pathlib import Path
 
-    from ..reconstruct import ReconstructionSettings, load_image_and_mask, reconstruct
+    from ..collection import load_image_and_mask
+    from ..reconstruct import ReconstructionSettings, reconstruct
     from ..viz.pointcloud import save_reconstruction
 
     vp = parse_viewpoint(viewpoint)

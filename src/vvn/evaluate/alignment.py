@@ -35,11 +35,19 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
+from tqdm import tqdm
 
+from ..baselines.nn import nearest_neighbor_indices
+from ..baselines.siftflow import dense_sift, siftflow_match, siftflow_match_grid
 from ..collection import Collection
 from ..errors import VvnError
 from ..features.extract import FeatureConfig
+from ..features.grid import preprocess
+from ..network.align import Aligner, feature_box
 from ..network.build import BuildSettings
+from ..network.dock import DockSettings
+from ..pose import PoseClassifier, azimuth_bin, pose_descriptor, topk_accuracy
+from ..viz.alignment import alignment_figure
 from .protocol import BINS_DEG, bin_index, bin_means, transfer_error
 from .setup import prepare_network, require_truth
 
@@ -117,10 +125,6 @@ def evaluate_alignment(
     Returns the report dictionary (also written to ``out/report.json``): ``bins_deg``, ``methods``
     (one mean error per bin per method, None for an empty bin; the collection is one class), ``pairs``, ``pose_accuracy`` (top1/top2/top4), the split, counts and timings.
     """
-    from ..baselines.nn import nearest_neighbor_indices
-    from ..network.align import Aligner, feature_box
-    from ..network.dock import DockSettings
-
     t0 = time.perf_counter()
     cpath = Path(collection)
     out = Path(out)
@@ -154,8 +158,6 @@ def evaluate_alignment(
     pose_acc = None
     top_rots = {}
     if want_pose:
-        from ..pose import PoseClassifier, azimuth_bin, pose_descriptor, topk_accuracy
-
         X, Rs, groups = [], [], []
         for j, oid in enumerate(net.object_ids):
             a, b = int(net.offsets[j]), int(net.offsets[j + 1])
@@ -173,8 +175,6 @@ def evaluate_alignment(
     bins = {(t.id, r.id): bin_index(t.true_R, r.true_R) for t in tests for r in train_list}
     errors: dict[str, dict[tuple[str, str], float]] = {m: {} for m in st.methods}
     obj_index = {oid: j for j, oid in enumerate(net.object_ids)}
-
-    from tqdm import tqdm
 
     def _vvn_errors(t: _Obj, R: np.ndarray) -> dict[tuple[str, str], float]:
         a = aligner.align_features(t.positions, t.descriptors, t.box, R, test_id=t.id)
@@ -261,11 +261,6 @@ def _stratified_pairs(bins: dict, per_bin: int, seed: int) -> list[tuple[str, st
 
 
 def _siftflow_errors(sample, tests, train, by_id, config: FeatureConfig, progress: bool) -> dict:
-    from tqdm import tqdm
-
-    from ..baselines.siftflow import dense_sift, siftflow_match, siftflow_match_grid
-    from ..features.grid import preprocess
-
     tmap = {t.id: t for t in tests}
     out = {}
     dense: dict[str, tuple] = {}
@@ -324,8 +319,6 @@ def plot_alignment_curves(report: dict[str, Any], path: str | os.PathLike, title
 
 def _example_figures(aligner, tests: Sequence[_Obj], by_id, train_col: Collection, out: Path) -> None:
     """Alignment figures (test image and its mirror, docked with the keypoint camera) of a few tests."""
-    from ..viz.alignment import alignment_figure
-
     for t in tests:
         inst = by_id[t.id]
         res = aligner.align_image(inst.image, inst.mask, t.est_R, test_id=t.id)

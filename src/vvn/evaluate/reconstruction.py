@@ -53,20 +53,31 @@ Metrics (all lengths divided by the diagonal of the reference surface's bounding
 
 from __future__ import annotations
 
+import json
 import os
-from pathlib import Path
+import sys
 from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 from scipy.spatial import cKDTree
 from tqdm import tqdm
 
-from ..collection import Collection, Truth
+from ..collection import Collection, Truth, load_collection
 from ..errors import VvnError
 from ..geometry.rotations import MIRROR, project_to_so3, rotation_angle_deg
+from ..network.align import Aligner
 from ..network.build import BuildSettings
 from ..network.model import read_network_settings
+from ..reconstruct import (
+    METHODS,
+    ReconstructionSettings,
+    flat_reconstruction,
+    method_settings,
+    reconstruct_from_alignment,
+)
+from .setup import prepare_network, require_truth
 
 __all__ = [
     "ShapeScore",
@@ -335,18 +346,6 @@ def evaluate_reconstruction(
     value}}}), ``failures`` ({id: message} of instances that could not be reconstructed, excluded
     from every mean), ``metrics`` (their names) and ``settings``.
     """
-    import sys
-
-    from ..collection import load_collection
-    from ..network.align import Aligner
-    from ..reconstruct import (
-        METHODS,
-        ReconstructionSettings,
-        flat_reconstruction,
-        method_settings,
-        reconstruct_from_alignment,
-    )
-
     methods = list(methods)
     bad = [m for m in methods if m not in METHODS]
     if bad or not methods:
@@ -437,10 +436,6 @@ def run_reconstruction_experiment(
     and every test object, docked with its keypoint-estimated camera, is reconstructed with each
     method and scored against its true surface. The report is written to ``out/report.json``.
     """
-    import json
-
-    from .setup import prepare_network, require_truth
-
     require_truth(collection, "reconstruction evaluation")
     prep = prepare_network(collection, out, build, test_fraction=test_fraction, seed=seed, workers=workers,
                            progress=progress)

@@ -6,7 +6,8 @@ import os
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from ..collection import Collection, load_collection, save_collection
+from ..cameras import run_cameras
+from ..collection import Collection, load_collection, read_manifest, save_collection
 from ..errors import VvnError
 from ..network.build import BuildSettings, build_network
 from .protocol import Split, split_by_source
@@ -16,8 +17,6 @@ __all__ = ["Prepared", "prepare_network", "require_truth"]
 
 def require_truth(collection: str | os.PathLike, what: str) -> None:
     """VvnError unless every instance of the collection directory has ground truth."""
-    from ..collection import read_manifest
-
     m = read_manifest(collection)
     if not m["instances"] or not all(e.get("truth") for e in m["instances"]):
         raise VvnError(f"{collection}: {what} needs ground truth (a procedural or CAD collection)")
@@ -64,8 +63,6 @@ def prepare_network(
     out.mkdir(parents=True, exist_ok=True)
     col = load_collection(cpath)
     if any(i.camera is None for i in col.instances):
-        from ..cameras import run_cameras
-
         if progress:
             print(f"[eval] estimating cameras of {cpath}", flush=True)
         run_cameras(cpath)
@@ -81,8 +78,6 @@ def prepare_network(
                        dict(col.meta, split="train", split_key=split_key))
     train_dir = out / "train"
     if (train_dir / "manifest.json").exists():
-        from ..collection import read_manifest
-
         old = read_manifest(train_dir).get("meta", {}).get("split_key")
         if old != split_key:
             raise VvnError(f"{train_dir}: made for another split or collection (seed, test fraction or models differ); "

@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any, Iterator
 
 import numpy as np
+from tqdm import tqdm
 
 from ..collection import Collection, Instance, load_collection
 from ..errors import VvnError
@@ -211,8 +212,6 @@ def update_collection_features(
         if f.name not in keep:
             f.unlink(missing_ok=True)
             removed += 1
-
-    from tqdm import tqdm
 
     bar = tqdm(
         total=len(todo),

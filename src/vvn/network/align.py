@@ -35,13 +35,16 @@ from pathlib import Path
 
 import numpy as np
 
-from ..collection import mirror_id
+from ..collection import Collection, load_collection, mirror_id
 from ..errors import VvnError
 from ..features.extract import FeatureConfig
 from ..geometry.rotations import check_rotation, mirror_rotation, viewpoint_to_rotation
 from ..geometry.warps import mask_box
-from .dock import DockSettings, Docking, dock
+from .dock import Docking, DockSettings, dock
+from .geodesics import align, align_dijkstra
+from .graph import DockingEdges
 from .model import TABLE_DIR, Network, load_network
+from .table import GeodesicTable
 
 __all__ = [
     "ImageAlignment",
@@ -163,8 +166,6 @@ class Aligner:
     """
 
     def __init__(self, net_dir: str | os.PathLike, dock_settings: DockSettings = DockSettings()):
-        from .table import GeodesicTable
-
         self.path = Path(net_dir)
         self.network = load_network(self.path, mmap=True, edges=False)
         self.dock_settings = dock_settings
@@ -218,9 +219,6 @@ class Aligner:
         box : (4,) test mask bounding box in the resized frame.
         rotation : (3, 3) test rotation (object -> camera).
         """
-        from .geodesics import align
-        from .graph import DockingEdges
-
         net = self.network
         d = dock(net, positions, descriptors, box, rotation, self.dock_settings)
         edges = DockingEdges.from_arrays(d.src, d.dst, d.cost, d.num_points)
@@ -293,9 +291,6 @@ class Aligner:
 
         Returns a :class:`vvn.network.geodesics.Alignment` over ``points`` (default: all test points).
         """
-        from .geodesics import align_dijkstra
-        from .graph import DockingEdges
-
         d = alignment.docking
         edges = DockingEdges.from_arrays(d.src, d.dst, d.cost, d.num_points)
         return align_dijkstra(self.graph(), edges, positions=self.network.positions, points=points)
@@ -352,8 +347,6 @@ def align_instance(
     pose : which camera docks it: "estimated" (default, its keypoint-estimated camera) or "truth"
         (its true camera, only when asked); ``rotation`` overrides it (e.g. a predicted pose).
     """
-    from ..collection import Collection, load_collection
-
     col = collection if isinstance(collection, Collection) else load_collection(collection)
     inst = col[instance_id]
     R = instance_rotation(inst, pose) if rotation is None else rotation

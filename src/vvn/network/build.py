@@ -17,6 +17,7 @@ missing chunks).
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from dataclasses import dataclass, replace
@@ -26,11 +27,20 @@ from typing import Any, Sequence
 import numpy as np
 from tqdm import tqdm
 
+from ..collection import Instance, base_id, load_collection, mirror_instance, read_manifest
 from ..errors import VvnError
+from ..features import cached_config, compute_collection_features, load_features
 from ..features.extract import DEFAULT_BACKEND, DEFAULT_STRIDE, FeatureConfig
 from ..geometry.rotations import rotation_to_viewpoint
 from ..geometry.warps import COLLINEAR_TOL, DUPLICATE_TOL, mask_box
-from .edges import DEFAULT_ALPHA_SCALE, DEFAULT_K, build_edges, default_alpha, median_descriptor_distance, pose_neighbours
+from .edges import (
+    DEFAULT_ALPHA_SCALE,
+    DEFAULT_K,
+    build_edges,
+    default_alpha,
+    median_descriptor_distance,
+    pose_neighbours,
+)
 from .model import (
     NETWORK_FORMAT,
     NETWORK_VERSION,
@@ -41,6 +51,7 @@ from .model import (
     read_network_settings,
     save_network,
 )
+from .precompute import precompute_table
 
 __all__ = [
     "BuildSettings",
@@ -227,8 +238,6 @@ def collection_objects(
     """
     if missing_cameras not in ("error", "skip"):
         raise VvnError(f"missing_cameras must be 'error' or 'skip', got {missing_cameras!r}")
-    from ..collection import Instance, base_id, mirror_instance
-    from ..features import load_features
 
     if collection.path is None:
         raise VvnError("the collection must be stored on disk (its features live there)")
@@ -293,8 +302,6 @@ def _settings_key(st: dict[str, Any]) -> dict[str, Any]:
 
 
 def _file_sha256(path: Path) -> str:
-    import hashlib
-
     try:
         return hashlib.sha256(path.read_bytes()).hexdigest()
     except FileNotFoundError:
@@ -304,7 +311,6 @@ def _file_sha256(path: Path) -> str:
 def _cameras_sha256(cameras: dict | None) -> str | None:
     if cameras is None:
         return None
-    import hashlib
 
     h = hashlib.sha256()
     for key in sorted(cameras):
@@ -353,9 +359,6 @@ def build_network(
     -------
     The NET path.
     """
-    from ..collection import load_collection, read_manifest
-    from ..features import cached_config, compute_collection_features, load_features
-
     cpath = Path(collection).resolve()
     out = Path(out)
     manifest = read_manifest(cpath)
@@ -416,8 +419,6 @@ def precompute_network(net_dir: str | os.PathLike, *, workers: int = 1, schedule
     Calls :func:`vvn.network.precompute.precompute_table` with the network's graph and node
     positions; returns its :class:`~vvn.network.precompute.PrecomputeResult`.
     """
-    from .precompute import precompute_table
-
     net_dir = Path(net_dir)
     net = load_network(net_dir, mmap=True, edges=True)
     return precompute_table(net.graph(), net_dir / TABLE_DIR, workers=workers, scheduler=scheduler,

@@ -44,10 +44,12 @@ about a quarter of a typical descriptor distance). Passing ``alpha`` overrides i
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from typing import Sequence
 
 import numba
 import numpy as np
+from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
 from ..errors import VvnError
@@ -249,10 +251,6 @@ def build_edges(
     src, dst : (E,) int64 node indices; cost : (E,) float64 > 0; stats : counts of warps by kind.
     Edges are grouped by pair, in pair order: first i -> j (by u), then j -> i (by v).
     """
-    from concurrent.futures import ThreadPoolExecutor
-
-    from threadpoolctl import threadpool_limits
-
     sizes = np.array([len(o.positions) for o in objects], dtype=np.int64)
     offsets = np.concatenate([[0], np.cumsum(sizes)])
     pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)

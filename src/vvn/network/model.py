@@ -36,6 +36,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..errors import VvnError
+from .graph import PointGraph
 
 __all__ = [
     "NetworkObject",
@@ -168,8 +169,6 @@ class Network:
 
     def graph(self):
         """The :class:`vvn.network.graph.PointGraph` of this network."""
-        from .graph import PointGraph
-
         return PointGraph(offsets=np.asarray(self.offsets, dtype=np.int64), adjacency=self.adjacency())
 
 

@@ -29,6 +29,7 @@ from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
+import zarr
 from tqdm import tqdm
 
 from ..errors import VvnError
@@ -282,8 +283,6 @@ def precompute_table(
                 GeodesicTable(root), 0, 0, 0.0, 0.0, time.perf_counter() - t0, workers if scheduler is None else 0, 0.0
             )
         if positions is not None and attrs is not None:
-            import zarr
-
             g = zarr.open_group(lay.zarr_path, mode="r+")
             if "positions" not in g:
                 g.create_array("positions", data=np.ascontiguousarray(positions, dtype=np.float64), chunks=(max(1, lay.n_nodes), 2), compressors=None)

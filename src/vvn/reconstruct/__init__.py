@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from .inliers import InlierLayout, inlier_layout, synthetic_inliers
 from .observation import ObservationMatrix, TargetView, observation_matrix
-from .pipeline import Reconstruction, flat_reconstruction, load_image_and_mask, reconstruct, reconstruct_from_alignment
+from .pipeline import Reconstruction, flat_reconstruction, reconstruct, reconstruct_from_alignment
 from .recon import (
     METHODS,
     NO_SNAPPING_CLASSES,
@@ -42,7 +42,6 @@ __all__ = [
     "appearance_descriptor",
     "flat_reconstruction",
     "inlier_layout",
-    "load_image_and_mask",
     "method_settings",
     "observation_matrix",
     "reconstruct",

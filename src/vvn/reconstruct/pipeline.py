@@ -21,23 +21,18 @@ target and the network images' rows have comparable residual scales; the result 
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
-from ..collection import Camera, load_image_and_mask
+from ..collection import Camera
 from ..errors import VvnError
-from ..geometry.rotations import viewpoint_to_rotation
+from ..geometry.rotations import check_rotation, viewpoint_to_rotation
+from ..network.align import Aligner
 from .observation import TargetView
-from .recon import (
-    ReconstructionSettings,
-    _single_thread_blas,
-    appearance_descriptor,
-    resampling_weights,
-    solve_views,
-)
+from .recon import ReconstructionSettings, _single_thread_blas, appearance_descriptor, resampling_weights, solve_views
 
-__all__ = ["Reconstruction", "reconstruct", "reconstruct_from_alignment", "flat_reconstruction", "load_image_and_mask"]
+__all__ = ["Reconstruction", "reconstruct", "reconstruct_from_alignment", "flat_reconstruction"]
 
 
 @dataclass(frozen=True)
@@ -101,8 +96,6 @@ class Reconstruction:
 
     def summary(self) -> dict:
         """JSON-able summary (counts, camera, residual, settings)."""
-        from dataclasses import asdict
-
         return {
             "points": len(self),
             "target_points": int(self.target.sum()),
@@ -300,9 +293,6 @@ def reconstruct(
     aligner : an open :class:`vvn.network.align.Aligner` to reuse (``net_dir`` is then ignored).
     test_id : name of the target (its mirror is ``test_id + "~m"``).
     """
-    from ..geometry.rotations import check_rotation
-    from ..network.align import Aligner
-
     if (viewpoint is None) == (rotation is None):
         raise VvnError("give exactly one of viewpoint and rotation for the target")
     R = check_rotation(viewpoint_to_rotation(*viewpoint) if viewpoint is not None else rotation)

@@ -53,6 +53,7 @@ from scipy.spatial import cKDTree
 
 from ..collection import Camera
 from ..errors import VvnError
+from ..geometry.factorization import Factorization, complete_rotations, factorize, project_scaled_stiefel
 from ..geometry.rotations import mirror_rotation, pairwise_pose_distance
 from .inliers import inlier_layout, synthetic_inliers
 from .observation import ObservationMatrix, TargetView, observation_matrix
@@ -344,8 +345,6 @@ def _single_thread_blas():
 
 
 def _factorize(W, weights, reference, settings: ReconstructionSettings):
-    from ..geometry.factorization import factorize
-
     kw = {"seed": settings.seed, "reference_rotations": reference}
     if settings.max_iter is not None:
         kw["max_iter"] = settings.max_iter
@@ -398,8 +397,6 @@ def anchored_factorization(
     vvn.geometry.factorization.Factorization (``residual``: unweighted RMS reprojection error over
     the observed entries, pixels).
     """
-    from ..geometry.factorization import Factorization, complete_rotations, project_scaled_stiefel
-
     W = np.asarray(W, dtype=np.float64)
     F, P = W.shape[0] // 2, W.shape[1]
     x, y = W[0::2], W[1::2]

@@ -36,6 +36,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import scipy.io
 from tqdm import tqdm
 
 from ..collection import Collection
@@ -110,8 +111,6 @@ def _mat_array(x: Any) -> np.ndarray:
 
 def load_mat_models(path: str | Path, class_name: str) -> list[Model3D]:
     """Read the official PASCAL3D+ ``CAD/<class>.mat`` (layout in the module docstring)."""
-    import scipy.io
-
     path = Path(path)
     if not path.is_file():
         raise VvnError(f"{path}: mesh file missing")

@@ -54,6 +54,7 @@ from typing import Callable, Iterable, Sequence
 
 import numpy as np
 import trimesh
+from scipy.spatial import ConvexHull, QhullError
 from trimesh.ray.ray_pyembree import RayMeshIntersector
 
 from ..collection import Camera, Instance, Truth
@@ -154,8 +155,6 @@ def _hull_vertices(points: np.ndarray) -> np.ndarray:
 
     Projected bounding boxes are attained at hull vertices, so framing a view needs only these.
     """
-    from scipy.spatial import ConvexHull, QhullError
-
     try:
         return points[ConvexHull(points).vertices]
     except (QhullError, ValueError):

@@ -24,8 +24,10 @@ import cv2
 import numpy as np
 from PIL import Image
 
+from ..collection import load_collection, mirror_instance
 from ..errors import VvnError
 from ..geometry.rotations import rotation_angle_deg
+from ..network.model import load_network
 from .matches import position_colors
 
 __all__ = ["pick_objects", "alignment_panels", "alignment_figure", "DEFAULT_ANGLES"]
@@ -101,26 +103,29 @@ def _caption(panel: np.ndarray, text: str, top: int = 18) -> np.ndarray:
     return out
 
 
-def _hstack(panels: list[np.ndarray], gap: int = 10) -> np.ndarray:
-    H = max(p.shape[0] for p in panels)
-    W = sum(p.shape[1] for p in panels) + gap * (len(panels) - 1)
-    out = np.full((H, W, 3), 255, np.uint8)
-    x = 0
-    for p in panels:
-        out[: p.shape[0], x : x + p.shape[1]] = p
-        x += p.shape[1] + gap
+def _stack(images: list[np.ndarray], axis: int, gap: int) -> np.ndarray:
+    """RGB images side by side (axis 1) or one above the other (axis 0), ``gap`` px of white between,
+    aligned to the top-left corner."""
+    size = [0, 0]
+    size[axis] = sum(im.shape[axis] for im in images) + gap * (len(images) - 1)
+    size[1 - axis] = max(im.shape[1 - axis] for im in images)
+    out = np.full((size[0], size[1], 3), 255, np.uint8)
+    at = 0
+    for im in images:
+        if axis == 1:
+            out[: im.shape[0], at : at + im.shape[1]] = im
+        else:
+            out[at : at + im.shape[0], : im.shape[1]] = im
+        at += im.shape[axis] + gap
     return out
+
+
+def _hstack(panels: list[np.ndarray], gap: int = 10) -> np.ndarray:
+    return _stack(panels, 1, gap)
 
 
 def _vstack(rows: list[np.ndarray], gap: int = 14) -> np.ndarray:
-    W = max(r.shape[1] for r in rows)
-    H = sum(r.shape[0] for r in rows) + gap * (len(rows) - 1)
-    out = np.full((H, W, 3), 255, np.uint8)
-    y = 0
-    for r in rows:
-        out[y : y + r.shape[0], : r.shape[1]] = r
-        y += r.shape[0] + gap
-    return out
+    return _stack(rows, 0, gap)
 
 
 def alignment_panels(
@@ -198,9 +203,6 @@ def alignment_figure(
     -------
     The PNG path.
     """
-    from ..collection import load_collection
-    from ..network.model import load_network
-
     net = network if network is not None else load_network(result.network, edges=False)
     if collection is None:
         cpath = net.settings.get("collection")
@@ -209,7 +211,6 @@ def alignment_figure(
         collection = load_collection(cpath, with_truth=False)
     images: dict[str, np.ndarray] = {}
     perm = collection.mirror_permutation()
-    from ..collection import mirror_instance
 
     by_id = {i.id: i for i in collection.instances}
     for oid, iid, mir in zip(net.object_ids, net.instance_ids, net.mirrored):

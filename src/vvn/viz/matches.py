@@ -18,10 +18,11 @@ import cv2
 import numpy as np
 from PIL import Image
 
+from ..baselines.nn import nearest_neighbor_indices
 from ..features.extract import FeatureConfig, make_config
 from ..features.grid import preprocess
 
-__all__ = ["position_colors", "draw_correspondences", "nearest_neighbours", "feature_match_figure"]
+__all__ = ["position_colors", "draw_correspondences", "feature_match_figure"]
 
 
 def position_colors(points: np.ndarray, box: tuple[float, float, float, float] | None = None) -> np.ndarray:
@@ -144,18 +145,6 @@ def draw_correspondences(
     return canvas
 
 
-def nearest_neighbours(desc_a: np.ndarray, desc_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """For each row of ``desc_a`` (M, D), the index (M,) int64 and Euclidean distance (M,) of its
-    nearest row of ``desc_b`` (N, D)."""
-    a = np.asarray(desc_a, dtype=np.float64)
-    b = np.asarray(desc_b, dtype=np.float64)
-    if len(b) == 0:
-        raise ValueError("no descriptors to match against")
-    d2 = (a * a).sum(1)[:, None] + (b * b).sum(1)[None, :] - 2.0 * a @ b.T
-    idx = np.argmin(d2, axis=1)
-    return idx.astype(np.int64), np.sqrt(np.maximum(d2[np.arange(len(a)), idx], 0.0))
-
-
 def feature_match_figure(
     image_a: np.ndarray,
     mask_a: np.ndarray,
@@ -176,6 +165,6 @@ def feature_match_figure(
     config = make_config() if config is None else config
     fa = config.extract(image_a, mask_a)
     fb = config.extract(image_b, mask_b)
-    idx, _ = nearest_neighbours(fa.descriptors, fb.descriptors)
+    idx = nearest_neighbor_indices(fa.descriptors, fb.descriptors)
     pre_a, pre_b = preprocess(image_a, mask_a, config.height), preprocess(image_b, mask_b, config.height)
     return draw_correspondences(pre_a.image, fa.positions, pre_b.image, fb.positions[idx], out_path, titles=titles)

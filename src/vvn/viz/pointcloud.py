@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Sequence
 
 import numpy as np
+from PIL import Image
 
 from ..errors import VvnError
 
@@ -255,8 +256,6 @@ def write_html(path: str | os.PathLike, points: np.ndarray, colours: np.ndarray 
 
 
 def _save_png(path: Path, img: np.ndarray) -> None:
-    from PIL import Image
-
     buf = io.BytesIO()
     Image.fromarray(img).save(buf, format="PNG")
     _atomic_write_bytes(path, buf.getvalue())
