@@ -8,6 +8,8 @@ clean and with 2 px Gaussian keypoint noise plus 20% of the visible keypoints re
 
 Targets (median rotation error): <= 7 degrees for aeroplane, car and chair, <= 10 for bicycle,
 <= 18 for sofa (tvmonitor reported); the noisy run at most 3 degrees above the clean one.
+Small collections (issue 13): at ``--views 12``, median <= 8 degrees and flips <= 2% on car, chair
+and aeroplane; ``--render-seed 1`` renders other views (a held-out check of the settings).
 
 Speed: 1,000 synthetic instances x 12 keypoints (a random symmetric shape with per-instance
 proportions, 1 px noise, the farthest 30% of keypoints hidden), median wall time of 3 runs,
@@ -126,16 +128,18 @@ def main() -> None:
     ap.add_argument("--classes", default=",".join(CLASSES))
     ap.add_argument("--noise-seeds", default="1", help="comma-separated seeds of the noisy runs")
     ap.add_argument("--views", type=int, default=60)
+    ap.add_argument("--render-seed", type=int, default=0, help="seed of the rendered views (another seed: held-out views)")
+    ap.add_argument("--min-factorize", type=int, default=None, help="override CameraSettings.min_factorize")
     ap.add_argument("--skip-speed", action="store_true")
     args = ap.parse_args()
-    settings = CameraSettings()
+    settings = CameraSettings() if args.min_factorize is None else CameraSettings(min_factorize=args.min_factorize)
     seeds = [int(s) for s in args.noise_seeds.split(",") if s]
     classes = [c for c in args.classes.split(",") if c]
 
     table = {}
     for cls in classes:
         t0 = time.perf_counter()
-        col = make_cad_collection(CAD, cls, views=args.views, seed=0, progress=False)
+        col = make_cad_collection(CAD, cls, views=args.views, seed=args.render_seed, progress=False)
         render_s = time.perf_counter() - t0
         clean = score(col, settings)
         noisy = [score(perturb(col, s), settings) for s in seeds]
@@ -163,7 +167,9 @@ def main() -> None:
 
     out: dict = {
         "benchmark": "cameras from keypoints",
-        "data": "PASCAL3D+ CAD renders, 60 views/model, azimuth 0..360, elevation -5..30, seed 0",
+        "data": f"PASCAL3D+ CAD renders, {args.views} views/model, azimuth 0..360, elevation -5..30, "
+                f"seed {args.render_seed}",
+        "min_factorize": settings.min_factorize,
         "noise": f"2 px Gaussian + 20% of visible keypoints removed (seeds {seeds})",
         "error": "rotation angle after the best global rotation (robust chordal fit); flip = azimuth off by > 90 deg",
         "classes": table,

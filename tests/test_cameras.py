@@ -182,6 +182,30 @@ def test_instances_with_few_keypoints():
     assert e["missing"] == 1 and e["instances"] == len(col) - 1
 
 
+def test_only_well_observed_frames_shape_the_mean():
+    """4 visible keypoints: fitted to the mean but not shaping it (default min_factorize 5), unless
+    fewer than 3 instances have 5, when the threshold is lowered instead of failing."""
+    col = synthetic_collection(n=40, seed=8)
+
+    def keep(inst, n):
+        kp = inst.keypoints.copy()
+        kp[np.flatnonzero(~np.isnan(kp[:, 0]))[n:]] = np.nan
+        return Instance(**{**inst.__dict__, "keypoints": kp})
+
+    col.instances[0] = keep(col.instances[0], 4)
+    fit = fit_class_cameras(col)
+    i0 = col.instances[0].id
+    assert fit.cameras[i0] is not None and fit.weights[i0] == 0.0
+    assert fit.weights[col.instances[1].id] > 0
+    assert fit_class_cameras(col, CameraSettings(min_factorize=4)).weights[i0] > 0
+    few = Collection(col.class_name, col.keypoint_names, col.mirror_pairs, [keep(i, 4) for i in col.instances],
+                     col.meta)
+    fit4 = fit_class_cameras(few)
+    assert all(fit4.weights[i.id] > 0 for i in few.instances[:5])
+    errs = list(camera_errors(few, fit4.cameras)["errors_deg"].values())
+    assert len(errs) == len(few) and np.median(errs) < 20
+
+
 def test_degenerate_collections_raise():
     col = synthetic_collection(n=2, seed=5)
     with pytest.raises(VvnError, match="need at least 3"):

@@ -115,3 +115,27 @@ def test_two_images_of_the_same_object(scene, target):
     assert np.array_equal(rec.colours[k], other.image[y, x])
     with pytest.raises(VvnError, match="image"):
         reconstruct_from_alignment(net, [a0, a1], [target.image])
+
+
+def test_max_view_angle_leaves_out_far_views(setup, target):
+    """Matches in network images seen from far away are left out: exact matches still give the truth,
+    and garbage in far views stops mattering."""
+    net, al, descs = setup
+    st = ReconstructionSettings(max_view_angle=90.0)
+    sc = score_reconstruction(reconstruct_from_alignment(net, al, target.image, st, descriptors=descs), target.truth)
+    assert sc.depth_error < 1e-3
+    rng = np.random.default_rng(0)
+
+    def spoil(a):
+        far = rotation_angle_deg(np.asarray(net.rotations) @ a.rotation.T) > 90.0
+        assert far.any() and (~far).sum() >= 3
+        loc = a.location.copy()
+        loc[far] = rng.uniform(0, 150, size=loc[far].shape)
+        return replace(a, location=loc)
+
+    bad = replace(al, original=spoil(al.original), mirror=spoil(al.mirror))
+    paper = score_reconstruction(reconstruct_from_alignment(net, bad, target.image, descriptors=descs), target.truth)
+    cut = score_reconstruction(reconstruct_from_alignment(net, bad, target.image, st, descriptors=descs), target.truth)
+    assert cut.depth_error < 1e-3 < paper.depth_error
+    with pytest.raises(VvnError, match="max_view_angle"):
+        ReconstructionSettings(max_view_angle=0.0)

@@ -27,7 +27,7 @@ import numpy as np
 
 from ..collection import Camera
 from ..errors import VvnError
-from ..geometry.rotations import check_rotation, viewpoint_to_rotation
+from ..geometry.rotations import check_rotation, rotation_angle_deg, viewpoint_to_rotation
 from ..network.align import Aligner
 from .observation import TargetView
 from .recon import ReconstructionSettings, _single_thread_blas, appearance_descriptor, resampling_weights, solve_views
@@ -196,7 +196,12 @@ def _reconstruct_from_alignment(net, alignment, image, settings, descriptors, cl
                 of = len(views) - 1
                 mo = a.positions / a.feature_scale + a.feature_offset
                 src = (np.stack([Wimg - 1 - mo[:, 0], mo[:, 1]], axis=1) - offsets[of]) * scales[of]
-            views.append(TargetView(a.positions, a.location, mirror_of=of, sources=src, name=a.test_id))
+            loc = a.location
+            if settings.max_view_angle is not None:
+                far = rotation_angle_deg(np.asarray(net.rotations) @ np.asarray(a.rotation, np.float64).T) \
+                    > settings.max_view_angle
+                loc = np.where(far[:, None, None], np.nan, loc)
+            views.append(TargetView(a.positions, loc, mirror_of=of, sources=src, name=a.test_id))
             rots.append(np.asarray(a.rotation, np.float64))
             descs.append(None if pair is None or len(pair) <= part else pair[part])
             scales.append(float(a.feature_scale))

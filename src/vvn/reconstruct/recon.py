@@ -106,6 +106,10 @@ class ReconstructionSettings:
     neighbours : nearest training neighbours by appearance per target view (paper: 4).
     neighbour_angles : (lo, hi) degrees of viewpoint difference the neighbours are chosen in (30, 60).
     snapping : xy-snapping; None = the class default (:func:`snapping_default`).
+    max_view_angle : beyond the paper: a target view's matches in network images whose (estimated)
+        viewpoint differs from the view's by more than this many degrees are left out (NaN); None =
+        every network image (the paper). Far views see little of what the target shows, so most of
+        their matches land on other surface (``vvn eval dense``: hidden share and error by bin).
     mirror : use the mirrored target image as a second view.
     solver : "anchored" (default) or "factorize", see :func:`solve_views`.
     robust_scale : "anchored" only: scale (pixels of the 150-px frames) of the Cauchy reweighting of
@@ -124,6 +128,7 @@ class ReconstructionSettings:
     neighbours: int = 4
     neighbour_angles: tuple[float, float] = (30.0, 60.0)
     snapping: bool | None = None
+    max_view_angle: float | None = None
     mirror: bool = True
     solver: str = "anchored"
     robust_scale: float | None = 10.0
@@ -144,6 +149,8 @@ class ReconstructionSettings:
         if not (0 <= lo <= hi <= 180):
             raise VvnError(f"neighbour_angles setting must be 0 <= lo <= hi <= 180 degrees, got {self.neighbour_angles!r}")
         object.__setattr__(self, "neighbour_angles", (float(lo), float(hi)))
+        if self.max_view_angle is not None and not (0 < self.max_view_angle <= 180):
+            raise VvnError(f"max_view_angle setting must be in (0, 180] degrees or None, got {self.max_view_angle!r}")
         if self.solver not in SOLVERS:
             raise VvnError(f"solver setting must be one of {', '.join(SOLVERS)}, got {self.solver!r}")
         if self.robust_scale is not None and not (np.isfinite(self.robust_scale) and self.robust_scale > 0):
