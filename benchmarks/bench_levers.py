@@ -28,6 +28,14 @@ VARIANTS = {
     "view60": {"max_view_angle": 60.0},
     "view90": {"max_view_angle": 90.0},
     "view120": {"max_view_angle": 120.0},
+    "cheap75": {"match_quantile": 0.75},
+    "cheap50": {"match_quantile": 0.5},
+    "robust5": {"robust_scale": 5.0},
+    "robust20": {"robust_scale": 20.0},
+    "plain_ls": {"robust_scale": None},
+    "factorize": {"solver": "factorize"},
+    "target0.2": {"target_weight": 0.2},
+    "no_neighbours": {"neighbour_weight": 0.0},
 }
 
 

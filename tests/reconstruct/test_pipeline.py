@@ -139,3 +139,22 @@ def test_max_view_angle_leaves_out_far_views(setup, target):
     assert cut.depth_error < 1e-3 < paper.depth_error
     with pytest.raises(VvnError, match="max_view_angle"):
         ReconstructionSettings(max_view_angle=0.0)
+
+
+def test_match_quantile_keeps_the_cheapest_matches(setup, target):
+    net, al, descs = setup
+    rng = np.random.default_rng(1)
+
+    def spoil(a):
+        loc, cost = a.location.copy(), np.asarray(a.cost, float).copy()
+        bad = rng.random(cost.shape) < 0.2
+        loc[bad] = rng.uniform(0, 150, size=loc[bad].shape)
+        cost = np.where(bad, 1e6, np.where(np.isfinite(cost), cost, 1.0))
+        return replace(a, location=loc, cost=cost)
+
+    bad = replace(al, original=spoil(al.original), mirror=spoil(al.mirror))
+    st = ReconstructionSettings(match_quantile=0.75)
+    cut = score_reconstruction(reconstruct_from_alignment(net, bad, target.image, st, descriptors=descs), target.truth)
+    assert cut.depth_error < 1e-3
+    with pytest.raises(VvnError, match="match_quantile"):
+        ReconstructionSettings(match_quantile=1.5)

@@ -201,6 +201,12 @@ def _reconstruct_from_alignment(net, alignment, image, settings, descriptors, cl
                 far = rotation_angle_deg(np.asarray(net.rotations) @ np.asarray(a.rotation, np.float64).T) \
                     > settings.max_view_angle
                 loc = np.where(far[:, None, None], np.nan, loc)
+            if settings.match_quantile is not None:
+                c = np.asarray(a.cost, np.float64)
+                fin = np.isfinite(c) & np.isfinite(loc).all(2)
+                if fin.any():
+                    thr = np.quantile(c[fin], settings.match_quantile)
+                    loc = np.where((fin & (c <= thr))[:, :, None], loc, np.nan)
             views.append(TargetView(a.positions, loc, mirror_of=of, sources=src, name=a.test_id))
             rots.append(np.asarray(a.rotation, np.float64))
             descs.append(None if pair is None or len(pair) <= part else pair[part])

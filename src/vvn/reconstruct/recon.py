@@ -110,6 +110,8 @@ class ReconstructionSettings:
         viewpoint differs from the view's by more than this many degrees are left out (NaN); None =
         every network image (the paper). Far views see little of what the target shows, so most of
         their matches land on other surface (``vvn eval dense``: hidden share and error by bin).
+    match_quantile : beyond the paper: keep only the cheapest share (0, 1] of a target view's matches
+        by geodesic cost (over all its points and network images); None = all (the paper).
     mirror : use the mirrored target image as a second view.
     solver : "anchored" (default) or "factorize", see :func:`solve_views`.
     robust_scale : "anchored" only: scale (pixels of the 150-px frames) of the Cauchy reweighting of
@@ -129,6 +131,7 @@ class ReconstructionSettings:
     neighbour_angles: tuple[float, float] = (30.0, 60.0)
     snapping: bool | None = None
     max_view_angle: float | None = None
+    match_quantile: float | None = None
     mirror: bool = True
     solver: str = "anchored"
     robust_scale: float | None = 10.0
@@ -151,6 +154,8 @@ class ReconstructionSettings:
         object.__setattr__(self, "neighbour_angles", (float(lo), float(hi)))
         if self.max_view_angle is not None and not (0 < self.max_view_angle <= 180):
             raise VvnError(f"max_view_angle setting must be in (0, 180] degrees or None, got {self.max_view_angle!r}")
+        if self.match_quantile is not None and not (0 < self.match_quantile <= 1):
+            raise VvnError(f"match_quantile setting must be in (0, 1] or None, got {self.match_quantile!r}")
         if self.solver not in SOLVERS:
             raise VvnError(f"solver setting must be one of {', '.join(SOLVERS)}, got {self.solver!r}")
         if self.robust_scale is not None and not (np.isfinite(self.robust_scale) and self.robust_scale > 0):
