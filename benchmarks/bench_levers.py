@@ -25,9 +25,11 @@ from dataclasses import asdict
 
 VARIANTS = {
     "paper": {},
+    "inliers8": {"inliers_per_pair": 8},  # the layout before issue 13 (8 new points per pair)
     "view60": {"max_view_angle": 60.0},
     "view90": {"max_view_angle": 90.0},
     "view120": {"max_view_angle": 120.0},
+    "symmetric": {"symmetric_hidden": True},
     "cheap75": {"match_quantile": 0.75},
     "cheap50": {"match_quantile": 0.5},
     "robust5": {"robust_scale": 5.0},
@@ -36,6 +38,10 @@ VARIANTS = {
     "factorize": {"solver": "factorize"},
     "target0.2": {"target_weight": 0.2},
     "no_neighbours": {"neighbour_weight": 0.0},
+    # alignment levers (keys starting with "_" go to the aligner's DockSettings)
+    "dock_all": {"_rule": "all"},
+    "dock20": {"_objects": 20},
+    "dock5": {"_objects": 5},
 }
 
 
@@ -43,7 +49,9 @@ def main() -> None:
     from vvn.evaluate.reconstruction import evaluate_reconstruction
     from vvn.evaluate.setup import prepare_network
     from vvn.features import make_config
+    from vvn.network.align import Aligner
     from vvn.network.build import BuildSettings
+    from vvn.network.dock import DockSettings
     from vvn.reconstruct import ReconstructionSettings
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -52,25 +60,42 @@ def main() -> None:
     ap.add_argument("--features", default="sift")
     ap.add_argument("--weights", default=None)
     ap.add_argument("--k", type=int, default=30)
+    ap.add_argument("--alpha-scale", type=float, default=None, help="network build: the warp weight's constant")
     ap.add_argument("--variants", default=",".join(VARIANTS))
     ap.add_argument("--max-instances", type=int, default=None)
+    ap.add_argument("--dense", action="store_true", help="also the dense correspondence error of each variant's matches")
     a = ap.parse_args()
     names = [v for v in a.variants.split(",") if v]
     bad = [v for v in names if v not in VARIANTS]
     if bad:
         raise SystemExit(f"unknown variants {bad} (choose from {', '.join(VARIANTS)})")
     t0 = time.perf_counter()
-    prep = prepare_network(a.collection, a.out, BuildSettings(k=a.k, features=make_config(a.features, weights=a.weights)),
+    bkw = {} if a.alpha_scale is None else {"alpha_scale": a.alpha_scale}
+    prep = prepare_network(a.collection, a.out,
+                           BuildSettings(k=a.k, features=make_config(a.features, weights=a.weights), **bkw),
                            progress=False)
-    out = {"collection": a.collection, "features": a.features, "k": a.k, "variants": {}}
+    out = {"collection": a.collection, "features": a.features, "k": a.k, "alpha_scale": a.alpha_scale,
+           "variants": {}}
     for v in names:
-        st = ReconstructionSettings(**VARIANTS[v])
+        kw = {k: x for k, x in VARIANTS[v].items() if not k.startswith("_")}
+        dock = {k[1:]: x for k, x in VARIANTS[v].items() if k.startswith("_")}
+        st = ReconstructionSettings(**kw)
         t1 = time.perf_counter()
-        rep = evaluate_reconstruction(prep.collection, prep.net_dir, split=prep.split, methods=("full",), settings=st,
+        aligner = Aligner(prep.net_dir, DockSettings(**dock))
+        rep = evaluate_reconstruction(prep.collection, aligner, split=prep.split, methods=("full",), settings=st,
                                       max_instances=a.max_instances, progress=False)
         out["variants"][v] = dict(rep["methods"]["full"], instances=rep["instances"], failures=len(rep["failures"]),
                                   seconds=round(time.perf_counter() - t1, 1), settings=VARIANTS[v])
         m = out["variants"][v]
+        if a.dense:
+            from vvn.evaluate.correspondence import evaluate_correspondence
+
+            d = evaluate_correspondence(prep.collection, aligner, prep.split, max_instances=a.max_instances,
+                                        progress=False)
+            m["dense"] = {k: d[k] for k in ("median_error", "median_error_visible", "warp_coefficient", "pairs")}
+            m["dense"]["overall_median_error"] = d["overall"]["median_error"]
+            print(f"{v:10s} dense median error by bin " + " ".join("-" if x is None else f"{x:.1f}"
+                                                             for x in d["median_error"]), file=sys.stderr, flush=True)
         print(f"{v:10s} chamfer {m['chamfer']:.4f} depth {m['depth_error']:.4f} rot {m['rotation_deg']:.1f} "
               f"depth_scale {m['depth_scale']:.2f} ({m['instances']} objects, {m['seconds']} s)", file=sys.stderr,
               flush=True)

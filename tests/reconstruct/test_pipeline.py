@@ -158,3 +158,28 @@ def test_match_quantile_keeps_the_cheapest_matches(setup, target):
     assert cut.depth_error < 1e-3
     with pytest.raises(VvnError, match="match_quantile"):
         ReconstructionSettings(match_quantile=1.5)
+
+
+def test_symmetric_hidden_side(setup, target):
+    """Mirror points become mirror images of their source target points about the fitted plane."""
+    from vvn.reconstruct import symmetric_hidden_side
+    from vvn.reconstruct.observation import TargetView
+
+    net, al, descs = setup
+    st = ReconstructionSettings(symmetric_hidden=True)
+    rec = reconstruct_from_alignment(net, al, target.image, st, descriptors=descs)
+    sc = score_reconstruction(rec, target.truth)
+    assert sc.point_error < 0.01 and sc.chamfer < 0.01
+    # direct: a target view of 4 points and its mirror view (sources = the target's positions)
+    pos = np.array([[10.0, 10.0], [20.0, 10.0], [10.0, 30.0], [25.0, 40.0]])
+    N = 1
+    tv = TargetView(pos, np.zeros((N, 4, 2)), name="t")
+    mv = TargetView(pos[::-1].copy(), np.zeros((N, 4, 2)), mirror_of=0, sources=pos[::-1].copy(), name="t~m")
+    Xt = np.array([[1.0, 2.0, 3.0], [2.0, 0.0, 1.0], [0.5, 1.0, -1.0], [3.0, 3.0, 0.0]])
+    c = 5.0
+    Ym = np.stack([2 * c - Xt[::-1, 0], Xt[::-1, 1], Xt[::-1, 2]], 1) + [0.0, 0.3, -0.2]  # the mirror's own, off
+    X = np.concatenate([Xt, Ym])
+    out = symmetric_hidden_side(X, np.r_[np.zeros(4, int), np.ones(4, int)], np.r_[np.arange(4), np.arange(4)],
+                                [tv, mv])
+    assert np.allclose(out[:4], Xt)
+    assert np.allclose(out[4:], np.stack([2 * c - Xt[::-1, 0], Xt[::-1, 1], Xt[::-1, 2]], 1))

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from .inliers import InlierLayout, inlier_layout, synthetic_inliers
 from .observation import ObservationMatrix, TargetView, observation_matrix
-from .pipeline import Reconstruction, flat_reconstruction, reconstruct, reconstruct_from_alignment
+from .pipeline import Reconstruction, flat_reconstruction, reconstruct, reconstruct_from_alignment, symmetric_hidden_side
 from .recon import (
     METHODS,
     NO_SNAPPING_CLASSES,
@@ -41,6 +41,7 @@ __all__ = [
     "anchored_factorization",
     "appearance_descriptor",
     "flat_reconstruction",
+    "symmetric_hidden_side",
     "inlier_layout",
     "method_settings",
     "observation_matrix",

@@ -32,7 +32,7 @@ from ..network.align import Aligner
 from .observation import TargetView
 from .recon import ReconstructionSettings, _single_thread_blas, appearance_descriptor, resampling_weights, solve_views
 
-__all__ = ["Reconstruction", "reconstruct", "reconstruct_from_alignment", "flat_reconstruction"]
+__all__ = ["Reconstruction", "reconstruct", "reconstruct_from_alignment", "flat_reconstruction", "symmetric_hidden_side"]
 
 
 @dataclass(frozen=True)
@@ -221,6 +221,8 @@ def _reconstruct_from_alignment(net, alignment, image, settings, descriptors, cl
                             _network_appearance(net) if ta is not None else None)
     vr = solve_views(views, np.asarray(net.keypoints), np.asarray(net.rotations), rs.weights, settings,
                      snapping=settings.snap(cls))
+    if settings.symmetric_hidden:
+        vr = replace(vr, object_points=symmetric_hidden_side(vr.object_points, vr.view, vr.index, views))
     cam = vr.cameras[0]
     cam_o = Camera(cam.R, cam.s / scales[0], cam.t / scales[0] + offsets[0])
     pts = cam_o.to_camera_frame(vr.object_points)
@@ -259,6 +261,51 @@ def _reconstruct_from_alignment(net, alignment, image, settings, descriptors, cl
         settings=settings,
         class_name=cls,
     )
+
+
+def symmetric_hidden_side(X: np.ndarray, view: np.ndarray, index: np.ndarray, views,
+                          max_distance: float = 12.0) -> np.ndarray:
+    """Mirror-view points as mirror images of the target points they came from (beyond the paper).
+
+    A point of the mirrored image at ``(x', y')`` shows, for a bilaterally symmetric object, the
+    mirror image of the point X visible at ``(W - 1 - x', y')`` of the target image. In the
+    reconstruction's object frame (the network's class frame, whose symmetry plane is normal to x;
+    see :mod:`vvn.cameras`) that is ``(2c - X_x, X_y, X_z)`` for the plane ``x = c``. The plane's
+    offset c is not fixed by the factorization (the shape is centred) and is taken as the median of
+    ``(Y_x + X_x) / 2`` over the mirror points Y and their sources X.
+
+    Parameters
+    ----------
+    X : (P, 3) object points; view, index : (P,) their target view and grid index.
+    views : the :class:`TargetView` list (mirror views carry ``mirror_of`` and ``sources``).
+    max_distance : a mirror point whose source has no reconstructed target grid point within this
+        distance (pixels of the target's resized frame; the grid stride is 8) keeps its own point.
+
+    Returns
+    -------
+    (P, 3) object points, mirror-view points replaced where their source point was reconstructed.
+    """
+    X = np.array(X, dtype=np.float64, copy=True)
+    view = np.asarray(view)
+    index = np.asarray(index)
+    for t, v in enumerate(views):
+        if v.mirror_of is None or v.sources is None:
+            continue
+        mine = np.flatnonzero(view == t)
+        src = np.flatnonzero(view == v.mirror_of)
+        if len(mine) == 0 or len(src) < 3:
+            continue
+        from scipy.spatial import cKDTree
+
+        spos = views[v.mirror_of].positions[index[src]]
+        d, k = cKDTree(spos).query(v.sources[index[mine]])
+        ok = d <= max_distance  # a source with no reconstructed target point near it keeps its own point
+        if ok.sum() < 3:
+            continue
+        Xs = X[src[k[ok]]]
+        c = float(np.median(0.5 * (X[mine[ok], 0] + Xs[:, 0])))
+        X[mine[ok]] = np.stack([2.0 * c - Xs[:, 0], Xs[:, 1], Xs[:, 2]], axis=1)
+    return X
 
 
 def flat_reconstruction(rec: Reconstruction) -> Reconstruction:

@@ -110,6 +110,10 @@ class ReconstructionSettings:
         viewpoint differs from the view's by more than this many degrees are left out (NaN); None =
         every network image (the paper). Far views see little of what the target shows, so most of
         their matches land on other surface (``vvn eval dense``: hidden share and error by bin).
+    symmetric_hidden : beyond the paper: after the factorization, each mirror-view point is replaced
+        by the mirror image, about the object's symmetry plane, of the target point it came from
+        (:func:`vvn.reconstruct.pipeline.symmetric_hidden_side`); the mirror view still takes part
+        in the factorization and locates the plane. False = the mirror view's own points (the paper).
     match_quantile : beyond the paper: keep only the cheapest share (0, 1] of a target view's matches
         by geodesic cost (over all its points and network images); None = all (the paper).
     mirror : use the mirrored target image as a second view.
@@ -132,6 +136,7 @@ class ReconstructionSettings:
     snapping: bool | None = None
     max_view_angle: float | None = None
     match_quantile: float | None = None
+    symmetric_hidden: bool = False
     mirror: bool = True
     solver: str = "anchored"
     robust_scale: float | None = 10.0
