@@ -21,8 +21,10 @@ def test_demo_runs_the_whole_pipeline(tmp_path):
         assert rec["full"]["chamfer"] < rec["flat"]["chamfer"]
         for f in rec["files"].values():
             assert Path(f).exists()
-    for name in ("collection.png", "summary.json"):
+    for name in ("collection.png", "summary.json", "report.html"):
         assert (out / name).exists()
+    page = (out / "report.html").read_text()
+    assert page.count("vvn-viewer-") >= 2 and "Match colours" in page and "<script src" not in page
     assert len(list(out.glob("alignment_*.png"))) == 2
     # refuses to overwrite without --overwrite, as a one-line user error
     r2 = CliRunner().invoke(main, ["demo", "--out", str(out), "--instances", "30"])

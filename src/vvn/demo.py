@@ -16,12 +16,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
-from .cameras import run_cameras
+import numpy as np
+
+from .cameras import camera_errors, run_cameras
 from .collection import Collection, load_collection, save_collection
 from .errors import VvnError
-from .evaluate.protocol import split_by_source
+from .evaluate.protocol import split_by_source, transfer_error
 from .evaluate.reconstruction import score_reconstruction
 from .features.extract import DEFAULT_BACKEND
+from .geometry.rotations import rotation_angle_deg
 from .network.align import Aligner
 from .network.build import BuildSettings, build_network
 from .network.model import load_network
@@ -29,6 +32,7 @@ from .reconstruct import flat_reconstruction, reconstruct_from_alignment
 from .sources.procedural import make_procedural_collection
 from .viz.alignment import alignment_figure
 from .viz.pointcloud import save_reconstruction
+from .viz.report import demo_report
 from .viz.sheets import contact_sheet, save_png
 
 __all__ = ["DemoSettings", "run_demo"]
@@ -80,6 +84,8 @@ def run_demo(out: str | os.PathLike, settings: DemoSettings = DemoSettings(), *,
     cam = run_cameras(cdir, seed=st.seed)
     summary["cameras"] = {k: cam[k] for k in ("instances", "median_rotation_error_deg", "p90_rotation_error_deg") if k in cam}
     col = load_collection(cdir)
+    errs = camera_errors(col, {i.id: i.camera for i in col.instances})["errors_deg"]
+    cam_plot = {"azimuth_deg": np.array([col[i].truth.azimuth for i in errs]), "error_deg": np.array(list(errs.values()))}
 
     split = split_by_source(col, st.test_models / len(col.source_ids), seed=st.seed)
     by_id = {i.id: i for i in col.instances}
@@ -105,20 +111,35 @@ def run_demo(out: str | os.PathLike, settings: DemoSettings = DemoSettings(), *,
         alignment_figure(aligned[inst.id][0], out / f"alignment_{inst.id}.png", test_image=inst.image, network=net,
                          collection=train)
 
-    summary["reconstructions"] = _reconstruct(out, tests, aligner, aligned, col, log)
+    summary["reconstructions"], clouds = _reconstruct(out, tests, aligner, aligned, col, log)
     summary["seconds"] = round(time.perf_counter() - t0, 1)
     tmp = out / f".summary.json.tmp{os.getpid()}"
     tmp.write_text(json.dumps(summary, indent=1))
     os.replace(tmp, out / "summary.json")
-    log(f"done in {summary['seconds']} s: see {out}/ (collection.png, alignment_*.png, recon_*/)")
+    align_errs = {inst.id: _transfer_errors(aligned[inst.id][0].original, inst, net, by_id) for inst in tests}
+    report = demo_report(out, summary, camera_errors=cam_plot, alignment_errors=align_errs, clouds=clouds)
+    log(f"done in {summary['seconds']} s: open {report} (pictures in {out}/: collection.png, alignment_*.png, recon_*/)")
     return summary
 
 
-def _reconstruct(out: Path, tests, aligner, aligned, col, log) -> list[dict[str, Any]]:
+def _transfer_errors(a, inst, net, by_id) -> dict[str, np.ndarray]:
+    """Keypoint-transfer error (paper eq. 5) of one test alignment against every original network
+    object, with the pair's true viewpoint difference (truth only scores and bins)."""
+    kp = (np.asarray(inst.keypoints, float) - a.feature_offset) * a.feature_scale
+    vp, err = [], []
+    for j, iid in enumerate(net.instance_ids):
+        if net.mirrored[j]:
+            continue
+        vp.append(float(rotation_angle_deg(inst.truth.camera.R @ by_id[iid].truth.camera.R.T)))
+        err.append(transfer_error(a.positions, kp, a.location[j], np.asarray(net.keypoints[j])))
+    return {"viewpoint_deg": np.array(vp), "error_px": np.array(err)}
+
+
+def _reconstruct(out: Path, tests, aligner, aligned, col, log) -> tuple[list[dict[str, Any]], dict[str, tuple]]:
     """Steps 5-6: reconstruction of each held-out object from its one image (the step-4 alignments
-    of it and its mirror), scored against truth."""
+    of it and its mirror), scored against truth; also returns {id: (points, colours, mirror flags)}."""
     log("[5/6] reconstruction by network-centred factorization (image + mirror + virtual views)")
-    rows = []
+    rows, clouds = [], {}
     for inst in tests:
         alignment, descriptors = aligned[inst.id]
         rec = reconstruct_from_alignment(aligner.network, alignment, inst.image, descriptors=descriptors,
@@ -129,8 +150,9 @@ def _reconstruct(out: Path, tests, aligner, aligned, col, log) -> list[dict[str,
         rows.append({"instance": inst.id, "points": int(len(rec.points)),
                      "files": {k: str(v) for k, v in files.items()},
                      "full": full.to_json(), "flat": flat.to_json()})
+        clouds[inst.id] = (rec.points, rec.colours, rec.mirror)
     log("[6/6] shape error against the true visible surface (over the bounding-box diagonal)")
     for r in rows:
         log(f"  {r['instance']}: chamfer {r['full']['chamfer']:.4f} (flat {r['flat']['chamfer']:.4f}), "
             f"depth error {r['full']['depth_error']:.4f} (flat {r['flat']['depth_error']:.4f})")
-    return rows
+    return rows, clouds

@@ -43,6 +43,8 @@ def test_eval_align_end_to_end(car_dir, tmp_path):
     assert (out / "alignment_error.png").stat().st_size > 10_000
     assert list(out.glob("alignment_*_v*.png"))
     assert json.loads((out / "report.json").read_text())["pairs"] == rep["pairs"]
+    page = (out / "report.html").read_text()
+    assert "Match colours" in page and page.count("data:image/png;base64,") >= 4 and "missing picture" not in page
 
 
 def test_eval_align_rejects_bad_method(car_dir, tmp_path):

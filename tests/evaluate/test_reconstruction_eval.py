@@ -203,3 +203,25 @@ def test_evaluate_reconstruction_end_to_end(tmp_path):
     # an instance of the network cannot be a test instance
     with pytest.raises(VvnError, match="is in the network"):
         evaluate_reconstruction(parts["train"], net, [sorted(train)[0]], progress=False)
+
+
+def test_eval_recon_writes_the_report(tmp_path):
+    """``run_reconstruction_experiment``: report.json, saved examples and an offline report.html."""
+    import json
+
+    from vvn.collection import save_collection
+    from vvn.evaluate.reconstruction import run_reconstruction_experiment
+    from vvn.network.build import BuildSettings
+    from vvn.sources.procedural import make_procedural_collection
+
+    c = save_collection(make_procedural_collection("chair", 12, seed=2, progress=False), tmp_path / "C")
+    out = tmp_path / "R"
+    rep = run_reconstruction_experiment(c, out, BuildSettings(k=4), test_fraction=0.25, workers=1,
+                                        methods=("full", "flat"), max_instances=2, examples=1, progress=False)
+    assert json.loads((out / "report.json").read_text())["instances"] == rep["instances"] >= 1
+    first = next(iter(rep["per_instance"]))
+    assert (out / "examples" / first / "reconstruction.ply").exists()
+    page = (out / "report.html").read_text()
+    assert "vvn-viewer-1" in page and "vvn-viewer-2" not in page and "missing picture" not in page
+    assert ">Error against viewpoint</h2>" in page and ">Metrics</h2>" in page
+    assert page.count("data:image/png;base64,") >= 3  # the plot and the two renders

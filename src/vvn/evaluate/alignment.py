@@ -48,6 +48,7 @@ from ..network.build import BuildSettings
 from ..network.dock import DockSettings
 from ..pose import PoseClassifier, azimuth_bin, pose_descriptor, topk_accuracy
 from ..viz.alignment import alignment_figure
+from ..viz.report import alignment_report
 from .protocol import BINS_DEG, bin_index, bin_means, transfer_error
 from .setup import prepare_network, require_truth
 
@@ -122,7 +123,8 @@ def evaluate_alignment(
 ) -> dict[str, Any]:
     """Run the alignment experiment on a collection with truth; write the report under ``out``.
 
-    Returns the report dictionary (also written to ``out/report.json``): ``bins_deg``, ``methods``
+    Returns the report dictionary (also written to ``out/report.json``, and as a page with the plot
+    and example figures to ``out/report.html``): ``bins_deg``, ``methods``
     (one mean error per bin per method, None for an empty bin; the collection is one class), ``pairs``, ``pose_accuracy`` (top1/top2/top4), the split, counts and timings.
     """
     t0 = time.perf_counter()
@@ -245,6 +247,7 @@ def evaluate_alignment(
     tmp = out / f".report.json.tmp{os.getpid()}"
     tmp.write_text(json.dumps(report, indent=1))
     os.replace(tmp, out / "report.json")
+    alignment_report(out, report, examples=[t.id for t in tests[: st.examples]])
     return report
 
 

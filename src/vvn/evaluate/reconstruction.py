@@ -58,13 +58,13 @@ import os
 import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 from scipy.spatial import cKDTree
 from tqdm import tqdm
 
-from ..collection import Collection, Truth, load_collection
+from ..collection import Collection, Instance, Truth, load_collection
 from ..errors import VvnError
 from ..geometry.rotations import MIRROR, project_to_so3, rotation_angle_deg
 from ..network.align import Aligner
@@ -72,11 +72,14 @@ from ..network.build import BuildSettings
 from ..network.model import read_network_settings
 from ..reconstruct import (
     METHODS,
+    Reconstruction,
     ReconstructionSettings,
     flat_reconstruction,
     method_settings,
     reconstruct_from_alignment,
 )
+from ..viz.pointcloud import save_reconstruction
+from ..viz.report import reconstruction_report
 from .setup import prepare_network, require_truth
 
 __all__ = [
@@ -320,6 +323,7 @@ def evaluate_reconstruction(
     pose: str = "estimated",
     max_instances: int | None = None,
     progress: bool = True,
+    on_reconstruction: Callable[[Instance, Reconstruction], None] | None = None,
 ) -> dict:
     """Reconstruct every test instance with every method and score it against truth.
 
@@ -338,6 +342,8 @@ def evaluate_reconstruction(
         section 5.2; the collection must hold cameras) or "truth". Truth is otherwise used only to score.
     max_instances : score only the first n test instances (in collection order).
     progress : tqdm bar on stderr (off when stderr is not a terminal).
+    on_reconstruction : called with (instance, reconstruction) for the first method's reconstruction
+        of every scored instance (e.g. to save examples).
 
     Returns
     -------
@@ -402,6 +408,8 @@ def evaluate_reconstruction(
             failures[iid] = str(exc)
             continue
         per_instance[iid] = scores
+        if on_reconstruction is not None:
+            on_reconstruction(inst, recs[methods[0]])
     rows = list(per_instance.values())
     means = {m: _mean_scores([r[m] for r in rows]) for m in methods}
     return {
@@ -427,6 +435,7 @@ def run_reconstruction_experiment(
     workers: int = 2,
     methods: Sequence[str] = ("full", "no_inliers", "no_resampling", "no_snapping", "no_mirror", "flat"),
     max_instances: int | None = None,
+    examples: int = 2,
     progress: bool = True,
 ) -> dict:
     """``vvn eval recon``: the paper's section 5.2 protocol on a collection with truth.
@@ -434,19 +443,29 @@ def run_reconstruction_experiment(
     Cameras are estimated from keypoints when absent, the collection is split by model, the network
     is built on the training split with the estimated cameras (:func:`vvn.evaluate.setup.prepare_network`),
     and every test object, docked with its keypoint-estimated camera, is reconstructed with each
-    method and scored against its true surface. The report is written to ``out/report.json``.
+    method and scored against its true surface. The report is written to ``out/report.json`` and,
+    with the first ``examples`` reconstructions (``out/examples/<id>/``), to ``out/report.html``.
     """
     require_truth(collection, "reconstruction evaluation")
     prep = prepare_network(collection, out, build, test_fraction=test_fraction, seed=seed, workers=workers,
                            progress=progress)
     if not prep.collection.has_truth:
         raise VvnError(f"{collection}: reconstruction evaluation needs ground truth (a procedural or CAD collection)")
+    clouds: dict[str, tuple] = {}
+
+    def keep(inst: Instance, rec: Reconstruction) -> None:
+        if len(clouds) < examples:
+            save_reconstruction(rec, Path(out) / "examples" / inst.id, image=inst.image)
+            clouds[inst.id] = (rec.points, rec.colours, rec.mirror)
+
     rep = evaluate_reconstruction(prep.collection, prep.net_dir, split=prep.split, methods=methods, pose="estimated",
-                                  max_instances=max_instances, progress=progress)
+                                  max_instances=max_instances, progress=progress, on_reconstruction=keep)
     rep["split"] = {"train_models": prep.split.train_sources, "test_models": prep.split.test_sources}
     rep["backend"] = read_network_settings(prep.net_dir)["backend"]
     path = Path(out) / "report.json"
     tmp = path.with_name(f".report.json.tmp{os.getpid()}")
     tmp.write_text(json.dumps(rep, indent=1, default=float))
     os.replace(tmp, path)
+    viewpoints = {i.id: i.truth.azimuth for i in prep.collection.instances if i.id in rep["per_instance"]}
+    reconstruction_report(out, rep, viewpoints=viewpoints, examples=list(clouds), clouds=clouds)
     return rep

@@ -22,7 +22,7 @@ from ..baselines.nn import nearest_neighbor_indices
 from ..features.extract import FeatureConfig, make_config
 from ..features.grid import preprocess
 
-__all__ = ["position_colors", "draw_correspondences", "feature_match_figure"]
+__all__ = ["position_colors", "match_colour_key", "draw_correspondences", "feature_match_figure"]
 
 
 def position_colors(points: np.ndarray, box: tuple[float, float, float, float] | None = None) -> np.ndarray:
@@ -47,6 +47,13 @@ def position_colors(points: np.ndarray, box: tuple[float, float, float, float] |
     rgb = [colorsys.hsv_to_rgb(0.8 * a, 1.0, 1.0 - 0.45 * b) for a, b in zip(u, v)]
     out[ok] = np.rint(np.array(rgb) * 255).astype(np.uint8)
     return out
+
+
+def match_colour_key(width: int = 160, height: int = 100) -> np.ndarray:
+    """(height, width, 3) uint8 key of :func:`position_colors`: the colour of each place of a box."""
+    ys, xs = np.mgrid[0:height, 0:width]
+    pts = np.column_stack([xs.ravel(), ys.ravel()]).astype(np.float64)
+    return position_colors(pts, (0.0, 0.0, width - 1.0, height - 1.0)).reshape(height, width, 3)
 
 
 def _as_rgb(image: np.ndarray) -> np.ndarray:

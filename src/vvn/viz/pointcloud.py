@@ -27,6 +27,8 @@ __all__ = [
     "view_rotation",
     "render_views",
     "write_html",
+    "plotly_figure",
+    "VIEWER_EYE",
     "save_reconstruction",
     "DEFAULT_AZIMUTHS",
     "DEFAULT_ELEVATIONS",
@@ -219,14 +221,19 @@ def render_views(
     return out
 
 
-def write_html(path: str | os.PathLike, points: np.ndarray, colours: np.ndarray | None = None, *,
-               title: str = "vvn reconstruction", groups: np.ndarray | None = None,
-               group_names: Sequence[str] = ()) -> Path:
-    """Interactive 3D viewer that works offline (plotly.js embedded), written atomically.
+#: Initial eye of the interactive viewer (plotly scene units, display axes ``(x, depth, -y)``): in front
+#: of the object as the image sees it, turned to its right and raised, so that all three axes show.
+VIEWER_EYE = (1.25, -1.6, 0.75)
+
+
+def plotly_figure(points: np.ndarray, colours: np.ndarray | None = None, *, title: str = "vvn reconstruction",
+                  groups: np.ndarray | None = None, group_names: Sequence[str] = (), height: int | None = None):
+    """The interactive 3D figure (a ``plotly.graph_objects.Figure``) of a camera-frame point cloud.
 
     Display axes are ``(x, z, -y)`` of the camera frame so that the image's up is the viewer's up; the
-    initial camera looks at the object as the image does. ``groups`` (P,) int splits the points into
-    traces (e.g. target and mirror points) that can be toggled in the legend.
+    initial camera (:data:`VIEWER_EYE`) looks at the object from the image's side, turned and raised so
+    that the three axes show. ``groups`` (P,) int splits the points into traces (e.g. target and mirror
+    points) that can be toggled in the legend.
     """
     import plotly.graph_objects as go
 
@@ -243,14 +250,26 @@ def write_html(path: str | os.PathLike, points: np.ndarray, colours: np.ndarray 
             marker=dict(size=3, color=[f"rgb({r},{gg},{b})" for r, gg, b in c[sel].tolist()]),
         ))
     fig = go.Figure(traces)
+    ex, ey, ez = VIEWER_EYE
     fig.update_layout(
         title=title,
         scene=dict(aspectmode="data", xaxis_title="x (px)", yaxis_title="depth (px)", zaxis_title="-y (px)",
-                   camera=dict(eye=dict(x=0.0, y=-2.0, z=0.2), up=dict(x=0, y=0, z=1))),
+                   camera=dict(eye=dict(x=ex, y=ey, z=ez), up=dict(x=0, y=0, z=1))),
         margin=dict(l=0, r=0, t=30, b=0),
+        height=height,
     )
+    return fig
+
+
+def write_html(path: str | os.PathLike, points: np.ndarray, colours: np.ndarray | None = None, *,
+               title: str = "vvn reconstruction", groups: np.ndarray | None = None,
+               group_names: Sequence[str] = ()) -> Path:
+    """Interactive 3D viewer (:func:`plotly_figure`) that works offline (plotly.js embedded), written
+    atomically."""
+    fig = plotly_figure(points, colours, title=title, groups=groups, group_names=group_names)
     path = Path(path)
-    html = fig.to_html(include_plotlyjs=True, full_html=True)
+    html = fig.to_html(include_plotlyjs=True, full_html=True, div_id="vvn-viewer",
+                       config={"displaylogo": False})
     _atomic_write_bytes(path, html.encode("utf-8"))
     return path
 
