@@ -19,6 +19,9 @@ def test_import_vvn_is_light():
             "'plotly', 'zarr') if m in sys.modules]; print(heavy)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert out == "[]"
+    code = "import sys, vvn; vvn.geometry; print('vvn.network' in sys.modules, 'vvn.geometry.warps' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    assert out == "False True"  # a subpackage loads on first use, and only that one
 
 
 def test_every_public_name_resolves():
@@ -26,7 +29,10 @@ def test_every_public_name_resolves():
         assert getattr(vvn, name) is not None, name
     assert vvn.Aligner is importlib.import_module("vvn.network.align").Aligner
     assert vvn.build_network is importlib.import_module("vvn.network.build").build_network
-    assert "reconstruct" in dir(vvn)
+    assert "reconstruct_image" in dir(vvn) and "viz" in dir(vvn)
+    assert vvn.reconstruct_image is importlib.import_module("vvn.reconstruct.pipeline").reconstruct
+    assert vvn.reconstruct is importlib.import_module("vvn.reconstruct")  # the subpackage, whatever was imported
+    assert vvn.viz.save_reconstruction is importlib.import_module("vvn.viz.pointcloud").save_reconstruction
     with pytest.raises(AttributeError, match="no attribute"):
         vvn.no_such_thing  # noqa: B018
 

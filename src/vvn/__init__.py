@@ -8,7 +8,7 @@ light)::
     vvn.run_cameras("C")                                          # cameras from keypoints
     vvn.build_network("C", "NET", vvn.BuildSettings(k=30))        # network + geodesic table
     result = vvn.Aligner("NET").align_image(image, mask, R)       # dense matches to every object
-    rec = vvn.reconstruct("NET", image, mask, rotation=R)         # single-image reconstruction
+    rec = vvn.reconstruct_image("NET", image, mask, rotation=R)   # single-image reconstruction
     vvn.evaluate_alignment("C", "EVAL")                           # the paper's protocols
 
 Subpackages: :mod:`vvn.features`, :mod:`vvn.network`, :mod:`vvn.reconstruct`, :mod:`vvn.evaluate`,
@@ -24,7 +24,8 @@ from .errors import VvnError
 
 __version__ = "0.1.0"
 
-#: Lazily exposed stage entry points: name -> module that defines it.
+#: Lazily exposed stage entry points: name -> module that defines it (or (module, name there) where
+#: the name differs: ``reconstruct`` is the subpackage, its entry point is ``reconstruct_image``).
 _LAZY = {
     # collections
     "make_procedural_collection": "vvn.sources.procedural",
@@ -50,7 +51,7 @@ _LAZY = {
     # reconstruction
     "Reconstruction": "vvn.reconstruct.pipeline",
     "ReconstructionSettings": "vvn.reconstruct.recon",
-    "reconstruct": "vvn.reconstruct.pipeline",
+    "reconstruct_image": ("vvn.reconstruct.pipeline", "reconstruct"),
     "reconstruct_from_alignment": "vvn.reconstruct.pipeline",
     # evaluation
     "AlignEvalSettings": "vvn.evaluate.alignment",
@@ -62,6 +63,9 @@ _LAZY = {
     "DemoSettings": "vvn.demo",
     "run_demo": "vvn.demo",
 }
+
+#: Subpackages, imported on first attribute access (``vvn.viz.save_reconstruction``).
+_SUBPACKAGES = ("baselines", "evaluate", "features", "geometry", "network", "reconstruct", "sources", "viz")
 
 __all__ = [
     "Camera",
@@ -77,13 +81,16 @@ __all__ = [
 
 
 def __getattr__(name: str):
+    if name in _SUBPACKAGES:
+        return importlib.import_module(f"vvn.{name}")
     module = _LAZY.get(name)
     if module is None:
         raise AttributeError(f"module 'vvn' has no attribute {name!r}")
-    value = getattr(importlib.import_module(module), name)
+    module, attr = module if isinstance(module, tuple) else (module, name)
+    value = getattr(importlib.import_module(module), attr)
     globals()[name] = value  # later look-ups skip this function
     return value
 
 
 def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_LAZY))
+    return sorted(set(globals()) | set(_LAZY) | set(_SUBPACKAGES))
