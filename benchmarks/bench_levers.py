@@ -42,6 +42,9 @@ VARIANTS = {
     "dock_all": {"_rule": "all"},
     "dock20": {"_objects": 20},
     "dock5": {"_objects": 5},
+    "dock3": {"_objects": 3},
+    "dock1": {"_objects": 1},
+    "dock5_cheap75": {"_objects": 5, "match_quantile": 0.75},
 }
 
 

@@ -25,7 +25,8 @@ __all__ = ["register"]
 @click.option("--mask", "mask", metavar="MASK", type=click.Path(dir_okay=False), default=None,
               help="Foreground mask of --image (white = object).")
 @click.option("--viewpoint", metavar="AZ,EL,THETA", default=None, help="Viewpoint of --image in degrees.")
-@click.option("--docking-objects", type=click.IntRange(min=1), default=10, show_default=True)
+@click.option("--docking-objects", type=click.IntRange(min=1), default=5, show_default=True,
+              help="Docking objects nearest in pose (the paper's 10 is a setting).")
 @click.option("--dock-rule", type=click.Choice(["cheapest_incoming", "all"]), default="cheapest_incoming",
               show_default=True, help="Keep only each docking point's cheapest incoming edge, or all edges.")
 @click.option("--no-mirror", is_flag=True, help="Do not align the mirrored test image.")

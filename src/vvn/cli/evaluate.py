@@ -42,10 +42,12 @@ def _print_table(report: dict) -> None:
 @click.option("--workers", type=click.IntRange(min=1), default=2, show_default=True)
 @click.option("--dock-rule", type=click.Choice(["cheapest_incoming", "all"]), default="cheapest_incoming", show_default=True,
               help="Keep only each docking point's cheapest incoming edge (the paper's rule), or all edges.")
+@click.option("--docking-objects", type=click.IntRange(min=1), default=5, show_default=True,
+              help="Docking objects nearest in pose (the paper's 10 is a setting).")
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bars.")
-def align_cmd(path, backend, weights, methods, out, test_fraction, seed, k, siftflow_pairs, workers, dock_rule, as_json,
-              quiet) -> None:
+def align_cmd(path, backend, weights, methods, out, test_fraction, seed, k, siftflow_pairs, workers, dock_rule,
+              docking_objects, as_json, quiet) -> None:
     """Keypoint-transfer error by viewpoint difference (paper eq. 5) for NN, SIFT flow and VVN."""
     from ..evaluate.alignment import AlignEvalSettings, evaluate_alignment
 
@@ -55,7 +57,7 @@ def align_cmd(path, backend, weights, methods, out, test_fraction, seed, k, sift
     build = BuildSettings(k=k, features=make_config(backend, weights=weights))
     st = AlignEvalSettings(build=build, methods=tuple(m.strip() for m in methods.split(",") if m.strip()),
                            test_fraction=test_fraction, seed=seed, siftflow_pairs=siftflow_pairs, workers=workers,
-                           dock_rule=dock_rule)
+                           dock_rule=dock_rule, dock_objects=docking_objects)
     out = out or f"{Path(path).resolve()}.eval-align-{backend}"
     report = evaluate_alignment(path, out, st, progress=not quiet)
     if as_json:
@@ -81,9 +83,12 @@ def register(group: click.Group) -> None:
 @click.option("--k", type=click.IntRange(min=1), default=30, show_default=True)
 @click.option("--max-instances", type=click.IntRange(min=1), default=None, help="Score only the first N test objects.")
 @click.option("--workers", type=click.IntRange(min=1), default=2, show_default=True)
+@click.option("--docking-objects", type=click.IntRange(min=1), default=5, show_default=True,
+              help="Docking objects nearest in pose (the paper's 10 is a setting).")
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bars.")
-def recon_cmd(path, backend, weights, out, methods, test_fraction, seed, k, max_instances, workers, as_json, quiet) -> None:
+def recon_cmd(path, backend, weights, out, methods, test_fraction, seed, k, max_instances, workers, docking_objects,
+              as_json, quiet) -> None:
     """Shape error of single-image reconstructions against the true surface, with the ablations."""
     from ..evaluate.reconstruction import run_reconstruction_experiment
     from ..features import make_config
@@ -92,7 +97,8 @@ def recon_cmd(path, backend, weights, out, methods, test_fraction, seed, k, max_
     out = out or f"{Path(path).resolve()}.eval-recon-{backend}"
     build = BuildSettings(k=k, features=make_config(backend, weights=weights))
     rep = run_reconstruction_experiment(path, out, build, test_fraction=test_fraction, seed=seed, workers=workers, max_instances=max_instances,
-                                        methods=[m.strip() for m in methods.split(",") if m.strip()], progress=not quiet)
+                                        methods=[m.strip() for m in methods.split(",") if m.strip()], progress=not quiet,
+                                        dock_objects=docking_objects)
     if as_json:
         slim = {k: v for k, v in rep.items() if k != "per_instance"}
         click.echo(json.dumps(slim, indent=1, default=float))
@@ -120,9 +126,12 @@ def recon_cmd(path, backend, weights, out, methods, test_fraction, seed, k, max_
 @click.option("--k", type=click.IntRange(min=1), default=30, show_default=True)
 @click.option("--max-instances", type=click.IntRange(min=1), default=None, help="Score only the first N test objects.")
 @click.option("--workers", type=click.IntRange(min=1), default=2, show_default=True)
+@click.option("--docking-objects", type=click.IntRange(min=1), default=5, show_default=True,
+              help="Docking objects nearest in pose (the paper's 10 is a setting).")
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bars.")
-def dense_cmd(path, backend, weights, out, test_fraction, seed, k, max_instances, workers, as_json, quiet) -> None:
+def dense_cmd(path, backend, weights, out, test_fraction, seed, k, max_instances, workers, docking_objects, as_json,
+              quiet) -> None:
     """Dense correspondence error of the network's matches against truth, by viewpoint difference.
 
     Every grid point of every test object, against a truth correspondence in each network object
@@ -135,7 +144,7 @@ def dense_cmd(path, backend, weights, out, test_fraction, seed, k, max_instances
     out = out or f"{Path(path).resolve()}.eval-recon-{backend}"
     build = BuildSettings(k=k, features=make_config(backend, weights=weights))
     rep = run_correspondence_experiment(path, out, build, test_fraction=test_fraction, seed=seed, workers=workers,
-                                        max_instances=max_instances, progress=not quiet)
+                                        max_instances=max_instances, progress=not quiet, dock_objects=docking_objects)
     if as_json:
         click.echo(json.dumps(rep, indent=1, default=float))
         return

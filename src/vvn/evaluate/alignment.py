@@ -70,6 +70,8 @@ class AlignEvalSettings:
     workers : processes for the network precompute.
     examples : test objects drawn as example alignment figures.
     dock_rule : docking rule, "cheapest_incoming" (the paper's) or "all" (see vvn.network.dock).
+    dock_objects : docking objects, nearest in pose (default 5 as :class:`vvn.network.dock.DockSettings`;
+        the paper's 10 is a setting).
     """
 
     build: BuildSettings = BuildSettings()
@@ -80,6 +82,7 @@ class AlignEvalSettings:
     workers: int = 2
     examples: int = 2
     dock_rule: str = "cheapest_incoming"
+    dock_objects: int = 5
 
     def __post_init__(self) -> None:
         bad = [m for m in self.methods if m not in METHODS]
@@ -136,7 +139,7 @@ def evaluate_alignment(
                            progress=progress)
     col, split, train_col, net_dir = prep.collection, prep.split, prep.train, prep.net_dir
     by_id = {i.id: i for i in col.instances}
-    aligner = Aligner(net_dir, DockSettings(rule=st.dock_rule))
+    aligner = Aligner(net_dir, DockSettings(objects=st.dock_objects, rule=st.dock_rule))
     net = aligner.network
     train = _network_objects(net, by_id)
     t_build = time.perf_counter() - t0
@@ -225,7 +228,7 @@ def evaluate_alignment(
         "split": {"train_models": split.train_sources, "test_models": split.test_sources,
                   "train_instances": len(train_col), "test_instances": len(tests), "test_skipped_no_camera": skipped},
         "network": {"objects": net.num_objects, "nodes": net.num_nodes, "k": int(net.settings["k"]),
-                    "dock_rule": st.dock_rule},
+                    "dock_rule": st.dock_rule, "dock_objects": st.dock_objects},
         "timings_s": {"cameras_network": round(t_build, 2), "methods": round(t_methods, 2)},
     }
     for m in st.methods:

@@ -437,6 +437,7 @@ def run_reconstruction_experiment(
     max_instances: int | None = None,
     examples: int = 2,
     progress: bool = True,
+    dock_objects: int | None = None,
 ) -> dict:
     """``vvn eval recon``: the paper's section 5.2 protocol on a collection with truth.
 
@@ -445,6 +446,7 @@ def run_reconstruction_experiment(
     and every test object, docked with its keypoint-estimated camera, is reconstructed with each
     method and scored against its true surface. The report is written to ``out/report.json`` and,
     with the first ``examples`` reconstructions (``out/examples/<id>/``), to ``out/report.html``.
+    ``dock_objects``: docking objects (default :class:`vvn.network.dock.DockSettings`'s; the paper's 10).
     """
     require_truth(collection, "reconstruction evaluation")
     prep = prepare_network(collection, out, build, test_fraction=test_fraction, seed=seed, workers=workers,
@@ -458,8 +460,14 @@ def run_reconstruction_experiment(
             save_reconstruction(rec, Path(out) / "examples" / inst.id, image=inst.image)
             clouds[inst.id] = (rec.points, rec.colours, rec.mirror)
 
-    rep = evaluate_reconstruction(prep.collection, prep.net_dir, split=prep.split, methods=methods, pose="estimated",
-                                  max_instances=max_instances, progress=progress, on_reconstruction=keep)
+    from ..network.align import Aligner
+    from ..network.dock import DockSettings
+
+    dock = DockSettings() if dock_objects is None else DockSettings(objects=dock_objects)
+    rep = evaluate_reconstruction(prep.collection, Aligner(prep.net_dir, dock), split=prep.split, methods=methods,
+                                  pose="estimated", max_instances=max_instances, progress=progress,
+                                  on_reconstruction=keep)
+    rep["dock_objects"] = dock.objects
     rep["split"] = {"train_models": prep.split.train_sources, "test_models": prep.split.test_sources}
     rep["backend"] = read_network_settings(prep.net_dir)["backend"]
     path = Path(out) / "report.json"

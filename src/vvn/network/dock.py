@@ -1,7 +1,8 @@
 """Dock a test object to the network (paper sec. 3.2).
 
 A test object seen with rotation ``R`` (object -> camera; given, predicted or ground truth) is matched
-to the ``n`` network objects nearest to it in pose, ``||log(R R_j^T)||_F`` (paper: n = 10). Keypoints
+to the ``n`` network objects nearest to it in pose, ``||log(R R_j^T)||_F`` (paper: n = 10; default
+n = 5, see :class:`DockSettings`). Keypoints
 are unknown at test time, so the thin-plate splines of the matching cost are replaced by the affine
 map ``h`` between the test object's and the docking object's bounding boxes (an anisotropic scaling,
 :func:`vvn.geometry.warps.box_affine`). Because the box map is symmetric (``h_ji = h_ij^{-1}`` and
@@ -46,11 +47,15 @@ class DockSettings:
 
     Attributes
     ----------
-    objects : number of docking objects, nearest in pose (paper: 10).
+    objects : number of docking objects, nearest in pose. Default 5; the paper's 10 is
+        ``DockSettings(objects=10)`` (``--docking-objects 10``). Chosen on a tuning collection that
+        shares no model with any evaluation set (procedural car, seed 7, 40 objects): 5 objects
+        lowered the keypoint-transfer error in every viewpoint bin (by 18-33%) and the dense
+        correspondence error in every bin (docs/fidelity.md).
     rule : "cheapest_incoming" (paper) or "all" (see the module docstring).
     """
 
-    objects: int = 10
+    objects: int = 5
     rule: str = "cheapest_incoming"
 
     def __post_init__(self) -> None:

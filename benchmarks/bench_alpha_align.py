@@ -1,0 +1,44 @@
+"""Keypoint-transfer error (``vvn eval align``'s protocol, method "vvn") of networks built with
+several warp weights ``alpha_scale`` on one collection (issue 13's alpha lever). Each network lives in
+``OUT-a<alpha>`` (shared with bench_levers.py --alpha-scale).
+
+Usage: .venv/bin/python benchmarks/bench_alpha_align.py DIR --out OUT --alphas 4,1,0.25 [--dock-objects 10,5]
+    [--features sift]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+
+def main() -> None:
+    from vvn.evaluate.alignment import AlignEvalSettings, evaluate_alignment
+    from vvn.features import make_config
+    from vvn.network.build import BuildSettings
+
+    ap = argparse.ArgumentParser()
+    ap.add_argument("collection")
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--alphas", default="4,1,0.25")
+    ap.add_argument("--features", default="sift")
+    ap.add_argument("--weights", default=None)
+    ap.add_argument("--dock-objects", default="10", help="comma-separated docking-object counts")
+    ap.add_argument("--out-as-is", action="store_true", help="use --out itself (one alpha), not OUT-a<alpha>")
+    a = ap.parse_args()
+    res = {}
+    for al in a.alphas.split(","):
+        for nd in a.dock_objects.split(","):
+            st = AlignEvalSettings(build=BuildSettings(alpha_scale=float(al),
+                                                       features=make_config(a.features, weights=a.weights)),
+                                   methods=("vvn",), examples=0, dock_objects=int(nd))
+            rep = evaluate_alignment(a.collection, a.out if a.out_as_is else f"{a.out}-a{al}", st, progress=False)
+            res[f"alpha{al}_dock{nd}"] = {"bins_deg": rep["bins_deg"], "vvn": rep["methods"]["vvn"], "pairs": rep["pairs"]}
+            print(f"alpha_scale {al} dock objects {nd}: "
+                  + " ".join("-" if v is None else f"{v:.1f}" for v in rep["methods"]["vvn"]), file=sys.stderr, flush=True)
+    print(json.dumps(res, indent=1))
+
+
+if __name__ == "__main__":
+    main()
