@@ -24,7 +24,8 @@ import time
 from dataclasses import asdict
 
 VARIANTS = {
-    "paper": {},
+    "default": {},  # the current defaults (5 docking objects)
+    "paper": {"_objects": 10},  # the paper's 10 docking objects
     "inliers8": {"inliers_per_pair": 8},  # the layout before issue 13 (8 new points per pair)
     "view60": {"max_view_angle": 60.0},
     "view90": {"max_view_angle": 90.0},

@@ -44,13 +44,16 @@ def main() -> None:
     a = ap.parse_args()
     prep = prepare_network(a.collection, a.out, BuildSettings(features=make_config(a.features, weights=a.weights)),
                            progress=False)
-    aligner = Aligner(prep.net_dir)
+    from vvn.network.dock import DockSettings
+
     rows = []
     for iid in prep.split.test[: a.objects]:
         inst = prep.collection[iid]
-        al, descs = aligner.align_views(inst.image, inst.mask, inst.camera.R, test_id=iid)
         tiles = []
         for n, v in enumerate(a.variants.split(",")):
+            dock = {k[1:]: x for k, x in VARIANTS[v].items() if k.startswith("_")}
+            aligner = Aligner(prep.net_dir, DockSettings(**dock))
+            al, descs = aligner.align_views(inst.image, inst.mask, inst.camera.R, test_id=iid)
             st = ReconstructionSettings(**{k: x for k, x in VARIANTS[v].items() if not k.startswith("_")})
             rec = reconstruct_from_alignment(aligner.network, al, inst.image, st, descriptors=descs,
                                              class_name=prep.collection.class_name, method=v)
