@@ -21,7 +21,8 @@ import argparse
 import json
 import sys
 import time
-from dataclasses import asdict
+
+import numpy as np
 
 VARIANTS = {
     "default": {},  # the current defaults (5 docking objects)
@@ -88,8 +89,13 @@ def main() -> None:
         aligner = Aligner(prep.net_dir, DockSettings(**dock))
         rep = evaluate_reconstruction(prep.collection, aligner, split=prep.split, methods=("full",), settings=st,
                                       max_instances=a.max_instances, progress=False)
+        per = [r["full"] for r in rep["per_instance"].values()]
         out["variants"][v] = dict(rep["methods"]["full"], instances=rep["instances"], failures=len(rep["failures"]),
-                                  seconds=round(time.perf_counter() - t1, 1), settings=VARIANTS[v])
+                                  seconds=round(time.perf_counter() - t1, 1), settings=VARIANTS[v],
+                                  median_depth_scale=float(np.median([r["depth_scale"] for r in per])),
+                                  median_rotation_deg=float(np.median([r["rotation_deg"] for r in per])),
+                                  per_instance={i: {k: r["full"][k] for k in ("chamfer", "rotation_deg", "depth_scale")}
+                                                for i, r in rep["per_instance"].items()})
         m = out["variants"][v]
         if a.dense:
             from vvn.evaluate.correspondence import evaluate_correspondence
