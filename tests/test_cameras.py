@@ -279,7 +279,9 @@ def test_cli_stores_cameras_and_reports_errors(tmp_path):
         assert inst.camera is not None
         assert np.allclose(inst.camera.R, expected[inst.id].R, atol=1e-9)
         assert np.allclose(loaded.mirrored(inst).camera.R, expected[inst.id + "~m"].R, atol=1e-9)
-    res = CliRunner().invoke(main, ["cameras", str(path)])
+    res = CliRunner().invoke(main, ["cameras", str(path)])  # cameras stored: replacing them needs --overwrite
+    assert res.exit_code == 2 and "already has cameras (use --overwrite" in res.output
+    res = CliRunner().invoke(main, ["cameras", str(path), "--overwrite"])
     assert res.exit_code == 0 and "median" in res.output
 
 

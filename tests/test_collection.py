@@ -47,7 +47,7 @@ def test_save_refuses_existing_and_leaves_no_partial(tmp_path, toy_collection, m
     def boom(*a, **k):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(mod, "_write_json_atomic", boom)
+    monkeypatch.setattr(mod.vio, "write_json", boom)
     with pytest.raises(KeyboardInterrupt):
         save_collection(toy_collection, tmp_path / "D")
     assert not (tmp_path / "D").exists()
@@ -129,3 +129,27 @@ def test_camera_validation():
         Camera(np.eye(3), 0.0, [0, 0])
     with pytest.raises(VvnError):
         Camera(np.full((3, 3), np.nan), 1.0, [0, 0])
+
+
+def test_leftover_of_a_killed_save_is_removed_by_the_next(tmp_path, toy_collection):
+    """A SIGKILL'ed `collection make` leaves a hidden partial folder; the next save of the same output removes it."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = (
+        "import os, signal\n"
+        "from toydata import make_toy_collection\n"
+        "import vvn.collection as mod\n"
+        "mod.vio.write_json = lambda *a, **k: os.kill(os.getpid(), signal.SIGKILL)\n"
+        f"mod.save_collection(make_toy_collection(3), {str(tmp_path / 'C')!r})\n"
+    )
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path[:1] + [str(Path(__file__).parent)] + sys.path))
+    r = subprocess.run([sys.executable, "-c", code], env=env)
+    assert r.returncode == -signal.SIGKILL
+    left = [p.name for p in tmp_path.iterdir()]
+    assert len(left) == 1 and left[0].startswith(".C.") and left[0].endswith(".partial")
+    save_collection(toy_collection, tmp_path / "C")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["C"]

@@ -212,3 +212,9 @@ def test_build_dir_names_the_final_path_of_a_failed_file(tmp_path):
             raise OSError(errno.EROFS, "Read-only file system", str(d / "cloud.ply"))
     assert str(ei.value) == f"{out / 'cloud.ply'}: read-only file system"
     assert list(tmp_path.iterdir()) == []
+
+
+def test_reports_may_write_nonfinite_as_null(tmp_path):
+    vio.write_json(tmp_path / "r.json", {"a": float("nan"), "b": [1.0, float("inf")], "c": np.float64(2.0)},
+                   default=float, nonfinite_as_null=True)
+    assert json.loads((tmp_path / "r.json").read_text()) == {"a": None, "b": [1.0, None], "c": 2.0}

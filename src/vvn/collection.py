@@ -23,10 +23,8 @@ Floats are written with Python's shortest round-trip repr, so loading gives back
 
 from __future__ import annotations
 
-import json
 import os
-import shutil
-import tempfile
+import warnings
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Iterable, Sequence
@@ -34,6 +32,7 @@ from typing import Any, Iterable, Sequence
 import numpy as np
 from PIL import Image
 
+from . import io as vio
 from .errors import VvnError
 from .geometry.rotations import mirror_rotation, rotation_to_viewpoint
 
@@ -48,8 +47,11 @@ __all__ = [
     "load_collection",
     "update_cameras",
     "read_image",
+    "max_pixels",
+    "MAX_PIXELS",
     "load_image_and_mask",
     "read_manifest",
+    "check_keypoints",
     "FORMAT",
     "VERSION",
     "MIRROR_SUFFIX",
@@ -319,7 +321,13 @@ def _kp_from_json(rows: list, Z: int, where: str) -> np.ndarray:
     out = np.full((Z, 2), np.nan)
     for k, row in enumerate(rows):
         if row is not None:
-            out[k] = row
+            try:
+                x, y = (float(v) for v in row)
+            except (TypeError, ValueError):
+                raise VvnError(f"{where}: keypoint #{k} must be [x, y] or null, got {row!r}") from None
+            if not (np.isfinite(x) and np.isfinite(y)):
+                raise VvnError(f"{where}: keypoint #{k} is not finite ({row!r}); use null for a missing keypoint")
+            out[k] = (x, y)
     return out
 
 
@@ -362,25 +370,14 @@ def _instance_entry(inst: Instance) -> dict[str, Any]:
     return e
 
 
-def _write_json_atomic(path: Path, obj: Any) -> None:
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-    with open(tmp, "w") as f:
-        json.dump(obj, f, indent=1, allow_nan=False)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
 def _manifest(col: Collection) -> dict[str, Any]:
-    return {
-        "format": FORMAT,
-        "version": VERSION,
+    return vio.versioned(FORMAT, VERSION, {
         "class": col.class_name,
         "keypoint_names": list(col.keypoint_names),
         "mirror_pairs": [list(p) for p in col.mirror_pairs],
         "meta": col.meta,
         "instances": [_instance_entry(i) for i in col.instances],
-    }
+    })
 
 
 def _check_ids(col: Collection) -> None:
@@ -396,11 +393,12 @@ def _check_ids(col: Collection) -> None:
 
 
 def _write_instance_files(root: Path, inst: Instance) -> None:
-    Image.fromarray(np.ascontiguousarray(inst.image, dtype=np.uint8), "RGB").save(root / f"images/{inst.id}.png")
-    Image.fromarray(inst.mask.astype(np.uint8) * 255, "L").save(root / f"masks/{inst.id}.png")
+    vio.write_png(root / f"images/{inst.id}.png", np.ascontiguousarray(inst.image, dtype=np.uint8), "RGB")
+    vio.write_png(root / f"masks/{inst.id}.png", inst.mask.astype(np.uint8) * 255, "L")
     if inst.truth is not None:
-        np.savez_compressed(
+        vio.write_npz(
             root / f"truth/{inst.id}.npz",
+            compressed=True,
             visible_points=inst.truth.visible_points.astype(np.float32),
             surface_samples=inst.truth.surface_samples.astype(np.float32),
         )
@@ -409,44 +407,84 @@ def _write_instance_files(root: Path, inst: Instance) -> None:
 def save_collection(col: Collection, out: str | os.PathLike, overwrite: bool = False) -> Path:
     """Write a collection to directory ``out`` atomically.
 
-    Everything is written into a temporary sibling directory that is renamed to ``out`` only when
-    complete, so an interrupted write never leaves a partial collection under ``out``.
+    Everything is written into a temporary sibling directory that is swapped in for ``out`` only
+    when complete (:func:`vvn.io.build_dir`), so an interrupted or failed write never leaves a
+    partial collection under ``out``; leftovers of a killed earlier write are removed. An existing
+    ``out`` is refused unless ``overwrite``.
     """
     out = Path(out)
     _check_ids(col)
-    occupied = out.exists() and (not out.is_dir() or any(out.iterdir()))
-    if occupied and not overwrite:
-        raise VvnError(f"{out}: already exists (use --overwrite to replace it)")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
-    try:
+    with vio.build_dir(out, overwrite=overwrite) as tmp:
         for sub in ("images", "masks", "truth"):
             (tmp / sub).mkdir()
         for inst in col.instances:
             _write_instance_files(tmp, inst)
-        _write_json_atomic(tmp / "manifest.json", _manifest(col))
-        if out.exists():
-            trash = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
-            os.replace(out, trash / "old")
-            os.replace(tmp, out)
-            shutil.rmtree(trash, ignore_errors=True)
-        else:
-            os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+        vio.write_json(tmp / "manifest.json", _manifest(col))
     col.path = out
     return out
 
 
-def read_image(path: str | os.PathLike, mode: str = "RGB") -> np.ndarray:
-    """Read an image file (any format PIL reads) converted to ``mode``; VvnError naming a missing or corrupt file."""
-    path = Path(path)
+#: Largest image vvn reads, in pixels (set ``VVN_MAX_PIXELS`` to change it). Objects are resized
+#: to 150 px tall, so a bigger photo only costs memory: about 100 bytes per pixel at the peak of
+#: ``vvn reconstruct`` (3.5 GB at this limit would be the worst case).
+MAX_PIXELS = 40_000_000
+
+
+def max_pixels() -> int:
+    """The pixel-count limit: ``VVN_MAX_PIXELS`` if set (a positive integer), else :data:`MAX_PIXELS`."""
+    v = os.environ.get("VVN_MAX_PIXELS")
+    if v is None:
+        return MAX_PIXELS
     try:
-        with Image.open(path) as im:
-            return np.asarray(im.convert(mode))
+        n = int(float(v))
+    except ValueError:
+        n = 0
+    if n <= 0:
+        raise VvnError(f"VVN_MAX_PIXELS must be a positive number of pixels, got {v!r}")
+    return n
+
+
+def _to_8bit(im: "Image.Image", path: Path) -> "Image.Image":
+    """An image of any bit depth as 8 bits per channel (16-bit scaled by 255/65535), or VvnError."""
+    if im.mode.startswith("I;16") or im.mode == "I":
+        a = np.asarray(im)
+        if a.size and (a.min() < 0 or a.max() > 65535):
+            raise VvnError(f"{path}: {im.mode} image with values outside 0..65535; convert it to 8 or 16 bits per channel")
+        a = ((a.astype(np.uint32) * 255 + 32767) // 65535).astype(np.uint8)
+        return Image.fromarray(a, "L")
+    if im.mode == "F":
+        raise VvnError(f"{path}: floating-point image; convert it to 8 or 16 bits per channel")
+    if im.mode == "P":
+        return im.convert("RGBA")  # palette (with or without transparency) -> colours, then alpha dropped
+    return im
+
+
+def read_image(path: str | os.PathLike, mode: str = "RGB") -> np.ndarray:
+    """Read an image file (any format and bit depth PIL reads) converted to 8-bit ``mode``.
+
+    16-bit grey is scaled to 8 bits (not clipped), palettes are expanded, alpha is dropped; a
+    floating-point image, or one over :func:`max_pixels` pixels, is refused (its size is read from
+    the header, so a huge file costs no memory). VvnError naming the file on any problem.
+    """
+    path = Path(path)
+    limit = max_pixels()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+            with Image.open(path) as im:
+                w, h = im.size
+                if w * h > limit:
+                    raise VvnError(f"{path}: {w}x{h} image ({w * h / 1e6:.0f} megapixels) is over the limit of "
+                                   f"{limit / 1e6:g} megapixels (set VVN_MAX_PIXELS to raise it)")
+                return np.asarray(_to_8bit(im, path).convert(mode))
+    except VvnError:
+        raise
     except FileNotFoundError:
         raise VvnError(f"{path}: missing") from None
+    except Image.DecompressionBombError:
+        raise VvnError(f"{path}: image is over the limit of {limit / 1e6:g} megapixels (set VVN_MAX_PIXELS to raise it)") from None
+    except (PermissionError, IsADirectoryError) as exc:
+        raise vio.user_error(exc, path) from None
     except Exception as exc:  # PIL raises many types for corrupt files
         raise VvnError(f"{path}: unreadable image ({exc})") from None
 
@@ -472,21 +510,45 @@ def read_manifest(path: str | os.PathLike) -> dict[str, Any]:
     mpath = root / "manifest.json"
     if not root.is_dir():
         raise VvnError(f"{root}: not a collection directory")
-    try:
-        with open(mpath) as f:
-            m = json.load(f)
-    except FileNotFoundError:
-        raise VvnError(f"{mpath}: missing (not a vvn collection)") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise VvnError(f"{mpath}: corrupt manifest ({exc})") from None
-    if not isinstance(m, dict) or m.get("format") != FORMAT:
-        raise VvnError(f"{mpath}: not a {FORMAT} manifest")
-    if m.get("version") != VERSION:
-        raise VvnError(f"{mpath}: unsupported version {m.get('version')!r}")
+    m = vio.read_versioned_json(mpath, FORMAT, VERSION, what="manifest", missing="not a vvn collection")
     for key in ("class", "keypoint_names", "mirror_pairs", "instances"):
         if key not in m:
             raise VvnError(f"{mpath}: missing field {key!r}")
     return m
+
+
+def check_keypoints(kp: np.ndarray, shape: tuple[int, int], where: str, names: Sequence[str] = ()) -> np.ndarray:
+    """Keypoints (Z, 2) must be finite (NaN marks a missing one) and near the image (within one
+    image size of it); VvnError naming ``where`` and the keypoint otherwise."""
+    kp = np.asarray(kp, dtype=np.float64)
+    H, W = shape
+    for k, (x, y) in enumerate(kp):
+        if np.isnan(x) and np.isnan(y):
+            continue
+        name = names[k] if k < len(names) else f"#{k}"
+        if not (np.isfinite(x) and np.isfinite(y)):
+            raise VvnError(f"{where}: keypoint {name} is not finite ({x}, {y}); use null for a missing keypoint")
+        if not (-W <= x <= 2 * W and -H <= y <= 2 * H):
+            raise VvnError(f"{where}: keypoint {name} at ({x:g}, {y:g}) is far outside the {W}x{H} image")
+    return kp
+
+
+def _camera_from_json(d: Any, where: str) -> Camera:
+    """A camera record checked at the boundary: R a rotation, s finite and > 0, t finite (2,)."""
+    try:
+        R = np.array(d["R"], dtype=np.float64)
+        s = float(d["s"])
+        t = np.array(d["t"], dtype=np.float64)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise VvnError(f"{where}: bad camera record ({type(exc).__name__}: {exc})") from None
+    if R.shape != (3, 3) or not np.all(np.isfinite(R)) or not np.allclose(R @ R.T, np.eye(3), atol=1e-4) \
+            or np.linalg.det(R) < 0:
+        raise VvnError(f"{where}: R is not a rotation matrix")
+    if not (np.isfinite(s) and s > 0):
+        raise VvnError(f"{where}: scale s = {s} must be finite and > 0")
+    if t.shape != (2,) or not np.all(np.isfinite(t)):
+        raise VvnError(f"{where}: translation t must be 2 finite numbers")
+    return Camera(R=R, s=s, t=t)
 
 
 def load_collection(path: str | os.PathLike, with_truth: bool = True) -> Collection:
@@ -496,17 +558,31 @@ def load_collection(path: str | os.PathLike, with_truth: bool = True) -> Collect
     names = list(m["keypoint_names"])
     Z = len(names)
     instances = []
-    for e in m["instances"]:
+    mpath = root / "manifest.json"
+    seen: set[str] = set()
+    for n, e in enumerate(m["instances"]):
+        if not isinstance(e, dict):
+            raise VvnError(f"{mpath}: instance #{n} is not a JSON object")
+        iid = e.get("id")
+        if not isinstance(iid, str) or not iid or "/" in iid or iid in seen:
+            raise VvnError(f"{mpath}: instance #{n}: missing, bad or duplicate 'id' ({iid!r})")
+        seen.add(iid)
+        where = f"{mpath}: instance {iid}"
+        missing = [k for k in ("source_id", "height", "width", "image", "mask", "keypoints") if k not in e]
+        if missing:
+            raise VvnError(f"{where}: missing {', '.join(repr(k) for k in missing)}")
         try:
-            iid = e["id"]
-            where = f"{root / 'manifest.json'}: instance {iid}"
             image = read_image(root / e["image"], "RGB")
             mask = read_image(root / e["mask"], "L") > 127
             if image.shape[:2] != mask.shape:
                 raise VvnError(f"{where}: image {image.shape[:2]} and mask {mask.shape} differ in size")
+            if (e["height"], e["width"]) != image.shape[:2]:
+                raise VvnError(f"{where}: height x width {e['height']}x{e['width']} in the manifest, "
+                               f"the image is {image.shape[0]}x{image.shape[1]}")
             kp = _kp_from_json(e["keypoints"], Z, where)
+            check_keypoints(kp, image.shape[:2], where, names)
             source_id = str(e["source_id"])
-            cam = Camera.from_json(e["camera"]) if e.get("camera") else None
+            cam = _camera_from_json(e["camera"], f"{where}: camera") if e.get("camera") else None
             truth = None
             if with_truth and e.get("truth"):
                 t = e["truth"]
@@ -519,7 +595,7 @@ def load_collection(path: str | os.PathLike, with_truth: bool = True) -> Collect
                 except Exception as exc:
                     raise VvnError(f"{apath}: unreadable truth arrays ({exc})") from None
                 truth = Truth(
-                    Camera.from_json(t["camera"]),
+                    _camera_from_json(t["camera"], f"{where}: true camera"),
                     float(t["azimuth"]),
                     float(t["elevation"]),
                     float(t["theta"]),
@@ -527,8 +603,10 @@ def load_collection(path: str | os.PathLike, with_truth: bool = True) -> Collect
                     vp,
                     ss,
                 )
-        except (KeyError, TypeError, ValueError) as exc:
-            raise VvnError(f"{root / 'manifest.json'}: bad instance entry ({exc!r})") from None
+        except VvnError:
+            raise
+        except (KeyError, TypeError, ValueError, IndexError) as exc:
+            raise VvnError(f"{where}: bad entry ({type(exc).__name__}: {exc})") from None
         instances.append(Instance(iid, image, mask, kp, source_id, cam, truth, bool(e.get("mirrored", False))))
     return Collection(
         class_name=m["class"],
@@ -552,7 +630,7 @@ def update_cameras(path: str | os.PathLike, cameras: dict[str, Camera | None]) -
         if e["id"] in cameras:
             c = cameras[e["id"]]
             e["camera"] = c.to_json() if c is not None else None
-    _write_json_atomic(root / "manifest.json", m)
+    vio.write_json(root / "manifest.json", m)
 
 
 def with_camera(inst: Instance, camera: Camera | None) -> Instance:

@@ -8,9 +8,7 @@ mirror), scores the reconstructions against the true surfaces, and writes every 
 
 from __future__ import annotations
 
-import json
 import os
-import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,6 +18,7 @@ import numpy as np
 
 from .cameras import camera_errors, run_cameras
 from .collection import Collection, load_collection, save_collection
+from . import io as vio
 from .errors import VvnError
 from .evaluate.protocol import split_by_source, transfer_error
 from .evaluate.reconstruction import score_reconstruction
@@ -60,18 +59,23 @@ class DemoSettings:
 
 def run_demo(out: str | os.PathLike, settings: DemoSettings = DemoSettings(), *, overwrite: bool = False,
              log: Callable[[str], None] = print, progress: bool = True) -> dict[str, Any]:
-    """Run the pipeline into ``out``; returns (and writes to ``out/summary.json``) a summary."""
-    st = settings
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise VvnError(f"{out}: exists and is not a directory")
-    if out.exists() and any(out.iterdir()):
-        if not overwrite:
-            raise VvnError(f"{out}: already exists (use --overwrite to replace its contents)")
-        if not (out / "summary.json").exists() and not (out / "collection").exists():
-            raise VvnError(f"{out}: not a previous demo output; refusing to delete it (choose another --out)")
-        shutil.rmtree(out)
-    out.mkdir(parents=True, exist_ok=True)
+    """Run the pipeline into ``out``; returns (and writes to ``out/summary.json``) a summary.
+
+    An existing ``out`` is refused unless ``overwrite`` (and then only a previous demo output is replaced).
+    """
+    final = Path(out)
+    if final.is_dir() and any(final.iterdir()) and overwrite:
+        if not (final / "summary.json").exists() and not (final / "collection").exists():
+            raise VvnError(f"{final}: not a previous demo output; refusing to delete it (choose another --out)")
+    # written in place (the network records its collection's path); a failure restores the old one
+    with vio.replace_dir(final, overwrite=overwrite) as work:
+        summary = _run(work, settings, log, progress)
+    log(f"done in {summary['seconds']} s: see {final}/ (collection.png, alignment_*.png, recon_*/)")
+    return summary
+
+
+def _run(out: Path, st: DemoSettings, log: Callable[[str], None], progress: bool) -> dict[str, Any]:
+    """The demo's steps, writing into the folder ``out``."""
     t0 = time.perf_counter()
     summary: dict[str, Any] = {"class": st.class_name, "instances": st.instances, "seed": st.seed}
 
@@ -113,9 +117,7 @@ def run_demo(out: str | os.PathLike, settings: DemoSettings = DemoSettings(), *,
 
     summary["reconstructions"], clouds = _reconstruct(out, tests, aligner, aligned, col, log)
     summary["seconds"] = round(time.perf_counter() - t0, 1)
-    tmp = out / f".summary.json.tmp{os.getpid()}"
-    tmp.write_text(json.dumps(summary, indent=1))
-    os.replace(tmp, out / "summary.json")
+    vio.write_json(out / "summary.json", summary, default=float, nonfinite_as_null=True)
     align_errs = {inst.id: _transfer_errors(aligned[inst.id][0].original, inst, net, by_id) for inst in tests}
     report = demo_report(out, summary, camera_errors=cam_plot, alignment_errors=align_errs, clouds=clouds)
     log(f"done in {summary['seconds']} s: open {report} (pictures in {out}/: collection.png, alignment_*.png, recon_*/)")

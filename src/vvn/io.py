@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import hashlib
 import json
 import os
 import re
@@ -38,6 +39,7 @@ from .errors import VvnError
 
 __all__ = [
     "PARTIAL_SUFFIX",
+    "atomic_files",
     "atomic_write",
     "build_dir",
     "check_header",
@@ -47,14 +49,18 @@ __all__ = [
     "read_json",
     "read_versioned_json",
     "remove_stale",
+    "replace_dir",
     "remove_stale_temps",
+    "sha256_file",
     "temp_sibling",
     "user_error",
+    "verify_sha256",
     "versioned",
     "write_bytes",
     "write_json",
     "write_npz",
     "write_png",
+    "work_dir",
     "write_text",
 ]
 
@@ -247,14 +253,29 @@ def write_text(path: str | os.PathLike, text: str) -> Path:
     return write_bytes(path, text.encode("utf-8"))
 
 
-def write_json(path: str | os.PathLike, obj: Any, *, indent: int | None = 1, sort_keys: bool = False) -> Path:
+def _null_nonfinite(obj: Any) -> Any:
+    if isinstance(obj, float):
+        return obj if np.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _null_nonfinite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_null_nonfinite(v) for v in obj]
+    return obj
+
+
+def write_json(path: str | os.PathLike, obj: Any, *, indent: int | None = 1, sort_keys: bool = False,
+               default: Any = None, nonfinite_as_null: bool = False) -> Path:
     """Write ``obj`` as strict JSON (no NaN/Infinity) to ``path`` atomically.
 
-    A non-finite number or an object JSON cannot hold is a :class:`VvnError` naming the path, and
-    nothing is written.
+    ``default`` converts objects JSON cannot hold (e.g. ``float`` for numpy scalars);
+    ``nonfinite_as_null`` writes NaN and infinities as ``null`` (for reports, where they mean "no
+    value"). Otherwise a non-finite number, or an unconvertible object, is a :class:`VvnError`
+    naming the path, and nothing is written.
     """
+    if nonfinite_as_null:
+        obj = _null_nonfinite(json.loads(json.dumps(obj, default=default)))
     try:
-        text = json.dumps(obj, indent=indent, allow_nan=False, sort_keys=sort_keys)
+        text = json.dumps(obj, indent=indent, allow_nan=False, sort_keys=sort_keys, default=default)
     except (ValueError, TypeError) as exc:
         raise VvnError(f"{path}: cannot write as JSON ({exc})") from None
     return write_text(path, text + "\n")
@@ -288,6 +309,42 @@ def write_npz(path: str | os.PathLike, *, compressed: bool = False, **arrays: An
     with atomic_write(path, "wb") as f:
         save(f, **arrays)
     return Path(path)
+
+
+@contextlib.contextmanager
+def atomic_files(*paths: str | os.PathLike | None, overwrite: bool = True) -> Iterator[tuple[Path | None, ...]]:
+    """Several output files written together: all appear, or none.
+
+    Yields one temporary sibling per path (None stays None) for any writer to fill; when the block
+    succeeds they are renamed over their targets, else deleted. With ``overwrite`` False an
+    existing target is refused before anything is written. OS errors name the final path.
+    """
+    targets = [None if p is None else Path(p) for p in paths]
+    for t in targets:
+        if t is not None:
+            check_output(t, overwrite)
+    temps = [None if t is None else temp_sibling(t) for t in targets]
+    try:
+        try:
+            yield tuple(temps)
+        except OSError as exc:
+            if exc.filename is not None:
+                for t, tmp in zip(targets, temps):
+                    if tmp is not None and os.fsdecode(exc.filename) == str(tmp):
+                        exc = OSError(exc.errno, exc.strerror, str(t))
+            raise user_error(exc, next((t for t in targets if t is not None), None)) from exc
+        for t, tmp in zip(targets, temps):
+            if t is not None:
+                if not tmp.exists():
+                    raise RuntimeError(f"atomic_files: {t} was not written")  # pragma: no cover - caller bug
+                with os_errors(t):
+                    os.replace(tmp, t)
+                    _fsync_dir(t.parent)
+    finally:
+        for tmp in temps:
+            if tmp is not None:
+                with contextlib.suppress(OSError):
+                    tmp.unlink()
 
 
 # ---------------------------------------------------------------------------------------------
@@ -355,6 +412,62 @@ def build_dir(out: str | os.PathLike, *, overwrite: bool = False) -> Iterator[Pa
         raise
 
 
+@contextlib.contextmanager
+def replace_dir(out: str | os.PathLike, *, overwrite: bool = False) -> Iterator[Path]:
+    """Write the folder ``out`` in place, restoring its previous state if the block fails.
+
+    For outputs whose files record their own location (a network names its collection, an
+    alignment its network), which cannot be built under another name: an existing ``out`` (allowed
+    only with ``overwrite``) is moved aside first, the block fills ``out``, and on success the old
+    folder is deleted; on failure the new ``out`` is deleted and the old one moved back. A kill
+    leaves the old folder as a hidden sibling, which the next write of ``out`` removes.
+    """
+    out = Path(out)
+    exists = check_output(out, overwrite)
+    old = None
+    with os_errors(out):
+        out.parent.mkdir(parents=True, exist_ok=True)
+        remove_stale(out)
+        if exists:
+            old = temp_sibling(out, _OLD_SUFFIX)
+            os.replace(out, old)
+        out.mkdir()
+    try:
+        try:
+            yield out
+        except OSError as exc:
+            raise user_error(exc, out) from exc
+    except BaseException:
+        shutil.rmtree(out, ignore_errors=True)
+        if old is not None:
+            with contextlib.suppress(OSError):
+                os.replace(old, out)
+        raise
+    if old is not None:
+        _remove(old)
+
+
+@contextlib.contextmanager
+def work_dir(out: str | os.PathLike) -> Iterator[Path]:
+    """A working folder (reused by later runs, e.g. an evaluation's network); removed again if this
+    run created it and fails with an error (an interrupted run keeps it, to be resumed)."""
+    out = Path(out)
+    with os_errors(out):
+        if out.exists() and not out.is_dir():
+            raise VvnError(f"{out}: exists and is not a directory")
+        created = not out.exists()
+        out.mkdir(parents=True, exist_ok=True)
+    try:
+        try:
+            yield out
+        except OSError as exc:
+            raise user_error(exc, out) from exc
+    except Exception:
+        if created:
+            shutil.rmtree(out, ignore_errors=True)
+        raise
+
+
 # ---------------------------------------------------------------------------------------------
 # versioned JSON
 
@@ -374,7 +487,7 @@ def check_header(obj: Any, path: str | os.PathLike, fmt: str, version: int | tup
     """
     what = what or fmt
     if not isinstance(obj, dict) or obj.get("format") != fmt:
-        raise VvnError(f"{path}: not a {what} file (format is not {fmt!r})")
+        raise VvnError(f"{path}: not a {fmt} file")
     ok = version if isinstance(version, tuple) else (version,)
     if obj.get("version") not in ok:
         raise VvnError(f"{path}: unsupported {what} version {obj.get('version')!r} (this vvn reads {', '.join(map(str, ok))})")
@@ -403,3 +516,31 @@ def read_versioned_json(
     """Read a JSON record and check its header (:func:`read_json` then :func:`check_header`)."""
     return check_header(read_json(path, what or fmt, missing), path, fmt, version, what)
 
+
+# ---------------------------------------------------------------------------------------------
+# digests
+
+
+def sha256_file(path: str | os.PathLike, chunk: int = 1 << 22) -> str:
+    """SHA-256 hex digest of a file, read in chunks (bounded memory); OS errors as :class:`VvnError`."""
+    h = hashlib.sha256()
+    with os_errors(path), open(path, "rb") as f:
+        while True:
+            b = f.read(chunk)
+            if not b:
+                break
+            h.update(b)
+    return h.hexdigest()
+
+
+def verify_sha256(path: str | os.PathLike, expected: str | None, what: str) -> None:
+    """Check a file against its recorded digest; :class:`VvnError` naming it (and ``what`` it is) on a mismatch.
+
+    ``expected`` None means the record holds no digest (written by an older vvn): nothing to check.
+    """
+    if expected is None:
+        return
+    if not Path(path).exists():
+        raise VvnError(f"{path}: {what} is missing")
+    if sha256_file(path) != expected:
+        raise VvnError(f"{path}: {what} is corrupt (checksum mismatch); rebuild it")

@@ -180,7 +180,7 @@ def test_cli_build_and_align(cad, tmp_path):
 
     runner = CliRunner()
     net = tmp_path / "net"
-    r = runner.invoke(main, ["network", "build", str(cad["train"]), "--out", str(net), "--k", "2", "-q"])
+    r = runner.invoke(main, ["network", "build", str(cad["train"]), "--out", str(net), "--k", "2", "-q", "--json"])
     assert r.exit_code == 0, r.output
     summary = json.loads(r.output.strip().splitlines()[-1])
     assert summary["objects"] == 16 and summary["precomputed"]
@@ -211,12 +211,12 @@ def test_cli_build_and_align(cad, tmp_path):
     assert b.mirror is None and b.original.docking.rule == "all"
     # user errors: exit code 2 with a one-line message
     r = runner.invoke(main, ["align", str(tmp_path / "nope"), "--collection", str(cad["test"]), "--instance", inst.id,
-                             "--out", str(out)])
+                             "--out", str(tmp_path / "new.npz")])
     assert r.exit_code == 2 and "settings.json" in r.output
     r = runner.invoke(main, ["align", str(net), "--image", "x.png", "--out", str(out)])
     assert r.exit_code == 2
     r = runner.invoke(main, ["align", str(net), "--collection", str(cad["test"]), "--instance", "nobody",
-                             "--out", str(out)])
+                             "--out", str(tmp_path / "new.npz")])
     assert r.exit_code == 2 and "nobody" in r.output
     r = runner.invoke(main, ["network", "build", str(cad["train"]), "--out", str(net), "--k", "3", "-q"])
     assert r.exit_code == 2 and "other settings" in r.output
@@ -258,3 +258,37 @@ def test_alignment_figure_colours(cad, tmp_path):
     for v, t in last.items():
         x, y = np.rint(loc[t] + 6).astype(int)
         np.testing.assert_array_equal(fig[top + y, x0 + x], colors[t])
+
+
+def test_zeroed_graph_sha256_and_overwritten_chunk_are_refused(cad, tmp_path):
+    """A table whose graph fingerprint does not match the network's, or whose chunk was overwritten
+    with random bytes of the right size, gives one error line naming it (no garbage costs)."""
+    import json
+    import shutil
+
+    from click.testing import CliRunner
+
+    from vvn.cli import main
+    from vvn.network.table import TableLayout
+
+    net = tmp_path / "net"
+    shutil.copytree(cad["net"], net)
+    meta_path = net / "table" / "table.zarr" / "zarr.json"
+    good = meta_path.read_text()
+    meta = json.loads(good)
+    meta["attributes"]["vvn_table"]["graph_sha256"] = "0" * 64
+    meta_path.write_text(json.dumps(meta))
+    with pytest.raises(VvnError, match="computed for another graph"):
+        Aligner(net)
+    meta_path.write_text(good)
+    inst = cad["test_col"].instances[0]
+    lay, _ = TableLayout.open(net / "table")
+    for i in range(lay.n_objects):  # every block overwritten: whichever objects dock, they are caught
+        chunk = lay.row_chunk(i, "distance")
+        chunk.write_bytes(np.random.default_rng(i).bytes(chunk.stat().st_size))
+    r = CliRunner().invoke(main, ["align", str(net), "--collection", str(cad["test"]), "--instance", inst.id,
+                                  "--pose", "truth", "--out", str(tmp_path / "a.npz")])
+    assert r.exit_code == 2, r.output
+    assert r.output.startswith("vvn: error: ") and r.output.count("\n") == 1
+    assert "row block distance of object" in r.output and "corrupt" in r.output
+    assert not (tmp_path / "a.npz").exists()

@@ -41,3 +41,26 @@ def test_load_errors(tmp_path):
     with pytest.raises(VvnError, match="not a vvn-network"):
         load_network(tmp_path)
 
+
+
+@pytest.mark.parametrize("name", ["nodes.npz", "descriptors.npy", "edges.npz"])
+def test_a_corrupted_network_file_is_named(tmp_path, name):
+    """Every graph file's SHA-256 is in settings.json; a flipped byte is an error naming the file."""
+    objs = synthetic_objects(4, seed=1)
+    out = save_network(build_graph(objs, BuildSettings(k=2), progress=False), tmp_path / "net")
+    st = json.loads((out / "settings.json").read_text())
+    assert set(st["sha256"]) == {"nodes.npz", "descriptors.npy", "edges.npz"} and len(st["graph_sha256"]) == 64
+    p = out / name
+    data = bytearray(p.read_bytes())
+    data[len(data) // 2] ^= 0xFF  # same size, one byte different
+    p.write_bytes(bytes(data))
+    with pytest.raises(VvnError, match=rf"{name}: network .* is corrupt \(checksum mismatch\)"):
+        load_network(out)
+
+
+def test_graph_fingerprint_matches_the_precompute(tmp_path):
+    objs = synthetic_objects(4, seed=2)
+    net = build_graph(objs, BuildSettings(k=2), progress=False)
+    out = save_network(net, tmp_path / "net")
+    back = load_network(out)
+    assert back.settings["graph_sha256"] == back.graph().fingerprint()

@@ -129,3 +129,52 @@ def test_rows_of_an_empty_object(small):
     _, _, table = small
     D, P = table.rows(1)
     assert D.shape == (0, 6) and P.shape == (0, 6)
+
+
+def _copy_table(small, tmp_path):
+    g, pos, table = small
+    dst = tmp_path / "t"
+    shutil.copytree(table.path, dst)
+    return g, dst
+
+
+@pytest.mark.parametrize("name", ["distance", "index"])
+def test_an_overwritten_chunk_is_an_error_naming_it(small, tmp_path, name):
+    """Random bytes of the right size in a row block: reading it names the chunk, never garbage costs."""
+    g, root = _copy_table(small, tmp_path)
+    lay, _ = TableLayout.open(root)
+    chunk = lay.row_chunk(2, name)
+    size = chunk.stat().st_size
+    chunk.write_bytes(np.random.default_rng(0).bytes(size))
+    t = GeodesicTable(root)
+    t.rows(0)  # other blocks still read
+    with pytest.raises(VvnError, match=rf"{chunk}: geodesic table row block {name} of object 2 is corrupt"):
+        t.rows(2)
+    with pytest.raises(VvnError, match="corrupt"):
+        t.node_rows(np.array([int(g.offsets[2])]))
+
+
+def test_corrupted_offsets_and_positions_are_named(small, tmp_path):
+    g, root = _copy_table(small, tmp_path)
+    p = root / "table.zarr" / "positions" / "c" / "0" / "0"
+    b = bytearray(p.read_bytes())
+    b[3] ^= 1
+    p.write_bytes(bytes(b))
+    with pytest.raises(VvnError, match="node positions is corrupt"):
+        GeodesicTable(root).positions
+    o = root / "table.zarr" / "offsets" / "c" / "0"
+    raw = np.fromfile(o, dtype="<i8")
+    raw[1] += 1  # same size and last value: only the digest notices
+    raw.tofile(o)
+    with pytest.raises(VvnError, match="geodesic table offsets is corrupt"):
+        GeodesicTable(root)
+
+
+def test_a_table_without_digests_is_refused(small, tmp_path):
+    g, root = _copy_table(small, tmp_path)
+    meta_path = root / "table.zarr" / "zarr.json"
+    meta = json.loads(meta_path.read_text())
+    del meta["attributes"]["vvn_table"]["sha256"]
+    meta_path.write_text(json.dumps(meta))
+    with pytest.raises(VvnError, match="no chunk checksums"):
+        GeodesicTable(root)

@@ -89,3 +89,35 @@ def test_save_reconstruction(tmp_path):
     assert json.loads(paths["json"].read_text())["mirror_points"] == 30
     with Image.open(paths["png"]) as im:
         assert im.size[0] > 1000
+
+
+def test_save_reconstruction_same_bytes_refuses_and_replaces(tmp_path, monkeypatch):
+    """Same input, same bytes (plotly's random div id is fixed); an existing folder needs overwrite;
+    a failure while writing leaves the previous folder whole and no partial sibling."""
+    from vvn import io as vio
+    from vvn.errors import VvnError
+
+    p, c = _cloud(40)
+    m = np.arange(40) >= 30
+    rec = Reconstruction(points=p, colours=c, view=m.astype(np.int64), mirror=m, index=np.arange(40),
+                         positions=p[:, :2], camera=Camera(np.eye(3), 1.0, np.zeros(2)), object_points=p,
+                         class_name="car")
+    a = save_reconstruction(rec, tmp_path / "a")
+    b = save_reconstruction(rec, tmp_path / "b")
+    for k in a:
+        assert a[k].read_bytes() == b[k].read_bytes(), k
+    with pytest.raises(VvnError, match="already exists"):
+        save_reconstruction(rec, tmp_path / "a")
+    before = {q.name: q.read_bytes() for q in (tmp_path / "a").iterdir()}
+    import errno
+
+    import vvn.viz.pointcloud as mod
+
+    def full(*args, **kw):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(mod, "write_html", full)
+    with pytest.raises(VvnError, match=r"a: no space left on device"):
+        save_reconstruction(rec, tmp_path / "a", overwrite=True)
+    assert {q.name: q.read_bytes() for q in (tmp_path / "a").iterdir()} == before
+    assert not [q for q in tmp_path.iterdir() if vio.is_temp_name(q.name)]

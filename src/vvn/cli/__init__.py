@@ -1,18 +1,25 @@
 """The ``vvn`` command line: thin wrappers that parse arguments, call one stage, and print.
 
-Every subcommand lives in a module of this package that defines ``register(group)``. A user error
-(:class:`vvn.errors.VvnError`) is printed as one line ``vvn: error: ...`` with exit code 2.
+Every subcommand lives in a module of this package that defines ``register(group)``; all of them
+are imported (a missing one is an error, never skipped). The shared options and the output style
+are in :mod:`vvn.cli.common`.
+
+Errors: a user error (:class:`vvn.errors.VvnError`, an OS error such as a read-only folder or a
+full disk, or a bad command line) is printed as the one line ``vvn: error: ...`` naming the
+culprit, with exit code 2 and no traceback. ``vvn --debug ...`` (or ``VVN_DEBUG=1``) shows the
+traceback of any error instead. An unexpected exception (a bug) is one line too, with exit code 1.
 """
 
 from __future__ import annotations
 
 import importlib
+import os
 import sys
-from pathlib import Path
 
 import click
 
 from ..errors import VvnError
+from ..io import user_error
 
 __all__ = ["main"]
 
@@ -20,13 +27,43 @@ __all__ = ["main"]
 _COMMAND_MODULES = ("demo", "collection", "cameras", "features", "network", "align", "evaluate", "reconstruct", "bench")
 
 
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+def _fail(message: str, code: int) -> None:
+    click.echo(f"vvn: error: {_one_line(message)}", err=True)
+    sys.exit(code)
+
+
 class _Group(click.Group):
+    def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
+        """Run the CLI; usage errors become one line (click would print its usage block)."""
+        try:
+            rv = super().main(args, "vvn", complete_var, standalone_mode=False, **extra)
+        except click.UsageError as exc:
+            cmd = exc.ctx.command_path if exc.ctx is not None else "vvn"
+            _fail(f"{exc.format_message()} (see `{cmd} --help`)", 2)
+        except click.ClickException as exc:
+            _fail(exc.format_message(), exc.exit_code)
+        except click.exceptions.Abort:
+            click.echo("vvn: interrupted", err=True)
+            sys.exit(130)
+        sys.exit(rv if isinstance(rv, int) else 0)
+
     def invoke(self, ctx: click.Context):
         try:
             return super().invoke(ctx)
-        except VvnError as exc:
-            click.echo(f"vvn: error: {exc}", err=True)
-            sys.exit(2)
+        except (click.ClickException, click.exceptions.Exit, click.exceptions.Abort):
+            raise
+        except Exception as exc:
+            if ctx.meta.get("vvn_debug") or os.environ.get("VVN_DEBUG", "") not in ("", "0"):
+                raise
+            if isinstance(exc, VvnError):
+                _fail(str(exc), 2)
+            if isinstance(exc, OSError):  # permission, read-only, disk full... not caught nearer
+                _fail(str(user_error(exc)), 2)
+            _fail(f"internal error: {type(exc).__name__}: {exc} (rerun with `vvn --debug` for the traceback)", 1)
         except KeyboardInterrupt:
             click.echo("vvn: interrupted", err=True)
             sys.exit(130)
@@ -34,11 +71,12 @@ class _Group(click.Group):
 
 @click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="vvn")
-def main() -> None:
+@click.option("--debug", is_flag=True, help="Show the full traceback of any error.")
+@click.pass_context
+def main(ctx: click.Context, debug: bool) -> None:
     """Virtual View Networks: single-image 3D object reconstruction from a class collection."""
+    ctx.meta["vvn_debug"] = debug
 
 
-_here = Path(__file__).parent
 for _name in _COMMAND_MODULES:
-    if (_here / f"{_name}.py").exists():
-        importlib.import_module(f"{__name__}.{_name}").register(main)
+    importlib.import_module(f"{__name__}.{_name}").register(main)

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-import json
 import time
 
 import click
 import numpy as np
+
+from .common import LibraryChoice, emit, json_option, overwrite_option
 
 from ..geometry.rotations import parse_viewpoint
 
@@ -18,7 +19,7 @@ __all__ = ["register"]
 @click.option("--collection", "collection", metavar="DIR", type=click.Path(file_okay=False), default=None,
               help="Collection holding the test instance.")
 @click.option("--instance", "instance", metavar="I", default=None, help="Test instance id in --collection.")
-@click.option("--pose", type=click.Choice(["estimated", "truth"]), default="estimated", show_default=True,
+@click.option("--pose", type=LibraryChoice("vvn.network.align", "POSES"), default="estimated", show_default=True,
               help="Camera of the instance used for docking: its keypoint-estimated camera, or its true "
                    "camera (only when asked).")
 @click.option("--image", "image", metavar="IMG", type=click.Path(dir_okay=False), default=None, help="Test image.")
@@ -27,19 +28,26 @@ __all__ = ["register"]
 @click.option("--viewpoint", metavar="AZ,EL,THETA", default=None, help="Viewpoint of --image in degrees.")
 @click.option("--docking-objects", type=click.IntRange(min=1), default=5, show_default=True,
               help="Docking objects nearest in pose (the paper's 10 is a setting).")
-@click.option("--dock-rule", type=click.Choice(["cheapest_incoming", "all"]), default="cheapest_incoming",
+@click.option("--dock-rule", type=LibraryChoice("vvn.network.dock", "DOCK_RULES"), default="cheapest_incoming",
               show_default=True, help="Keep only each docking point's cheapest incoming edge, or all edges.")
-@click.option("--no-mirror", is_flag=True, help="Do not align the mirrored test image.")
+@click.option("--mirror/--no-mirror", default=True, show_default=True, help="Also align the mirrored test image.")
 @click.option("--out", "out", type=click.Path(dir_okay=False), required=True, help="Output .npz of matches.")
 @click.option("--figure", type=click.Path(dir_okay=False), default=None, help="Also draw the alignment figure (PNG).")
-def align_command(net, collection, instance, pose, image, mask, viewpoint, docking_objects, dock_rule, no_mirror, out,
-                  figure):
+@overwrite_option("--out and --figure")
+@json_option
+def align_command(net, collection, instance, pose, image, mask, viewpoint, docking_objects, dock_rule, mirror, out,
+                  figure, overwrite, as_json):
     """Align a test object to every object of network NET by network geodesics.
 
     Either --collection DIR --instance I, or --image IMG --mask MASK --viewpoint AZ,EL,THETA.
     """
+    from ..io import atomic_files, check_output
     from ..network.align import Aligner, align_instance, save_alignment
     from ..network.dock import DockSettings
+
+    for p in (out, figure):
+        if p is not None:
+            check_output(p, overwrite)
 
     by_instance = collection is not None or instance is not None
     by_image = image is not None or mask is not None or viewpoint is not None
@@ -53,7 +61,7 @@ def align_command(net, collection, instance, pose, image, mask, viewpoint, docki
         from ..collection import load_collection
 
         col = load_collection(collection)
-        res = align_instance(aligner, col, instance, pose=pose, mirror=not no_mirror)
+        res = align_instance(aligner, col, instance, pose=pose, mirror=mirror)
         img = col[instance].image
     else:
         if image is None or mask is None or viewpoint is None:
@@ -67,15 +75,17 @@ def align_command(net, collection, instance, pose, image, mask, viewpoint, docki
         img, msk = load_image_and_mask(image, mask)
 
         res = aligner.align_image(img, msk, viewpoint_to_rotation(*parse_viewpoint(viewpoint)), test_id=Path(image).stem,
-                                  mirror=not no_mirror)
-    path = save_alignment(out, res)
-    if figure is not None:
-        from ..viz.alignment import alignment_figure
+                                  mirror=mirror)
+    with atomic_files(out, figure) as (tmp_out, tmp_figure):  # both files appear, or neither
+        save_alignment(tmp_out, res)
+        if figure is not None:
+            from ..viz.alignment import alignment_figure
 
-        alignment_figure(res, figure, test_image=img, network=aligner.network)
+            alignment_figure(res, tmp_figure, test_image=img, network=aligner.network)
+    path = out
     a = res.original
     finite = np.isfinite(a.cost)
-    click.echo(json.dumps({
+    emit({
         "out": str(path),
         "test": a.test_id,
         "objects": a.num_objects,
@@ -85,7 +95,11 @@ def align_command(net, collection, instance, pose, image, mask, viewpoint, docki
         "median_cost": float(np.median(a.cost[finite])) if finite.any() else None,
         "figure": figure,
         "seconds": round(time.perf_counter() - t0, 3),
-    }))
+    }, as_json, lambda r: [
+        f"aligned {r['test']} ({r['points']} points{' and its mirror' if r['mirror'] else ''}) to {r['objects']} "
+        f"network objects: {r['unmatched_points']} point(s) unmatched, median cost {r['median_cost']}",
+        f"  matches: {r['out']}" + (f"; figure: {r['figure']}" if r['figure'] else ""),
+    ])
 
 
 def register(group: click.Group) -> None:

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-import json
-
 import click
+
+from .common import emit, json_option, overwrite_option, quiet_option
 
 __all__ = ["register"]
 
@@ -26,15 +26,21 @@ def make_group() -> None:
               help="Images per procedural model (1 = every image a different object).")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--out", "out", type=click.Path(file_okay=False), required=True)
-@click.option("--overwrite", is_flag=True, help="Replace DIR if it exists.")
-def make_procedural(class_name: str, instances: int, views_per_model: int, seed: int, out: str, overwrite: bool) -> None:
+@overwrite_option("--out")
+@json_option
+@quiet_option
+def make_procedural(class_name: str, instances: int, views_per_model: int, seed: int, out: str, overwrite: bool,
+                    as_json: bool, quiet: bool) -> None:
     """Procedural objects of CLASS (built in, no files needed)."""
     from ..collection import save_collection
+    from ..io import check_output
     from ..sources.procedural import make_procedural_collection
 
-    col = make_procedural_collection(class_name, instances, seed=seed, views_per_model=views_per_model)
+    check_output(out, overwrite)
+    col = make_procedural_collection(class_name, instances, seed=seed, views_per_model=views_per_model,
+                                     progress=not quiet)
     save_collection(col, out, overwrite=overwrite)
-    click.echo(f"wrote {len(col)} instances of {len(col.source_ids)} {class_name} models to {out}")
+    _made(col, out, as_json)
 
 
 @make_group.command("cad")
@@ -43,15 +49,20 @@ def make_procedural(class_name: str, instances: int, views_per_model: int, seed:
 @click.option("--views", type=click.IntRange(min=1), default=60, show_default=True, help="Views per model.")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--out", "out", type=click.Path(file_okay=False), required=True)
-@click.option("--overwrite", is_flag=True, help="Replace DIR if it exists.")
-def make_cad(mesh_path: str, class_name: str, views: int, seed: int, out: str, overwrite: bool) -> None:
+@overwrite_option("--out")
+@json_option
+@quiet_option
+def make_cad(mesh_path: str, class_name: str, views: int, seed: int, out: str, overwrite: bool, as_json: bool,
+             quiet: bool) -> None:
     """Renders of CAD models with named 3D keypoints (PASCAL3D+ JSON dir or CAD/<class>.mat)."""
     from ..collection import save_collection
+    from ..io import check_output
     from ..sources.cad import make_cad_collection
 
-    col = make_cad_collection(mesh_path, class_name, views, seed=seed)
+    check_output(out, overwrite)
+    col = make_cad_collection(mesh_path, class_name, views, seed=seed, progress=not quiet)
     save_collection(col, out, overwrite=overwrite)
-    click.echo(f"wrote {len(col)} instances of {len(col.source_ids)} {class_name} models to {out}")
+    _made(col, out, as_json)
 
 
 @make_group.command("pascal")
@@ -60,15 +71,24 @@ def make_cad(mesh_path: str, class_name: str, views: int, seed: int, out: str, o
 @click.option("--class", "class_name", required=True, help="Object class, e.g. car.")
 @click.option("--margin", type=click.FloatRange(min=0), default=0.05, show_default=True, help="Crop margin (fraction of the box).")
 @click.option("--out", "out", type=click.Path(file_okay=False), required=True)
-@click.option("--overwrite", is_flag=True, help="Replace DIR if it exists.")
-def make_pascal(annotations: str, voc: str, class_name: str, margin: float, out: str, overwrite: bool) -> None:
+@overwrite_option("--out")
+@json_option
+def make_pascal(annotations: str, voc: str, class_name: str, margin: float, out: str, overwrite: bool,
+                as_json: bool) -> None:
     """Real PASCAL VOC objects with the Berkeley keypoint annotations (no truth)."""
     from ..collection import save_collection
+    from ..io import check_output
     from ..sources.pascal import make_pascal_collection
 
+    check_output(out, overwrite)
     col = make_pascal_collection(voc, annotations, class_name, margin=margin)
     save_collection(col, out, overwrite=overwrite)
-    click.echo(f"wrote {len(col)} {class_name} instances to {out}")
+    _made(col, out, as_json)
+
+
+def _made(col, out: str, as_json: bool) -> None:
+    emit({"out": str(out), "class": col.class_name, "instances": len(col), "models": len(col.source_ids)}, as_json,
+         lambda r: [f"wrote {r['instances']} instances of {r['models']} {r['class']} models to {r['out']}"])
 
 
 def collection_summary(path: str) -> dict:
@@ -92,17 +112,15 @@ def collection_summary(path: str) -> dict:
 
 @collection_group.command("info")
 @click.argument("path", metavar="DIR", type=click.Path())
-@click.option("--json", "as_json", is_flag=True, help="Print JSON.")
+@json_option
 def info(path: str, as_json: bool) -> None:
     """Summarise a collection."""
-    s = collection_summary(path)
-    if as_json:
-        click.echo(json.dumps(s, indent=1))
-        return
-    click.echo(f"{path}: {s['class']}, {s['instances']} instances of {s['models']} models")
-    click.echo(f"  keypoints ({len(s['keypoint_names'])}): {', '.join(s['keypoint_names'])}")
-    click.echo(f"  mean visible keypoints: {s['mean_visible_keypoints']:.1f}")
-    click.echo(f"  truth: {'yes' if s['has_truth'] else 'no'}, cameras: {'yes' if s['has_cameras'] else 'no'}")
+    emit(collection_summary(path), as_json, lambda s: [
+        f"{path}: {s['class']}, {s['instances']} instances of {s['models']} models",
+        f"  keypoints ({len(s['keypoint_names'])}): {', '.join(s['keypoint_names'])}",
+        f"  mean visible keypoints: {s['mean_visible_keypoints']:.1f}",
+        f"  truth: {'yes' if s['has_truth'] else 'no'}, cameras: {'yes' if s['has_cameras'] else 'no'}",
+    ])
 
 
 @collection_group.command("show")
@@ -111,17 +129,21 @@ def info(path: str, as_json: bool) -> None:
 @click.option("--max", "max_instances", type=click.IntRange(min=1), default=48, show_default=True)
 @click.option("--columns", type=click.IntRange(min=1), default=8, show_default=True)
 @click.option("--mirrored", is_flag=True, help="Show every instance's mirrored copy next to it.")
-def show(path: str, out: str, max_instances: int, columns: int, mirrored: bool) -> None:
+@overwrite_option("--out")
+@json_option
+def show(path: str, out: str, max_instances: int, columns: int, mirrored: bool, overwrite: bool, as_json: bool) -> None:
     """Contact sheet: images with mask outline and keypoints coloured by name."""
     from ..collection import load_collection
+    from ..io import check_output
     from ..viz.sheets import contact_sheet, save_png
 
+    check_output(out, overwrite)
     col = load_collection(path, with_truth=False)
     insts = col.instances[:max_instances]
     if mirrored:
         insts = [x for i in insts[: max(1, max_instances // 2)] for x in (i, col.mirrored(i))]
     save_png(contact_sheet(col, insts, columns=columns, max_instances=max_instances), out)
-    click.echo(f"wrote {out}")
+    emit({"out": str(out), "instances": len(insts)}, as_json, lambda r: [f"wrote {r['out']} ({r['instances']} images)"])
 
 
 def register(group: click.Group) -> None:

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-import json
-
 import click
+
+from .common import backend_option, emit, json_option, overwrite_option, quiet_option
 
 __all__ = ["register"]
 
@@ -14,11 +14,11 @@ __all__ = ["register"]
 @click.option("--class", "class_name", default="car", show_default=True, help="Procedural class.")
 @click.option("--instances", type=click.IntRange(min=12), default=120, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--backend", type=click.Choice(["sift", "mobilenet"]), default="sift", show_default=True)
+@backend_option
 @click.option("--workers", type=click.IntRange(min=1), default=2, show_default=True)
-@click.option("--overwrite", is_flag=True, help="Replace the contents of --out.")
-@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON at the end.")
-@click.option("-q", "--quiet", is_flag=True, help="No progress bars.")
+@overwrite_option("--out (a previous demo output)")
+@json_option
+@quiet_option
 def demo(out, class_name, instances, seed, backend, workers, overwrite, as_json, quiet) -> None:
     """Make a procedural collection, build its network, reconstruct held-out objects, score them."""
     from ..demo import DemoSettings, run_demo
@@ -29,7 +29,7 @@ def demo(out, class_name, instances, seed, backend, workers, overwrite, as_json,
                       build=BuildSettings(features=make_config(backend)), workers=workers)
     summary = run_demo(out, st, overwrite=overwrite, progress=not quiet, log=lambda m: click.echo(m, err=as_json))
     if as_json:
-        click.echo(json.dumps(summary, indent=1))
+        emit(summary, as_json)
 
 
 def register(group: click.Group) -> None:

@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import click
+
+from .common import LibraryChoice, backend_option, emit, json_option, overwrite_option, quiet_option
 
 __all__ = ["register"]
 
@@ -15,39 +16,41 @@ def eval_group() -> None:
     """Evaluate alignment and reconstruction against ground truth."""
 
 
-def _print_table(report: dict) -> None:
+def _table(report: dict) -> list[str]:
     bins = "  ".join(f"{a:>3}-{b:<3}" for a, b in report["bins_deg"])
-    click.echo(f"{report['class']} ({report['backend']}), {report['pairs']} pairs; mean error (px) by viewpoint difference")
-    click.echo(f"  {'method':22s} {bins}")
+    lines = [f"{report['class']} ({report['backend']}), {report['pairs']} pairs; mean error (px) by viewpoint difference",
+             f"  {'method':22s} {bins}"]
     for m, vals in report["methods"].items():
         row = "  ".join(f"{v:7.1f}" if v is not None else "     - " for v in vals)
-        click.echo(f"  {m:22s} {row}")
+        lines.append(f"  {m:22s} {row}")
     if report.get("pose_accuracy"):
         acc = report["pose_accuracy"]
-        click.echo("  pose accuracy: " + ", ".join(f"{k} {v:.2f}" for k, v in acc.items()))
+        lines.append("  pose accuracy: " + ", ".join(f"{k} {v:.2f}" for k, v in acc.items()))
+    return lines
 
 
 @eval_group.command("align")
 @click.argument("path", metavar="DIR", type=click.Path())
-@click.option("--features", "backend", type=click.Choice(["sift", "mobilenet"]), default="sift", show_default=True)
+@backend_option
 @click.option("--weights", type=click.Path(dir_okay=False), default=None, help="MobileNet weights (.tflite).")
 @click.option("--methods", default=",".join(("nn", "siftflow", "vvn", "vvn_pred_pose", "vvn_pred_pose_top2", "vvn_pred_pose_top4")),
               show_default=True, help="Comma-separated methods.")
 @click.option("--out", "out", type=click.Path(file_okay=False), default=None,
-              help="Report folder [default: DIR.eval-align-<features>].")
+              help="Report folder [default: DIR.eval-align-<backend>].")
 @click.option("--test-fraction", type=click.FloatRange(0, 1, min_open=True, max_open=True), default=0.2, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--k", type=click.IntRange(min=1), default=30, show_default=True, help="Pose neighbours in the network.")
 @click.option("--siftflow-pairs", type=click.IntRange(min=1), default=20, show_default=True, help="SIFT flow pairs per bin.")
 @click.option("--workers", type=click.IntRange(min=1), default=2, show_default=True)
-@click.option("--dock-rule", type=click.Choice(["cheapest_incoming", "all"]), default="cheapest_incoming", show_default=True,
+@click.option("--dock-rule", type=LibraryChoice("vvn.network.dock", "DOCK_RULES"), default="cheapest_incoming", show_default=True,
               help="Keep only each docking point's cheapest incoming edge (the paper's rule), or all edges.")
 @click.option("--docking-objects", type=click.IntRange(min=1), default=5, show_default=True,
               help="Docking objects nearest in pose (the paper's 10 is a setting).")
-@click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
-@click.option("-q", "--quiet", is_flag=True, help="No progress bars.")
+@overwrite_option("the report in --out (its training split and network are reused when they match)")
+@json_option
+@quiet_option
 def align_cmd(path, backend, weights, methods, out, test_fraction, seed, k, siftflow_pairs, workers, dock_rule,
-              docking_objects, as_json, quiet) -> None:
+              docking_objects, overwrite, as_json, quiet) -> None:
     """Keypoint-transfer error by viewpoint difference (paper eq. 5) for NN, SIFT flow and VVN."""
     from ..evaluate.alignment import AlignEvalSettings, evaluate_alignment
 
@@ -59,12 +62,8 @@ def align_cmd(path, backend, weights, methods, out, test_fraction, seed, k, sift
                            test_fraction=test_fraction, seed=seed, siftflow_pairs=siftflow_pairs, workers=workers,
                            dock_rule=dock_rule, dock_objects=docking_objects)
     out = out or f"{Path(path).resolve()}.eval-align-{backend}"
-    report = evaluate_alignment(path, out, st, progress=not quiet)
-    if as_json:
-        click.echo(json.dumps(report, indent=1))
-    else:
-        _print_table(report)
-        click.echo(f"report, plot and example alignments in {out}")
+    report = evaluate_alignment(path, out, st, progress=not quiet, overwrite=overwrite)
+    emit(report, as_json, lambda r: [*_table(r), f"report, plot and example alignments in {out}"])
 
 
 def register(group: click.Group) -> None:
@@ -73,10 +72,10 @@ def register(group: click.Group) -> None:
 
 @eval_group.command("recon")
 @click.argument("path", metavar="DIR", type=click.Path())
-@click.option("--features", "backend", type=click.Choice(["sift", "mobilenet"]), default="sift", show_default=True)
+@backend_option
 @click.option("--weights", type=click.Path(dir_okay=False), default=None, help="MobileNet weights (.tflite).")
 @click.option("--out", "out", type=click.Path(file_okay=False), default=None,
-              help="Report folder [default: DIR.eval-recon-<features>].")
+              help="Report folder [default: DIR.eval-recon-<backend>].")
 @click.option("--methods", default="full,no_inliers,no_resampling,no_snapping,no_mirror,flat", show_default=True)
 @click.option("--test-fraction", type=click.FloatRange(0, 1, min_open=True, max_open=True), default=0.2, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
@@ -85,10 +84,11 @@ def register(group: click.Group) -> None:
 @click.option("--workers", type=click.IntRange(min=1), default=2, show_default=True)
 @click.option("--docking-objects", type=click.IntRange(min=1), default=5, show_default=True,
               help="Docking objects nearest in pose (the paper's 10 is a setting).")
-@click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
-@click.option("-q", "--quiet", is_flag=True, help="No progress bars.")
+@overwrite_option("the report in --out (its training split and network are reused when they match)")
+@json_option
+@quiet_option
 def recon_cmd(path, backend, weights, out, methods, test_fraction, seed, k, max_instances, workers, docking_objects,
-              as_json, quiet) -> None:
+              overwrite, as_json, quiet) -> None:
     """Shape error of single-image reconstructions against the true surface, with the ablations."""
     from ..evaluate.reconstruction import run_reconstruction_experiment
     from ..features import make_config
@@ -98,29 +98,29 @@ def recon_cmd(path, backend, weights, out, methods, test_fraction, seed, k, max_
     build = BuildSettings(k=k, features=make_config(backend, weights=weights))
     rep = run_reconstruction_experiment(path, out, build, test_fraction=test_fraction, seed=seed, workers=workers, max_instances=max_instances,
                                         methods=[m.strip() for m in methods.split(",") if m.strip()], progress=not quiet,
-                                        dock_objects=docking_objects)
-    if as_json:
-        slim = {k: v for k, v in rep.items() if k != "per_instance"}
-        click.echo(json.dumps(slim, indent=1, default=float))
-        return
-    click.echo(f"{rep['class']}: {rep['instances']} test objects (chamfer and depth error over the bbox diagonal)")
+                                        dock_objects=docking_objects, overwrite=overwrite)
+    emit({k: v for k, v in rep.items() if k != "per_instance"}, as_json, lambda r: [*_recon_table(r), f"report in {out}"])
+
+
+def _recon_table(rep: dict) -> list[str]:
     def f(v, spec):
         return "-" if v is None else format(v, spec)
 
+    lines = [f"{rep['class']}: {rep['instances']} test objects (chamfer and depth error over the bbox diagonal)"]
     for m, s in rep["methods"].items():
-        click.echo(f"  {m:14s} chamfer {f(s.get('chamfer'), '.4f')}  depth {f(s.get('depth_error'), '.4f')}  "
-                   f"rotation {f(s.get('rotation_deg'), '.1f')} deg  depth scale {f(s.get('depth_scale'), '.2f')}")
+        lines.append(f"  {m:14s} chamfer {f(s.get('chamfer'), '.4f')}  depth {f(s.get('depth_error'), '.4f')}  "
+                     f"rotation {f(s.get('rotation_deg'), '.1f')} deg  depth scale {f(s.get('depth_scale'), '.2f')}")
     if rep.get("failures"):
-        click.echo(f"  not reconstructed: {len(rep['failures'])} ({', '.join(sorted(rep['failures'])[:5])})")
-    click.echo(f"report in {out}")
+        lines.append(f"  not reconstructed: {len(rep['failures'])} ({', '.join(sorted(rep['failures'])[:5])})")
+    return lines
 
 
 @eval_group.command("dense")
 @click.argument("path", metavar="DIR", type=click.Path())
-@click.option("--features", "backend", type=click.Choice(["sift", "mobilenet"]), default="sift", show_default=True)
+@backend_option
 @click.option("--weights", type=click.Path(dir_okay=False), default=None, help="MobileNet weights (.tflite).")
 @click.option("--out", "out", type=click.Path(file_okay=False), default=None,
-              help="Report folder [default: DIR.eval-recon-<features>, shared with eval recon].")
+              help="Report folder [default: DIR.eval-recon-<backend>, shared with eval recon].")
 @click.option("--test-fraction", type=click.FloatRange(0, 1, min_open=True, max_open=True), default=0.2, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--k", type=click.IntRange(min=1), default=30, show_default=True)
@@ -128,9 +128,11 @@ def recon_cmd(path, backend, weights, out, methods, test_fraction, seed, k, max_
 @click.option("--workers", type=click.IntRange(min=1), default=2, show_default=True)
 @click.option("--docking-objects", type=click.IntRange(min=1), default=5, show_default=True,
               help="Docking objects nearest in pose (the paper's 10 is a setting).")
-@click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
-@click.option("-q", "--quiet", is_flag=True, help="No progress bars.")
-def dense_cmd(path, backend, weights, out, test_fraction, seed, k, max_instances, workers, docking_objects, as_json,
+@overwrite_option("dense.json in --out (its training split and network are reused when they match)")
+@json_option
+@quiet_option
+def dense_cmd(path, backend, weights, out, test_fraction, seed, k, max_instances, workers, docking_objects, overwrite,
+              as_json,
               quiet) -> None:
     """Dense correspondence error of the network's matches against truth, by viewpoint difference.
 
@@ -141,20 +143,23 @@ def dense_cmd(path, backend, weights, out, test_fraction, seed, k, max_instances
     from ..features import make_config
     from ..network.build import BuildSettings
 
+    from ..io import check_output
+
     out = out or f"{Path(path).resolve()}.eval-recon-{backend}"
+    check_output(Path(out) / "dense.json", overwrite)
     build = BuildSettings(k=k, features=make_config(backend, weights=weights))
     rep = run_correspondence_experiment(path, out, build, test_fraction=test_fraction, seed=seed, workers=workers,
                                         max_instances=max_instances, progress=not quiet, dock_objects=docking_objects)
-    if as_json:
-        click.echo(json.dumps(rep, indent=1, default=float))
-        return
+    emit(rep, as_json, lambda r: [*_dense_table(r), f"report in {Path(out) / 'dense.json'}"])
+
+
+def _dense_table(rep: dict) -> list[str]:
     bins = "  ".join(f"{a:>3}-{b:<3}" for a, b in rep["bins_deg"])
-    click.echo(f"{rep['class']} ({rep['backend']}), {rep['instances']} test objects; dense match error "
-               f"(px of the 150-px frame) by viewpoint difference")
-    click.echo(f"  {'':22s}{bins}")
+    lines = [f"{rep['class']} ({rep['backend']}), {rep['instances']} test objects; dense match error "
+             f"(px of the 150-px frame) by viewpoint difference", f"  {'':22s}{bins}"]
 
     def row(name, vals, spec):
-        click.echo(f"  {name:22s}" + "  ".join(f"{'-':>7}" if v is None else f"{v:7{spec}}" for v in vals))
+        lines.append(f"  {name:22s}" + "  ".join(f"{'-':>7}" if v is None else f"{v:7{spec}}" for v in vals))
 
     row("median error", rep["median_error"], ".1f")
     row("median error visible", rep["median_error_visible"], ".1f")
@@ -162,4 +167,4 @@ def dense_cmd(path, backend, weights, out, test_fraction, seed, k, max_instances
     row("warp coefficient", rep["warp_coefficient"], ".2f")
     row("warp share", rep["warp_share"], ".2f")
     row("hidden share", rep["hidden_share"], ".2f")
-    click.echo(f"report in {Path(out) / 'dense.json'}")
+    return lines

@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import click
 
+from .common import LibraryChoice, backend_option, emit, json_option, quiet_option
+
 __all__ = ["register"]
 
 
 @click.command("features")
 @click.argument("collection", metavar="DIR", type=click.Path(file_okay=False))
-@click.option("--backend", type=click.Choice(["sift", "mobilenet"]), default="sift", show_default=True)
+@backend_option
 @click.option("--stride", type=click.IntRange(1, 64), default=8, show_default=True, help="Grid step (px of the 150-px frame).")
 @click.option("--weights", type=click.Path(dir_okay=False), default=None,
               help="MobileNetV2 .tflite file (default: $VVN_MOBILENET_WEIGHTS).")
@@ -17,12 +19,15 @@ __all__ = ["register"]
 @click.option("--height", type=click.IntRange(16, 1024), default=150, show_default=True, help="Object height after resizing.")
 @click.option("--sift-size", type=click.FloatRange(min=0, min_open=True), default=None,
               help="SIFT keypoint size (a bin is 1.5 x size px) [default: 12].")
-@click.option("--sift-norm", type=click.Choice(["l2", "root", "none"]), default=None, help="SIFT normalisation [default: l2].")
-@click.option("--sampling", type=click.Choice(["interpolate", "offsets"]), default=None,
+@click.option("--sift-norm", type=LibraryChoice("vvn.features.sift", "NORMS"), default=None,
+              help="SIFT normalisation [default: l2].")
+@click.option("--sampling", type=LibraryChoice("vvn.features.mobilenet", "SAMPLINGS"), default=None,
               help="MobileNet grid sampling [default: interpolate].")
-@click.option("--no-mirrors", is_flag=True, help="Skip the mirrored copies (ids <id>~m).")
-@click.option("--quiet", "-q", is_flag=True, help="No progress bar.")
-def features_command(collection, backend, stride, weights, workers, height, sift_size, sift_norm, sampling, no_mirrors, quiet):
+@click.option("--mirrors/--no-mirrors", default=True, show_default=True, help="Also the mirrored copies (ids <id>~m).")
+@json_option
+@quiet_option
+def features_command(collection, backend, stride, weights, workers, height, sift_size, sift_norm, sampling, mirrors,
+                     as_json, quiet):
     """Compute SIFT or MobileNetV2 features on a stride grid inside every mask of DIR.
 
     Features go to DIR/features/<backend>-s<stride>/; cached instances are kept unless a setting
@@ -42,8 +47,9 @@ def features_command(collection, backend, stride, weights, workers, height, sift
     if weights is not None and backend != "mobilenet":
         raise click.UsageError("--weights applies to --backend mobilenet only")
     config = make_config(backend, stride, weights, **settings)
-    res = update_collection_features(collection, config, mirrors=not no_mirrors, workers=workers, progress=not quiet)
-    click.echo(f"{res.path}: {len(res.computed)} computed, {res.reused} cached, {res.removed} stale removed")
+    res = update_collection_features(collection, config, mirrors=mirrors, workers=workers, progress=not quiet)
+    emit({"path": str(res.path), "computed": len(res.computed), "cached": res.reused, "stale_removed": res.removed},
+         as_json, lambda r: [f"{r['path']}: {r['computed']} computed, {r['cached']} cached, {r['stale_removed']} stale removed"])
 
 
 def register(group: click.Group) -> None:

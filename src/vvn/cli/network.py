@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
-import json
 import time
 
 import click
+
+from .common import backend_option, emit, json_option, quiet_option
 
 __all__ = ["register"]
 
@@ -23,18 +24,20 @@ def network_group() -> None:
               help="Warp weight [default: alpha-scale x median descriptor distance / 150 px].")
 @click.option("--alpha-scale", type=click.FloatRange(min=0), default=4.0, show_default=True,
               help="The constant of the default alpha.")
-@click.option("--backend", type=click.Choice(["sift", "mobilenet"]), default="sift", show_default=True)
+@backend_option
 @click.option("--stride", type=click.IntRange(1, 64), default=8, show_default=True, help="Grid step (px of the 150-px frame).")
 @click.option("--weights", type=click.Path(dir_okay=False), default=None, help="MobileNetV2 .tflite file.")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
               help="Local worker processes (features and precompute).")
 @click.option("--scheduler", metavar="ADDR", default=None, help="Dask scheduler address for the precompute.")
-@click.option("--no-mirrors", is_flag=True, help="Leave the mirrored copies out of the network.")
-@click.option("--no-precompute", is_flag=True, help="Stop after writing the graph.")
+@click.option("--mirrors/--no-mirrors", default=True, show_default=True, help="Put the mirrored copies in the network.")
+@click.option("--precompute/--no-precompute", default=True, show_default=True,
+              help="Precompute the geodesic table (else stop after writing the graph).")
 @click.option("--overwrite", is_flag=True, help="Rebuild NET from scratch (without it, a NET with other settings is refused and one with the same settings is resumed).")
-@click.option("--quiet", "-q", is_flag=True, help="No progress bars.")
-def build_command(collection, out, k, alpha, alpha_scale, backend, stride, weights, workers, scheduler, no_mirrors,
-                  no_precompute, overwrite, quiet):
+@json_option
+@quiet_option
+def build_command(collection, out, k, alpha, alpha_scale, backend, stride, weights, workers, scheduler, mirrors,
+                  precompute, overwrite, as_json, quiet):
     """Build the network of collection DIR into NET and precompute its point-to-point geodesics.
 
     Running it again with the same settings resumes an interrupted precompute.
@@ -50,8 +53,8 @@ def build_command(collection, out, k, alpha, alpha_scale, backend, stride, weigh
     t0 = time.perf_counter()
     features = cached_config(collection, backend, stride, weights)
     settings = BuildSettings(k=k, alpha=alpha, alpha_scale=alpha_scale, features=features)
-    path = build_network(collection, out, settings, mirrors=not no_mirrors, workers=workers,
-                         scheduler=scheduler, precompute=not no_precompute, overwrite=overwrite, progress=not quiet)
+    path = build_network(collection, out, settings, mirrors=mirrors, workers=workers,
+                         scheduler=scheduler, precompute=precompute, overwrite=overwrite, progress=not quiet)
     st = read_network_settings(path)
     summary = {
         "network": str(path),
@@ -62,21 +65,27 @@ def build_command(collection, out, k, alpha, alpha_scale, backend, stride, weigh
         "alpha": st["alpha"],
         "warps": st["warps"],
         "skipped_instances": len(st.get("skipped_instances", [])),
-        "precomputed": (path / "table").is_dir() and not no_precompute,
+        "precomputed": (path / "table").is_dir() and precompute,
         "seconds": round(time.perf_counter() - t0, 2),
     }
-    click.echo(json.dumps(summary))
+    emit(summary, as_json, lambda r: [
+        f"network {r['network']}: {r['objects']} objects, {r['nodes']} nodes, {r['edges']} edges "
+        f"({r['pairs']} object pairs, alpha {r['alpha']:.4g})",
+        f"  geodesic table: {'precomputed' if r['precomputed'] else 'not computed (--no-precompute)'}; "
+        f"{r['skipped_instances']} instance(s) skipped; {r['seconds']} s",
+    ])
 
 
 @network_group.command("info")
 @click.argument("net", metavar="NET", type=click.Path(file_okay=False))
-def info_command(net):
-    """Print the settings and sizes of network NET as JSON."""
+@json_option
+def info_command(net, as_json):
+    """Print the settings and sizes of network NET."""
     from ..network.model import read_network_settings
 
     st = read_network_settings(net)
-    st = {k: v for k, v in st.items() if k not in ("keypoint_names", "mirror_pairs")}
-    click.echo(json.dumps(st, indent=1))
+    st = {k: v for k, v in st.items() if k not in ("keypoint_names", "mirror_pairs", "sha256")}
+    emit(st, as_json)
 
 
 def register(group: click.Group) -> None:

@@ -27,7 +27,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import time
 from dataclasses import dataclass, field
@@ -35,8 +34,8 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
-from tqdm import tqdm
 
+from .. import io as vio
 from ..baselines.nn import nearest_neighbor_indices
 from ..baselines.siftflow import dense_sift, siftflow_match, siftflow_match_grid
 from ..collection import Collection
@@ -47,6 +46,7 @@ from ..network.align import Aligner, feature_box
 from ..network.build import BuildSettings
 from ..network.dock import DockSettings
 from ..pose import PoseClassifier, azimuth_bin, pose_descriptor, topk_accuracy
+from ..progress import bar as progress_bar
 from ..viz.alignment import alignment_figure
 from ..viz.report import alignment_report
 from .protocol import BINS_DEG, bin_index, bin_means, transfer_error
@@ -123,13 +123,22 @@ def evaluate_alignment(
     settings: AlignEvalSettings = AlignEvalSettings(),
     *,
     progress: bool = True,
+    overwrite: bool = False,
 ) -> dict[str, Any]:
     """Run the alignment experiment on a collection with truth; write the report under ``out``.
 
     Returns the report dictionary (also written to ``out/report.json``, and as a page with the plot
     and example figures to ``out/report.html``): ``bins_deg``, ``methods``
     (one mean error per bin per method, None for an empty bin; the collection is one class), ``pairs``, ``pose_accuracy`` (top1/top2/top4), the split, counts and timings.
+    An existing report is refused unless ``overwrite``; the training split and network in ``out``
+    are reused when their settings match. A folder ``out`` made by a failing run is removed again.
     """
+    vio.check_output(Path(out) / "report.json", overwrite)
+    with vio.work_dir(out):
+        return _evaluate_alignment(collection, out, settings, progress=progress)
+
+
+def _evaluate_alignment(collection, out, settings: AlignEvalSettings, *, progress: bool) -> dict[str, Any]:
     t0 = time.perf_counter()
     cpath = Path(collection)
     out = Path(out)
@@ -190,7 +199,7 @@ def evaluate_alignment(
         return res
 
     t1 = time.perf_counter()
-    for t in tqdm(tests, desc=f"eval {col.class_name}", disable=not progress, leave=False):
+    for t in progress_bar(tests, desc=f"eval {col.class_name}", unit="obj", progress=progress):
         if "nn" in st.methods:
             for r in train_list:
                 idx = nearest_neighbor_indices(t.descriptors, r.descriptors)
@@ -237,19 +246,16 @@ def evaluate_alignment(
     report["timings_s"]["total"] = round(time.perf_counter() - t0, 2)
 
     # ---- artifacts: per-pair errors, plot, example figures
-    tmp_npz = out / f".pair_errors.tmp{os.getpid()}.npz"
-    np.savez_compressed(
-        tmp_npz,
+    vio.write_npz(
+        out / "pair_errors.npz",
+        compressed=True,
         test=np.array([k[0] for k in keys]), train=np.array([k[1] for k in keys]),
         bin=np.array([bins[k] for k in keys]),
         **{m: np.array([errors[m].get(k, np.nan) for k in keys]) for m in st.methods},
     )
-    os.replace(tmp_npz, out / "pair_errors.npz")
     plot_alignment_curves(report, out / "alignment_error.png")
     _example_figures(aligner, tests[: st.examples], by_id, train_col, out)
-    tmp = out / f".report.json.tmp{os.getpid()}"
-    tmp.write_text(json.dumps(report, indent=1))
-    os.replace(tmp, out / "report.json")
+    vio.write_json(out / "report.json", report, default=float, nonfinite_as_null=True)
     alignment_report(out, report, examples=[t.id for t in tests[: st.examples]])
     return report
 
@@ -279,7 +285,7 @@ def _siftflow_errors(sample, tests, train, by_id, config: FeatureConfig, progres
             dense[iid] = (dense_sift(p.image), p.mask)
         return dense[iid]
 
-    for tid, rid in tqdm(sample, desc="siftflow", disable=not progress, leave=False):
+    for tid, rid in progress_bar(sample, desc="siftflow", unit="pair", progress=progress):
         t, r = tmap[tid], train[rid]
         if config.backend == "sift":
             da, ma = frame(tid)
@@ -316,10 +322,11 @@ def plot_alignment_curves(report: dict[str, Any], path: str | os.PathLike, title
     ax.legend(fontsize=8)
     fig.tight_layout()
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}.png")
-    fig.savefig(tmp)
-    plt.close(fig)
-    os.replace(tmp, path)
+    try:
+        with vio.atomic_write(path) as f:
+            fig.savefig(f, format="png", metadata={"Software": None})
+    finally:
+        plt.close(fig)
     return path
 
 

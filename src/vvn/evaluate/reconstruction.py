@@ -53,18 +53,17 @@ Metrics (all lengths divided by the diagonal of the reference surface's bounding
 
 from __future__ import annotations
 
-import json
 import os
-import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
 from scipy.spatial import cKDTree
-from tqdm import tqdm
 
+from .. import io as vio
 from ..collection import Collection, Instance, Truth, load_collection
+from ..progress import bar as progress_bar
 from ..errors import VvnError
 from ..geometry.rotations import MIRROR, project_to_so3, rotation_angle_deg
 from ..network.align import Aligner
@@ -341,7 +340,7 @@ def evaluate_reconstruction(
     pose : which camera docks a test object: "estimated" (its keypoint-estimated camera, paper
         section 5.2; the collection must hold cameras) or "truth". Truth is otherwise used only to score.
     max_instances : score only the first n test instances (in collection order).
-    progress : tqdm bar on stderr (off when stderr is not a terminal).
+    progress : progress bar on stderr (vvn.progress: a bar on a terminal, a line now and then in a log).
     on_reconstruction : called with (instance, reconstruction) for the first method's reconstruction
         of every scored instance (e.g. to save examples).
 
@@ -378,7 +377,7 @@ def evaluate_reconstruction(
         raise VvnError(f"{col.path or col.class_name}: no test instances to reconstruct")
     per_instance: dict[str, dict] = {}
     failures: dict[str, str] = {}
-    bar = tqdm(test_ids, desc="reconstruct", unit="obj", disable=not (progress and sys.stderr.isatty()))
+    bar = progress_bar(test_ids, desc="reconstruct", unit="obj", progress=progress)
     for iid in bar:
         inst = col[iid]
         if inst.truth is None:
@@ -438,6 +437,7 @@ def run_reconstruction_experiment(
     examples: int = 2,
     progress: bool = True,
     dock_objects: int | None = None,
+    overwrite: bool = False,
 ) -> dict:
     """``vvn eval recon``: the paper's section 5.2 protocol on a collection with truth.
 
@@ -445,10 +445,20 @@ def run_reconstruction_experiment(
     is built on the training split with the estimated cameras (:func:`vvn.evaluate.setup.prepare_network`),
     and every test object, docked with its keypoint-estimated camera, is reconstructed with each
     method and scored against its true surface. The report is written to ``out/report.json`` and,
-    with the first ``examples`` reconstructions (``out/examples/<id>/``), to ``out/report.html``.
+    with the first ``examples`` reconstructions (``out/examples/<id>/``), to ``out/report.html``; an
+    existing report is refused unless ``overwrite`` (the training split and network in ``out`` are
+    reused when their settings match). A folder ``out`` made by a failing run is removed again.
     ``dock_objects``: docking objects (default :class:`vvn.network.dock.DockSettings`'s; the paper's 10).
     """
     require_truth(collection, "reconstruction evaluation")
+    vio.check_output(Path(out) / "report.json", overwrite)
+    with vio.work_dir(out):
+        return _run_experiment(collection, out, prepare_network, build, test_fraction, seed, workers, methods,
+                               max_instances, examples, progress, dock_objects)
+
+
+def _run_experiment(collection, out, prepare_network, build, test_fraction, seed, workers, methods, max_instances,
+                    examples, progress, dock_objects) -> dict:
     prep = prepare_network(collection, out, build, test_fraction=test_fraction, seed=seed, workers=workers,
                            progress=progress)
     if not prep.collection.has_truth:
@@ -457,7 +467,7 @@ def run_reconstruction_experiment(
 
     def keep(inst: Instance, rec: Reconstruction) -> None:
         if len(clouds) < examples:
-            save_reconstruction(rec, Path(out) / "examples" / inst.id, image=inst.image)
+            save_reconstruction(rec, Path(out) / "examples" / inst.id, image=inst.image, overwrite=True)
             clouds[inst.id] = (rec.points, rec.colours, rec.mirror)
 
     from ..network.align import Aligner
@@ -470,10 +480,7 @@ def run_reconstruction_experiment(
     rep["dock_objects"] = dock.objects
     rep["split"] = {"train_models": prep.split.train_sources, "test_models": prep.split.test_sources}
     rep["backend"] = read_network_settings(prep.net_dir)["backend"]
-    path = Path(out) / "report.json"
-    tmp = path.with_name(f".report.json.tmp{os.getpid()}")
-    tmp.write_text(json.dumps(rep, indent=1, default=float))
-    os.replace(tmp, path)
+    vio.write_json(Path(out) / "report.json", rep, default=float, nonfinite_as_null=True)
     viewpoints = {i.id: i.truth.azimuth for i in prep.collection.instances if i.id in rep["per_instance"]}
     reconstruction_report(out, rep, viewpoints=viewpoints, examples=list(clouds), clouds=clouds)
     return rep

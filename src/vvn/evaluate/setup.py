@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import os
+import sys
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 from ..cameras import run_cameras
 from ..collection import Collection, load_collection, read_manifest, save_collection
 from ..errors import VvnError
+from ..io import os_errors
 from ..network.build import BuildSettings, build_network
 from .protocol import Split, split_by_source
 
@@ -60,11 +62,12 @@ def prepare_network(
 
     cpath = Path(collection)
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    col = load_collection(cpath)
+    col = load_collection(cpath)  # before anything is written: a bad input leaves no output
+    with os_errors(out):
+        out.mkdir(parents=True, exist_ok=True)
     if any(i.camera is None for i in col.instances):
         if progress:
-            print(f"[eval] estimating cameras of {cpath}", flush=True)
+            print(f"[eval] estimating cameras of {cpath}", file=sys.stderr, flush=True)
         run_cameras(cpath)
         col = load_collection(cpath)
     split = split_by_source(col, test_fraction, seed)

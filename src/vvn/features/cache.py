@@ -23,18 +23,18 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import sys
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import as_completed
 from dataclasses import dataclass
-from multiprocessing import get_context
 from pathlib import Path
 from typing import Any, Iterator
 
 import numpy as np
-from tqdm import tqdm
 
+from .. import io as vio
 from ..collection import Collection, Instance, load_collection
 from ..errors import VvnError
+from ..parallel import process_pool
+from ..progress import bar as progress_bar
 from .extract import DEFAULT_BACKEND, DEFAULT_STRIDE, FeatureConfig, _extract, make_config
 from .grid import GridFeatures
 
@@ -98,34 +98,18 @@ def _items(col: Collection, mirrors: bool) -> Iterator[Instance]:
                 yield m
 
 
-def _write_atomic(path: Path, write) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        with open(tmp, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-
-
 def _save(path: Path, iid: str, feats: GridFeatures, digest: str, source: str) -> None:
-    def write(f):
-        np.savez(
-            f,
-            positions=feats.positions,
-            descriptors=feats.descriptors,
-            scale=np.float64(feats.scale),
-            offset=feats.offset,
-            size=np.array(feats.size, np.int64),
-            instance_id=np.array(iid),
-            digest=np.array(digest),
-            source=np.array(source),
-        )
-
-    _write_atomic(path, write)
+    vio.write_npz(
+        path,
+        positions=feats.positions,
+        descriptors=feats.descriptors,
+        scale=np.float64(feats.scale),
+        offset=feats.offset,
+        size=np.array(feats.size, np.int64),
+        instance_id=np.array(iid),
+        digest=np.array(digest),
+        source=np.array(source),
+    )
 
 
 def _cached_ok(path: Path, digest: str, source: str) -> bool:
@@ -184,7 +168,9 @@ def update_collection_features(
         raise VvnError(f"workers must be an integer >= 1, got {workers!r}")
     col = load_collection(path, with_truth=False)
     out = features_dir(path, config.backend, config.stride)
-    out.mkdir(parents=True, exist_ok=True)
+    with vio.os_errors(out):
+        out.mkdir(parents=True, exist_ok=True)
+    vio.remove_stale_temps(out)
     record = config.record()
     digest = _digest(record)
     spath = out / _SETTINGS_FILE
@@ -194,7 +180,7 @@ def update_collection_features(
     except (FileNotFoundError, json.JSONDecodeError, UnicodeDecodeError):
         current = None
     if current != meta:
-        _write_atomic(spath, lambda f: f.write(json.dumps(meta, indent=1, sort_keys=True).encode()))
+        vio.write_bytes(spath, json.dumps(meta, indent=1, sort_keys=True).encode())
 
     items = list(_items(col, mirrors))
     todo: list[tuple[Instance, str]] = []
@@ -213,13 +199,7 @@ def update_collection_features(
             f.unlink(missing_ok=True)
             removed += 1
 
-    bar = tqdm(
-        total=len(todo),
-        desc=f"features {config.backend}-s{config.stride}",
-        unit="img",
-        file=sys.stderr,
-        disable=not progress or not sys.stderr.isatty(),
-    )
+    bar = progress_bar(total=len(todo), desc=f"features {config.backend}-s{config.stride}", unit="img", progress=progress)
     sources = {inst.id: src for inst, src in todo}
     computed: list[str] = []
     try:
@@ -230,8 +210,8 @@ def update_collection_features(
                 computed.append(inst.id)
                 bar.update(1)
         else:
-            ctx = get_context("spawn")  # no fork after native thread pools (TFLite, OpenCV) exist
-            with ProcessPoolExecutor(int(workers), mp_context=ctx, initializer=_init_worker, initargs=(config,)) as ex:
+            # spawn (vvn.parallel): no fork after native thread pools (TFLite, OpenCV) exist
+            with process_pool(int(workers), initializer=_init_worker, initargs=(config,)) as ex:
                 futs = [ex.submit(_work, inst.id, inst.image, inst.mask) for inst, _ in todo]
                 for fut in as_completed(futs):
                     iid, feats = fut.result()

@@ -98,7 +98,9 @@ LAYER_PRESETS = {
     "s8+s16": ("MobilenetV2/expanded_conv_5/add", "MobilenetV2/expanded_conv_12/add"),
 }
 DEFAULT_LAYERS = "s8+s16"
-_SAMPLINGS = ("interpolate", "offsets")
+#: Grid sampling modes (``sampling`` setting).
+SAMPLINGS = ("interpolate", "offsets")
+_SAMPLINGS = SAMPLINGS
 _CANVAS = 224
 
 

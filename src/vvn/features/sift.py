@@ -55,7 +55,9 @@ from .grid import Preprocessed
 __all__ = ["SiftSettings", "sift_descriptors", "SIFT_DIM"]
 
 SIFT_DIM = 128
-_NORMS = ("l2", "root", "none")
+#: Descriptor normalisations (``norm`` setting).
+NORMS = ("l2", "root", "none")
+_NORMS = NORMS
 
 
 @dataclass(frozen=True)

@@ -34,6 +34,7 @@ __all__ = [
     "random_rotations",
     "MIRROR",
     "parse_viewpoint",
+    "check_viewpoint",
     "mirror_rotation",
     "check_rotation",
 ]
@@ -127,8 +128,26 @@ def random_rotations(n: int, seed: int) -> np.ndarray:
     )
 
 
-def parse_viewpoint(text: str) -> tuple[float, float, float]:
-    """Parse ``"AZ,EL,THETA"`` (degrees) as given on the command line.
+def check_viewpoint(azimuth: float, elevation: float, theta: float = 0.0, what: str = "viewpoint") -> tuple[float, float, float]:
+    """Validate a viewpoint in degrees and normalise it: azimuth to [0, 360), theta to (-180, 180].
+
+    Azimuth and theta must lie in [-360, 360], elevation in [-90, 90] (beyond them a number is
+    a typo, not an angle); VvnError naming ``what`` and the value otherwise.
+
+    >>> check_viewpoint(-30, 10, 270)
+    (330.0, 10.0, -90.0)
+    """
+    vals = [float(azimuth), float(elevation), float(theta)]
+    for name, v, lo, hi in (("azimuth", vals[0], -360, 360), ("elevation", vals[1], -90, 90), ("theta", vals[2], -360, 360)):
+        if not np.isfinite(v) or not lo <= v <= hi:
+            raise VvnError(f"{what}: {name} {v:g} is outside [{lo}, {hi}] degrees")
+    az = vals[0] % 360.0
+    th = -((-vals[2] + 180.0) % 360.0 - 180.0)
+    return az + 0.0, vals[1] + 0.0, th + 0.0
+
+
+def parse_viewpoint(text: str, what: str = "--viewpoint") -> tuple[float, float, float]:
+    """Parse ``"AZ,EL,THETA"`` (degrees) as given on the command line, checked by :func:`check_viewpoint`.
 
     >>> parse_viewpoint("30,10,0")
     (30.0, 10.0, 0.0)
@@ -138,8 +157,8 @@ def parse_viewpoint(text: str) -> tuple[float, float, float]:
     except ValueError:
         vals = []
     if len(vals) != 3 or not all(np.isfinite(vals)):
-        raise VvnError(f"--viewpoint must be AZ,EL,THETA in degrees (e.g. 30,10,0), got {text!r}")
-    return vals[0], vals[1], vals[2]
+        raise VvnError(f"{what} must be AZ,EL,THETA in degrees (e.g. 30,10,0), got {text!r}")
+    return check_viewpoint(*vals, what=f"{what} {text}")
 
 
 def mirror_rotation(R: np.ndarray) -> np.ndarray:

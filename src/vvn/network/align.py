@@ -35,10 +35,11 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import io as vio
 from ..collection import Collection, load_collection, mirror_id
 from ..errors import VvnError
 from ..features.extract import FeatureConfig
-from ..geometry.rotations import check_rotation, mirror_rotation, viewpoint_to_rotation
+from ..geometry.rotations import check_rotation, check_viewpoint, mirror_rotation, viewpoint_to_rotation
 from ..geometry.warps import mask_box
 from .dock import Docking, DockSettings, dock
 from .geodesics import align, align_dijkstra
@@ -47,6 +48,7 @@ from .model import TABLE_DIR, Network, load_network
 from .table import GeodesicTable
 
 __all__ = [
+    "POSES",
     "ImageAlignment",
     "AlignmentResult",
     "Aligner",
@@ -58,6 +60,9 @@ __all__ = [
     "load_alignment",
     "ALIGNMENT_FORMAT",
 ]
+
+#: Which camera of a collection instance docks it: its keypoint-estimated camera, or (only when asked) the true one.
+POSES = ("estimated", "truth")
 
 ALIGNMENT_FORMAT = "vvn-alignment"
 
@@ -175,6 +180,10 @@ class Aligner:
         self.table = GeodesicTable.open(tpath)
         if self.table.n_nodes != self.network.num_nodes or not np.array_equal(self.table.offsets, self.network.offsets):
             raise VvnError(f"{tpath}: table does not belong to the network in {self.path}")
+        want = self.network.settings.get("graph_sha256")
+        if want is not None and self.table.graph_sha256 != want:
+            raise VvnError(f"{tpath}: table was computed for another graph (graph_sha256 differs from "
+                           f"{self.path / 'settings.json'}); rebuild the network with --overwrite")
         self._graph = None
         self._features: FeatureConfig | None = None
 
@@ -310,14 +319,14 @@ def align_image(
     """Align a test image to the network in ``net_dir``; give ``rotation`` or ``viewpoint`` (az, el, theta deg)."""
     if (rotation is None) == (viewpoint is None):
         raise VvnError("give exactly one of rotation and viewpoint for the test object")
-    R = viewpoint_to_rotation(*viewpoint) if viewpoint is not None else rotation
+    R = viewpoint_to_rotation(*check_viewpoint(*viewpoint)) if viewpoint is not None else rotation
     return Aligner(net_dir, dock_settings).align_image(image, mask, R, test_id=test_id, mirror=mirror)
 
 
 def instance_rotation(inst, pose: str = "estimated") -> np.ndarray:
     """Rotation of a collection instance: ``pose`` = "estimated" (its keypoint-estimated camera, the
     default: what a user has at test time) or "truth" (its true camera, only when asked)."""
-    if pose not in ("truth", "estimated"):
+    if pose not in POSES:
         raise VvnError(f"pose setting must be estimated or truth, got {pose!r}")
     cam = inst.truth.camera if (pose == "truth" and inst.truth is not None) else (
         inst.camera if pose == "estimated" else None)
@@ -383,7 +392,8 @@ def save_alignment(path: str | os.PathLike, result: AlignmentResult) -> Path:
     (E,), ``dock_rule``.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    with vio.os_errors(path):
+        path.parent.mkdir(parents=True, exist_ok=True)
     arrays = {
         "format": np.array(ALIGNMENT_FORMAT),
         "network": np.array(result.network),
@@ -393,15 +403,7 @@ def save_alignment(path: str | os.PathLike, result: AlignmentResult) -> Path:
     arrays.update(_image_arrays(result.original, ""))
     if result.mirror is not None:
         arrays.update(_image_arrays(result.mirror, "mirror_"))
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "wb") as f:
-            np.savez_compressed(f, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    return path
+    return vio.write_npz(path, compressed=True, **arrays)
 
 
 def _read_image(z, prefix: str, object_ids: tuple[str, ...]) -> ImageAlignment:

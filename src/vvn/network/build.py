@@ -25,7 +25,6 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
-from tqdm import tqdm
 
 from ..collection import Instance, base_id, load_collection, mirror_instance, read_manifest
 from ..errors import VvnError
@@ -33,6 +32,7 @@ from ..features import cached_config, compute_collection_features, load_features
 from ..features.extract import DEFAULT_BACKEND, DEFAULT_STRIDE, FeatureConfig
 from ..geometry.rotations import rotation_to_viewpoint
 from ..geometry.warps import COLLINEAR_TOL, DUPLICATE_TOL, mask_box
+from ..progress import bar as progress_bar
 from .edges import (
     DEFAULT_ALPHA_SCALE,
     DEFAULT_K,
@@ -264,7 +264,7 @@ def collection_objects(
                 m = Instance(m.id, m.image, m.mask, m.keypoints, m.source_id, cameras[m.id], None, m.mirrored)
             items.append(m)
     objects = []
-    for inst in tqdm(items, desc="network objects", unit="obj", disable=not progress, leave=False):
+    for inst in progress_bar(items, desc="network objects", unit="obj", progress=progress):
         f = load_features(collection.path, inst.id, backend=backend, stride=stride)
         box = mask_box(inst.mask)
         box_r = f.to_resized(box.reshape(2, 2)).reshape(4)
@@ -361,6 +361,10 @@ def build_network(
     """
     cpath = Path(collection).resolve()
     out = Path(out)
+    if scheduler is not None and precompute:
+        from ..parallel import check_scheduler
+
+        check_scheduler(scheduler)  # before any work: a bad address is reported at once
     manifest = read_manifest(cpath)
     if not manifest["instances"]:
         raise VvnError(f"{cpath}: the collection has no instances")

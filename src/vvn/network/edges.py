@@ -50,11 +50,11 @@ from typing import Sequence
 import numba
 import numpy as np
 from threadpoolctl import threadpool_limits
-from tqdm import tqdm
 
 from ..errors import VvnError
 from ..geometry.rotations import pairwise_pose_distance
 from ..geometry.warps import COLLINEAR_TOL, DUPLICATE_TOL, fit_keypoint_warp
+from ..progress import bar as progress_bar
 from .model import NetworkObject
 
 __all__ = [
@@ -290,7 +290,7 @@ def build_edges(
 
     threads = max(1, int(threads))
     with threadpool_limits(limits=1, user_api="blas"), \
-            tqdm(total=len(pairs), desc="network edges", unit="pair", disable=not progress, leave=False) as bar:
+            progress_bar(total=len(pairs), desc="network edges", unit="pair", progress=progress) as bar:
         if threads == 1:
             for p in range(len(pairs)):
                 one(p)

@@ -24,10 +24,7 @@ The graph files are written into a temporary sibling directory renamed to ``NET`
 
 from __future__ import annotations
 
-import json
 import os
-import shutil
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -35,6 +32,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
+from .. import io as vio
 from ..errors import VvnError
 from .graph import PointGraph
 
@@ -190,68 +188,48 @@ _NODE_ARRAYS = (
 )
 
 
+#: The graph files of ``NET`` and what each holds (their SHA-256 is recorded in settings.json).
+GRAPH_FILES = {"nodes.npz": "network node table", "descriptors.npy": "network descriptors", "edges.npz": "network edge list"}
+
+
 def _write_graph_files(net: Network, d: Path) -> None:
-    with open(d / "nodes.npz", "wb") as f:
-        np.savez(
-            f,
-            object_ids=np.array(net.object_ids, dtype=str),
-            instance_ids=np.array(net.instance_ids, dtype=str),
-            **{k: np.asarray(getattr(net, k)) for k in _NODE_ARRAYS},
-        )
-    np.save(d / "descriptors.npy", np.ascontiguousarray(net.descriptors, dtype=np.float32))
     if net.num_nodes >= 2**31:
         raise VvnError("network too large for int32 node indices")
-    with open(d / "edges.npz", "wb") as f:
-        np.savez(f, pairs=net.pairs, src=net.edge_src.astype(np.int32), dst=net.edge_dst.astype(np.int32), cost=net.edge_cost)
+    vio.write_npz(
+        d / "nodes.npz",
+        object_ids=np.array(net.object_ids, dtype=str),
+        instance_ids=np.array(net.instance_ids, dtype=str),
+        **{k: np.asarray(getattr(net, k)) for k in _NODE_ARRAYS},
+    )
+    with vio.atomic_write(d / "descriptors.npy") as f:
+        np.save(f, np.ascontiguousarray(net.descriptors, dtype=np.float32))
+    vio.write_npz(d / "edges.npz", pairs=net.pairs, src=net.edge_src.astype(np.int32), dst=net.edge_dst.astype(np.int32),
+                  cost=net.edge_cost)
     st = dict(net.settings)
+    st["sha256"] = {name: vio.sha256_file(d / name) for name in GRAPH_FILES}
+    st["graph_sha256"] = net.graph().fingerprint()
     st["graph_complete"] = True
-    tmp = d / "settings.json.tmp"
-    with open(tmp, "w") as f:
-        json.dump(st, f, indent=1, allow_nan=False)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, d / "settings.json")
+    vio.write_json(d / "settings.json", st)
 
 
 def save_network(net: Network, out: str | os.PathLike, overwrite: bool = False) -> Path:
-    """Write the graph of a network to directory ``out`` atomically (temp sibling, then rename).
+    """Write the graph of a network to directory ``out`` atomically (built beside it, then swapped in).
 
     An existing ``out`` is refused unless ``overwrite`` (it is then replaced whole, table included).
+    settings.json records the SHA-256 of every graph file and the graph's fingerprint
+    (:meth:`PointGraph.fingerprint`), checked when the network and its table are read.
     """
     out = Path(out)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())) and not overwrite:
-        raise VvnError(f"{out}: already exists (use --overwrite to replace it)")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
-    try:
+    with vio.build_dir(out, overwrite=overwrite) as tmp:
         _write_graph_files(net, tmp)
-        if out.exists():
-            trash = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
-            os.replace(out, trash / "old")
-            os.replace(tmp, out)
-            shutil.rmtree(trash, ignore_errors=True)
-        else:
-            os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return out
 
 
 def read_network_settings(path: str | os.PathLike) -> dict[str, Any]:
     """The settings.json of a network directory (VvnError naming the file on any problem)."""
     p = Path(path) / "settings.json"
-    try:
-        with open(p) as f:
-            st = json.load(f)
-    except FileNotFoundError:
-        raise VvnError(f"{p}: missing (not a vvn network; run `vvn network build` first)") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise VvnError(f"{p}: corrupt network settings ({exc})") from None
-    if not isinstance(st, dict) or st.get("format") != NETWORK_FORMAT:
-        raise VvnError(f"{p}: not a {NETWORK_FORMAT} settings file")
-    if st.get("version") != NETWORK_VERSION:
-        raise VvnError(f"{p}: unsupported network version {st.get('version')!r}")
+    st = vio.read_versioned_json(p, NETWORK_FORMAT, NETWORK_VERSION, what="network settings",
+                                 missing="not a vvn network; run `vvn network build` first")
     if not st.get("graph_complete"):
         raise VvnError(f"{p}: incomplete network (rebuild it)")
     return st
@@ -267,6 +245,10 @@ def load_network(path: str | os.PathLike, *, mmap: bool = True, edges: bool = Tr
     """
     root = Path(path)
     st = read_network_settings(root)
+    digests = st.get("sha256") or {}
+    for name, what in GRAPH_FILES.items():
+        if edges or name != "edges.npz":
+            vio.verify_sha256(root / name, digests.get(name), what)
     try:
         with np.load(root / "nodes.npz") as z:
             arrays = {k: z[k] for k in _NODE_ARRAYS}

@@ -20,19 +20,18 @@ from __future__ import annotations
 import fcntl
 import os
 import shutil
-import sys
 import threading
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import as_completed
 from dataclasses import dataclass
-from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
 import zarr
-from tqdm import tqdm
 
 from ..errors import VvnError
+from ..parallel import check_scheduler, process_pool
+from ..progress import bar as progress_bar
 from .geodesics import object_pass
 from .graph import PointGraph
 from .table import GeodesicTable, TableLayout
@@ -198,7 +197,7 @@ def _strips(objects: np.ndarray, offsets: np.ndarray, n_objects: int, max_bytes:
 
 
 def _bar(total: int, initial: int, desc: str, progress: bool):
-    return tqdm(total=total, initial=initial, desc=desc, unit="obj", file=sys.stderr, disable=None if progress else True, dynamic_ncols=True)
+    return progress_bar(total=total, initial=initial, desc=desc, unit="obj", progress=progress)
 
 
 def _run_tasks(fn, args_list, weights, executor, client, bar) -> float:
@@ -255,7 +254,7 @@ def precompute_table(
     positions : ndarray, shape (V, 2), optional
         Node locations stored with the table (used for :attr:`Alignment.location`).
     progress : bool
-        Show tqdm progress bars on stderr (they are off anyway when stderr is not a terminal).
+        Report progress on stderr (vvn.progress: a bar on a terminal, a line now and then in a log).
     overwrite : bool
         Replace a table of a *different* graph found in ``out`` (never anything that is not a table).
     strip_bytes : int
@@ -267,6 +266,8 @@ def precompute_table(
     """
     if not isinstance(graph, PointGraph):
         raise VvnError("precompute_table needs a vvn.network.graph.PointGraph")
+    if scheduler is not None:
+        check_scheduler(scheduler)
     if workers < 1:
         raise VvnError(f"workers must be >= 1, got {workers}")
     t0 = time.perf_counter()
@@ -279,6 +280,7 @@ def precompute_table(
         lay, attrs = _prepare(root, graph, fingerprint, positions, overwrite)
         if attrs is not None and attrs.get("complete"):
             lay.remove_scratch()
+            (root / ".lock").unlink(missing_ok=True)  # a run killed after finishing left it
             return PrecomputeResult(
                 GeodesicTable(root), 0, 0, 0.0, 0.0, time.perf_counter() - t0, workers if scheduler is None else 0, 0.0
             )
@@ -298,7 +300,7 @@ def precompute_table(
                 except (OSError, ValueError, TypeError) as exc:
                     raise VvnError(f"cannot connect to the Dask scheduler {scheduler!r} ({exc})") from None
             elif workers > 1:
-                executor = ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"))
+                executor = process_pool(workers)
             # phase 1: one pass per unfinished column
             t1 = time.perf_counter()
             done = lay.finished_columns()

@@ -26,6 +26,12 @@ a marker is written (also temp + rename) only after both chunks of a column or r
 a run killed at any moment is resumed by redoing the chunks without a marker. All bytes are
 deterministic: a resumed run gives a byte-identical ``table.zarr``.
 
+Integrity: the SHA-256 of every row-block chunk (recorded in its marker when written, gathered into
+``attrs["vvn_table"]["sha256"]`` when the table is finalized), of ``offsets`` and of ``positions``
+is checked by :class:`GeodesicTable` on first read of each (a bit flip or overwritten chunk is a
+:class:`VvnError` naming the chunk, never silent garbage costs); the zarr crc32c codec is not used
+because the chunks must stay raw to be memory-mapped.
+
 Arrays are stored uncompressed (``bytes`` codec, little endian, default ``c/0/0`` chunk keys), so
 per the zarr v3 spec each chunk file is the raw C-order array: test time memory-maps the docking
 objects' row-block chunk files directly (zarr's generic read path costs ~5 ms per 2 MB chunk here)
@@ -34,6 +40,7 @@ and reads only the rows it needs; it never loads the whole table.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import shutil
@@ -44,34 +51,33 @@ from pathlib import Path
 import numpy as np
 import zarr
 
+from .. import io as vio
 from ..errors import VvnError
 
 __all__ = ["GeodesicTable", "TableLayout", "TABLE_FORMAT", "TABLE_VERSION"]
 
 TABLE_FORMAT = "vvn-geodesic-table"
-TABLE_VERSION = 1
+TABLE_VERSION = 2  # 2: SHA-256 of every stored chunk in the metadata
 _ATTR = "vvn_table"
 
 
-def _atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "w") as f:
+def _write_marker(path: Path, text: str) -> None:
+    """A marker (temp + rename; not fsync'ed: markers guard against kills, digests against bad bytes)."""
+    with vio.atomic_write(path, "w", fsync=False) as f:
         f.write(text)
-    os.replace(tmp, path)
 
 
-def _atomic_write_bytes(path: Path, data) -> None:
-    """Write a file as zarr's local store does: a temporary name in the same folder, then rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.partial")
-    with open(tmp, "wb") as f:
-        f.write(memoryview(data).cast("B"))
-    os.replace(tmp, path)
+def _write_chunk(path: Path, array: np.ndarray, dtype: np.dtype) -> str:
+    """Store one whole chunk of an uncompressed zarr v3 array (raw little-endian C order); returns its SHA-256.
 
-
-def _write_chunk(path: Path, array: np.ndarray, dtype: np.dtype) -> None:
-    """Store one whole chunk of an uncompressed zarr v3 array (raw little-endian C order)."""
-    _atomic_write_bytes(path, np.ascontiguousarray(array, dtype=dtype))
+    Written as zarr's local store does: a temporary name in the same folder, then rename.
+    """
+    data = memoryview(np.ascontiguousarray(array, dtype=dtype)).cast("B")
+    with vio.os_errors(path):
+        path.parent.mkdir(parents=True, exist_ok=True)
+    with vio.atomic_write(path, "wb", fsync=False) as f:
+        f.write(data)
+    return hashlib.sha256(data).hexdigest()
 
 
 def _check_raw(meta_path: Path) -> dict:
@@ -147,9 +153,8 @@ class TableLayout:
         N, V = lay.n_objects, lay.n_nodes
         (root / "graph").mkdir(parents=True, exist_ok=True)
         for name, arr in zip(("indptr", "indices", "data"), reversed_csr):
-            tmp = root / "graph" / f".{name}.tmp.npy"
-            np.save(tmp, np.ascontiguousarray(arr))
-            os.replace(tmp, lay.graph_file(name))
+            with vio.atomic_write(lay.graph_file(name)) as f:
+                np.save(f, np.ascontiguousarray(arr))
         (root / "done" / "columns").mkdir(parents=True, exist_ok=True)
         (root / "done" / "rows").mkdir(parents=True, exist_ok=True)
         g = zarr.open_group(lay.zarr_path, mode="w")
@@ -237,7 +242,7 @@ class TableLayout:
             raise VvnError(f"column {j} must have shape ({self.n_nodes},)")  # pragma: no cover - internal
         _write_chunk(self.column_chunk(j, "distance"), dist, np.dtype("<f8"))
         _write_chunk(self.column_chunk(j, "index"), index, self.index_dtype)
-        _atomic_write_text(self.column_marker(j), "done\n")
+        _write_marker(self.column_marker(j), "done\n")
 
     def finished_columns(self) -> np.ndarray:
         """(N,) bool, columns with a marker."""
@@ -280,15 +285,35 @@ class TableLayout:
             r0, r1 = int(self.offsets[i]) - a, int(self.offsets[i + 1]) - a
             if r1 == r0:
                 continue
-            _write_chunk(self.row_chunk(i, "distance"), dist[:, r0:r1].T, np.dtype("<f8"))
-            _write_chunk(self.row_chunk(i, "index"), index[:, r0:r1].T, self.index_dtype)
-            _atomic_write_text(self.row_marker(i), "done\n")
+            digests = {
+                "distance": _write_chunk(self.row_chunk(i, "distance"), dist[:, r0:r1].T, np.dtype("<f8")),
+                "index": _write_chunk(self.row_chunk(i, "index"), index[:, r0:r1].T, self.index_dtype),
+            }
+            _write_marker(self.row_marker(i), json.dumps(digests) + "\n")
+
+    def row_digests(self, i: int) -> dict[str, str] | None:
+        """SHA-256 of object ``i``'s row-block chunks, from its marker (None for an object without points)."""
+        if self.offsets[i + 1] == self.offsets[i]:
+            return None
+        try:
+            rec = json.loads(self.row_marker(i).read_text())
+            if isinstance(rec, dict) and set(rec) == {"distance", "index"}:
+                return rec
+        except (OSError, ValueError):
+            pass
+        return {name: vio.sha256_file(self.row_chunk(i, name)) for name in ("distance", "index")}
 
     def finalize(self) -> None:
-        """Mark the table complete, then delete the scratch (columns, worker graph, markers)."""
+        """Record the chunks' digests, mark the table complete, then delete the scratch (columns, graph, markers)."""
         g = zarr.open_group(self.zarr_path, mode="r+")
         attrs = dict(g.attrs[_ATTR])
         if not attrs.get("complete"):
+            attrs["sha256"] = {
+                "offsets": vio.sha256_file(self.zarr_path / "offsets" / "c" / "0"),
+                "positions": vio.sha256_file(self.zarr_path / "positions" / "c" / "0" / "0")
+                if (self.zarr_path / "positions" / "zarr.json").exists() else None,
+                "rows": [self.row_digests(i) for i in range(self.n_objects)],
+            }
             attrs["complete"] = True
             g.attrs[_ATTR] = attrs
         self.remove_scratch()
@@ -304,7 +329,7 @@ class TableLayout:
                 continue
             for dirpath, _, files in os.walk(folder):
                 for f in files:
-                    if f.endswith(".partial") or f.endswith(".tmp") or f.endswith(".tmp.npy"):
+                    if vio.is_temp_name(f) or f.endswith(".partial") or f.endswith(".tmp") or f.endswith(".tmp.npy"):
                         os.unlink(os.path.join(dirpath, f))
                         n += 1
         return n
@@ -345,6 +370,13 @@ class GeodesicTable:
         self.n_nodes = lay.n_nodes
         self.index_dtype = lay.index_dtype
         self.graph_sha256 = str(attrs["graph_sha256"])
+        digests = attrs.get("sha256")
+        if not isinstance(digests, dict) or len(digests.get("rows") or []) != self.n_objects:
+            raise VvnError(f"{lay.zarr_path / 'zarr.json'}: the geodesic table metadata has no chunk checksums; "
+                           "rebuild the network with --overwrite")
+        self._digests = digests
+        self._verified: set[int] = set()
+        vio.verify_sha256(lay.zarr_path / "offsets" / "c" / "0", digests.get("offsets"), "geodesic table offsets")
         self._positions: np.ndarray | None = None
         self._positions_loaded = False
         sizes = np.diff(self.offsets)
@@ -369,6 +401,7 @@ class GeodesicTable:
             p = self._layout.zarr_path / "positions"
             if (p / "zarr.json").exists():
                 _check_raw(p / "zarr.json")
+                vio.verify_sha256(p / "c" / "0" / "0", self._digests.get("positions"), "geodesic table node positions")
                 self._positions = np.fromfile(p / "c" / "0" / "0", dtype="<f8").reshape(self.n_nodes, 2)
             self._positions_loaded = True
         return self._positions
@@ -400,8 +433,12 @@ class GeodesicTable:
                 raise VvnError(f"{self.path}: row block {name} of object {i} is missing") from None
             if size != m * N * dtype.itemsize:
                 raise VvnError(f"{self.path}: row block {name} of object {i} has {size} bytes, expected {m * N * dtype.itemsize}")
+            if i not in self._verified:
+                vio.verify_sha256(path, (self._digests["rows"][i] or {}).get(name) or "missing",
+                                  f"geodesic table row block {name} of object {i}")
             maps.append(np.memmap(path, dtype=dtype, mode="r", shape=(m, N)))
         D, P = maps
+        self._verified.add(i)
         self._maps[i] = (D, P)
         while len(self._maps) > self.max_open_blocks:
             self._maps.popitem(last=False)

@@ -27,7 +27,7 @@ import numpy as np
 
 from ..collection import Camera
 from ..errors import VvnError
-from ..geometry.rotations import check_rotation, rotation_angle_deg, viewpoint_to_rotation
+from ..geometry.rotations import check_rotation, check_viewpoint, rotation_angle_deg, viewpoint_to_rotation
 from ..network.align import Aligner
 from .observation import TargetView
 from .recon import ReconstructionSettings, _single_thread_blas, appearance_descriptor, resampling_weights, solve_views
@@ -353,7 +353,7 @@ def reconstruct(
     """
     if (viewpoint is None) == (rotation is None):
         raise VvnError("give exactly one of viewpoint and rotation for the target")
-    R = check_rotation(viewpoint_to_rotation(*viewpoint) if viewpoint is not None else rotation)
+    R = check_rotation(viewpoint_to_rotation(*check_viewpoint(*viewpoint)) if viewpoint is not None else rotation)
     image = np.asarray(image)
     mask = np.asarray(mask, dtype=bool)
     if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:

@@ -30,17 +30,16 @@ from __future__ import annotations
 import colorsys
 import json
 import re
-import sys
 from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import scipy.io
-from tqdm import tqdm
 
 from ..collection import Collection
 from ..errors import VvnError
+from ..progress import bar as progress_bar
 from .render import (
     Model3D,
     Renderer,
@@ -234,7 +233,7 @@ def make_cad_collection(
     azimuth, elevation, theta_sd, theta_max : viewpoint ranges (:func:`sample_viewpoints`), degrees.
     settings : :class:`RenderSettings` (default: 150 px tall, see vvn.sources.render).
     surface_samples : points of ``Truth.surface_samples`` per model (shared by its views).
-    progress : show a tqdm bar on stderr (only when stderr is a terminal).
+    progress : report progress on stderr (vvn.progress).
 
     Raises
     ------
@@ -255,13 +254,7 @@ def make_cad_collection(
 
     instances = []
     colors = {}
-    bar = tqdm(
-        total=views * len(models),
-        desc=f"render {class_name}",
-        unit="view",
-        file=sys.stderr,
-        disable=not (progress and sys.stderr.isatty()),
-    )
+    bar = progress_bar(total=views * len(models), desc=f"render {class_name}", unit="view", progress=progress)
     with bar:
         for i, model in enumerate(models):
             color = model_color(seed, i)

@@ -37,15 +37,14 @@ Everything is deterministic by seed: ``make_model(cls, seed)`` draws every param
 
 from __future__ import annotations
 
-import sys
 import zlib
 
 import numpy as np
 from scipy.spatial import cKDTree
-from tqdm import tqdm
 
 from ..collection import Collection
 from ..errors import VvnError
+from ..progress import bar as progress_bar
 from .meshparts import MIRROR_X
 from .render import Model3D, Renderer, RenderSettings, mirror_name, mirror_pairs, sample_viewpoints
 from .shapes import BUILDERS
@@ -203,7 +202,7 @@ def make_procedural_collection(
     seed : any integer; same seed -> same collection, byte for byte.
     views_per_model : images per model (>= 1).
     settings : :class:`RenderSettings` (default: 150 px tall crops).
-    progress : show a tqdm progress bar on stderr (only when it is a TTY).
+    progress : report progress on stderr (vvn.progress).
 
     Raises
     ------
@@ -231,8 +230,7 @@ def make_procedural_collection(
     names = list(KEYPOINT_NAMES[class_name])
     insts = []
 
-    bar = tqdm(range(n_models), desc=f"procedural {class_name}", unit="model", file=sys.stderr,
-               disable=not (progress and sys.stderr.isatty()))
+    bar = progress_bar(range(n_models), desc=f"procedural {class_name}", unit="model", progress=progress)
     for k in bar:
         mid = f"{class_name}{k:03d}"
         model = make_model(class_name, _derive(seed, 3, k), model_id=mid)

@@ -22,8 +22,8 @@ from typing import Sequence
 
 import cv2
 import numpy as np
-from PIL import Image
 
+from .. import io as vio
 from ..collection import load_collection, mirror_instance
 from ..errors import VvnError
 from ..geometry.rotations import rotation_angle_deg
@@ -225,8 +225,6 @@ def alignment_figure(
                                      exclude=exclude, zoom=zoom))
     fig = _vstack(rows)
     out = Path(out_path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.tmp{os.getpid()}")
-    Image.fromarray(fig, "RGB").save(tmp, format="PNG")
-    os.replace(tmp, out)
-    return out
+    with vio.os_errors(out):
+        out.parent.mkdir(parents=True, exist_ok=True)
+    return vio.write_png(out, fig, "RGB")

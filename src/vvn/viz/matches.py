@@ -16,7 +16,8 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from PIL import Image
+
+from .. import io as vio
 
 from ..baselines.nn import nearest_neighbor_indices
 from ..features.extract import FeatureConfig, make_config
@@ -145,10 +146,9 @@ def draw_correspondences(
             cv2.circle(canvas, (int(x), int(y)), r, tuple(int(v) for v in c), -1, cv2.LINE_AA, shift)
     if out_path is not None:
         out = Path(out_path)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out.with_name(f".{out.name}.tmp{os.getpid()}")
-        Image.fromarray(canvas, "RGB").save(tmp, format="PNG")
-        os.replace(tmp, out)
+        with vio.os_errors(out):
+            out.parent.mkdir(parents=True, exist_ok=True)
+        vio.write_png(out, canvas, "RGB")
     return canvas
 
 

@@ -11,14 +11,13 @@ straight above, with the image's bottom edge towards the viewer's bottom).
 from __future__ import annotations
 
 import io
-import json
 import os
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
-from PIL import Image
 
+from .. import io as vio
 from ..errors import VvnError
 
 __all__ = [
@@ -56,18 +55,6 @@ def _check_cloud(points: np.ndarray, colours: np.ndarray | None) -> tuple[np.nda
     return p, c
 
 
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-
-
 def write_ply(path: str | os.PathLike, points: np.ndarray, colours: np.ndarray | None = None, *,
               binary: bool = True, comments: Sequence[str] = ()) -> Path:
     """Write a coloured point cloud as PLY (binary little-endian or ASCII), atomically.
@@ -97,7 +84,7 @@ def write_ply(path: str | os.PathLike, points: np.ndarray, colours: np.ndarray |
             buf.write(f"{x!r} {y!r} {z!r} {r} {g} {b}\n")
         body = buf.getvalue().encode("ascii")
     path = Path(path)
-    _atomic_write_bytes(path, header + body)
+    vio.write_bytes(path, header + body)
     return path
 
 
@@ -268,46 +255,48 @@ def write_html(path: str | os.PathLike, points: np.ndarray, colours: np.ndarray 
     atomically."""
     fig = plotly_figure(points, colours, title=title, groups=groups, group_names=group_names)
     path = Path(path)
-    html = fig.to_html(include_plotlyjs=True, full_html=True, div_id="vvn-viewer",
-                       config={"displaylogo": False})
-    _atomic_write_bytes(path, html.encode("utf-8"))
+    # plotly names its <div> with a random uuid: a fixed id keeps the same input giving the same bytes
+    html = fig.to_html(include_plotlyjs=True, full_html=True, div_id="vvn-viewer", config={"displaylogo": False})
+    vio.write_bytes(path, html.encode("utf-8"))
     return path
 
 
-def _save_png(path: Path, img: np.ndarray) -> None:
-    buf = io.BytesIO()
-    Image.fromarray(img).save(buf, format="PNG")
-    _atomic_write_bytes(path, buf.getvalue())
-
-
 def save_reconstruction(rec, out_dir: str | os.PathLike, *, image: np.ndarray | None = None,
-                        name: str = "reconstruction", binary_ply: bool = True) -> dict[str, Path]:
-    """Write a :class:`vvn.reconstruct.Reconstruction`'s outputs into ``out_dir``.
+                        name: str = "reconstruction", binary_ply: bool = True, overwrite: bool = False) -> dict[str, Path]:
+    """Write a :class:`vvn.reconstruct.Reconstruction`'s outputs as the folder ``out_dir``, atomically.
 
     Files: ``<name>.ply`` (coloured points), ``<name>.png`` (renders coloured from the image),
     ``<name>_views.png`` (the same renders with target points blue and mirror points red, as in the
-    paper's figure 4), ``<name>.html`` (offline viewer), ``<name>.json`` (summary).
+    paper's figure 4), ``<name>.html`` (offline viewer), ``<name>.json`` (summary). The folder is
+    built beside ``out_dir`` and swapped in when complete (:func:`vvn.io.build_dir`): an existing
+    ``out_dir`` is refused unless ``overwrite``, and a failure leaves nothing of the new output.
+    Same input, same bytes.
 
     Returns
     -------
-    {kind: path} of the files written.
+    {kind: path} of the files written (under ``out_dir``).
     """
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    with vio.build_dir(out, overwrite=overwrite) as tmp:
+        paths = _write_reconstruction_files(rec, tmp, image, name, binary_ply)
+    return {k: out / p.name for k, p in paths.items()}
+
+
+def _write_reconstruction_files(rec, out: Path, image, name: str, binary_ply: bool) -> dict[str, Path]:
     paths = {
         "ply": write_ply(out / f"{name}.ply", rec.points, rec.colours, binary=binary_ply,
                          comments=["vvn reconstruction, target camera frame: x y pixels, z depth (pixels)"]),
     }
     ttl = f"{rec.class_name or 'object'}: {len(rec)} points ({int(rec.mirror.sum())} from the mirror), {rec.method}"
     img = render_views(rec.points, rec.colours, image=image, title=ttl)
-    _save_png(out / f"{name}.png", img)
+    vio.write_png(out / f"{name}.png", img)
     paths["png"] = out / f"{name}.png"
     vc = np.where(rec.mirror[:, None], np.array([[214, 39, 40]]), np.array([[31, 119, 180]])).astype(np.uint8)
     img = render_views(rec.points, vc, image=image, title=ttl + " (blue: image, red: mirror)")
-    _save_png(out / f"{name}_views.png", img)
+    vio.write_png(out / f"{name}_views.png", img)
     paths["views_png"] = out / f"{name}_views.png"
     paths["html"] = write_html(out / f"{name}.html", rec.points, rec.colours, title=ttl,
                                groups=rec.mirror.astype(np.int64), group_names=["image points", "mirror points"])
-    _atomic_write_bytes(out / f"{name}.json", (json.dumps(rec.summary(), indent=1) + "\n").encode())
+    vio.write_json(out / f"{name}.json", rec.summary(), nonfinite_as_null=True)
     paths["json"] = out / f"{name}.json"
     return paths

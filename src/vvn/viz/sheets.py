@@ -14,6 +14,7 @@ import cv2
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
+from .. import io as vio
 from ..collection import Collection, Instance
 
 __all__ = ["keypoint_colors", "draw_instance", "contact_sheet", "save_png"]
@@ -91,8 +92,6 @@ def contact_sheet(
 def save_png(image: np.ndarray, out: str | os.PathLike) -> Path:
     """Write an (H, W, 3) uint8 image as PNG atomically (temp name, then rename)."""
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.tmp{os.getpid()}.png")
-    Image.fromarray(np.ascontiguousarray(image)).save(tmp)
-    os.replace(tmp, out)
-    return out
+    with vio.os_errors(out):
+        out.parent.mkdir(parents=True, exist_ok=True)
+    return vio.write_png(out, np.ascontiguousarray(image))

@@ -1,0 +1,91 @@
+"""The options every ``vvn`` command shares, and how commands print (one style everywhere).
+
+- ``--json``: print the command's result as one JSON object on stdout (for machines); without it
+  the result is a few lines of text. Progress and log lines go to stderr.
+- ``--overwrite``: every command that writes an output refuses an existing one without it, and
+  replaces it atomically with it (:mod:`vvn.io`).
+- ``-q/--quiet``: no progress bars. Bars are drawn only on a terminal; in a log they become a
+  line every few seconds (:func:`vvn.progress.bar`).
+- ``--backend``: the grid features (``sift`` or ``mobilenet``), under this one name everywhere.
+- ``--mirror/--no-mirror``: the one style of boolean flag.
+
+Choices are the library's own tuples (:class:`LibraryChoice` imports them when first needed, so
+``vvn`` starts fast).
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+from typing import Any, Callable
+
+import click
+
+__all__ = [
+    "LibraryChoice",
+    "backend_option",
+    "emit",
+    "json_option",
+    "overwrite_option",
+    "quiet_option",
+]
+
+
+class LibraryChoice(click.Choice):
+    """A :class:`click.Choice` whose choices are a tuple of a library module, imported on first use."""
+
+    def __init__(self, module: str, name: str, case_sensitive: bool = True):
+        self._where = (module, name)
+        self._choices: tuple[str, ...] | None = None
+        super().__init__((), case_sensitive=case_sensitive)
+
+    @property
+    def choices(self) -> tuple[str, ...]:  # type: ignore[override]
+        if self._choices is None:
+            module, name = self._where
+            self._choices = tuple(getattr(importlib.import_module(module), name))
+        return self._choices
+
+    @choices.setter
+    def choices(self, value) -> None:  # click.Choice.__init__ assigns it; the library decides
+        pass
+
+
+def json_option(f: Callable) -> Callable:
+    return click.option("--json", "as_json", is_flag=True, help="Print the result as one JSON object (for machines).")(f)
+
+
+def quiet_option(f: Callable) -> Callable:
+    return click.option("-q", "--quiet", is_flag=True, help="No progress bars.")(f)
+
+
+def overwrite_option(what: str = "the output") -> Callable[[Callable], Callable]:
+    def deco(f: Callable) -> Callable:
+        return click.option("--overwrite", is_flag=True, help=f"Replace {what} if it exists (atomically).")(f)
+
+    return deco
+
+
+def backend_option(f: Callable) -> Callable:
+    from ..features.extract import DEFAULT_BACKEND
+
+    return click.option("--backend", type=LibraryChoice("vvn.features.extract", "BACKENDS"), default=DEFAULT_BACKEND,
+                        show_default=True, help="Grid features.")(f)
+
+
+def emit(result: dict[str, Any], as_json: bool, text: Callable[[dict[str, Any]], list[str]] | None = None) -> None:
+    """Print a command's result: one JSON object with ``--json``, else the lines ``text(result)``
+    (default: one ``key: value`` line per entry)."""
+    if as_json:
+        click.echo(json.dumps(result, default=_plain))
+        return
+    lines = text(result) if text is not None else [f"{k}: {v}" for k, v in result.items()]
+    for line in lines:
+        click.echo(line)
+
+
+def _plain(obj: Any) -> Any:
+    try:
+        return obj.item()  # numpy scalars
+    except AttributeError:
+        return str(obj)
