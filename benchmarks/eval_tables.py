@@ -75,13 +75,14 @@ def main() -> None:
                       "--out", str(cdir)])
         if not a.skip_align:
             for feat in a.features.split(","):
-                args = ["eval", "align", str(cdir), "--features", feat, "--out", str(work / f"{name}.align-{feat}"),
-                        "--siftflow-pairs", str(a.siftflow_pairs), "--workers", str(a.workers), "--json", "-q"]
+                args = ["eval", "align", str(cdir), "--backend", feat, "--out", str(work / f"{name}.align-{feat}"),
+                        "--siftflow-pairs", str(a.siftflow_pairs), "--workers", str(a.workers), "--json", "-q",
+                        "--overwrite"]
                 if feat == "mobilenet":
                     args += ["--weights", str(weights)]
                 _run(args)  # writes <name>.align-<feat>/report.json
         if not a.skip_recon:
-            _run(["eval", "recon", str(cdir), "--out", str(work / f"{name}.recon"), "--json", "-q"])
+            _run(["eval", "recon", str(cdir), "--out", str(work / f"{name}.recon"), "--json", "-q", "--overwrite"])
         print(f"[eval_tables] {name} done in {time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
     collected = _collect(work, jobs)
     (work / "tables.md").write_text(_markdown(collected))

@@ -29,7 +29,7 @@ for feat in $FEATS; do
     out=$WORK/$name.$feat
     [ -f "$out.levers.json" ] || "$PY" "$ROOT/benchmarks/bench_levers.py" "$WORK/$name" --out "$out" \
       --features "$feat" "${extra[@]}" --variants paper,inliers8 > "$out.levers.json"
-    [ -f "$out/dense.json" ] || "$PY" -m vvn eval dense "$WORK/$name" --out "$out" --features "$feat" "${extra[@]}" -q
+    [ -f "$out/dense.json" ] || "$PY" -m vvn eval dense "$WORK/$name" --out "$out" --backend "$feat" "${extra[@]}" -q
     echo "[fidelity_runs] $name $feat done $(date -u +%H:%M:%S)" >&2
   done
 done

@@ -425,8 +425,8 @@ def save_collection(col: Collection, out: str | os.PathLike, overwrite: bool = F
 
 
 #: Largest image vvn reads, in pixels (set ``VVN_MAX_PIXELS`` to change it). Objects are resized
-#: to 150 px tall, so a bigger photo only costs memory: about 100 bytes per pixel at the peak of
-#: ``vvn reconstruct`` (3.5 GB at this limit would be the worst case).
+#: to 150 px tall, so a bigger photo only costs memory: measured peak of ``vvn reconstruct``, about
+#: 0.4 GB plus 11 bytes per pixel (0.43 GB at 14 megapixels, 1.0 GB at 57), so under 1 GB below it.
 MAX_PIXELS = 40_000_000
 
 

@@ -121,3 +121,15 @@ def test_save_reconstruction_same_bytes_refuses_and_replaces(tmp_path, monkeypat
         save_reconstruction(rec, tmp_path / "a", overwrite=True)
     assert {q.name: q.read_bytes() for q in (tmp_path / "a").iterdir()} == before
     assert not [q for q in tmp_path.iterdir() if vio.is_temp_name(q.name)]
+
+
+def test_big_input_image_is_shrunk_before_drawing():
+    """A big photo is area-averaged to the tile size before matplotlib sees it (bounded memory)."""
+    from vvn.viz.pointcloud import _thumbnail
+
+    img = np.zeros((3000, 2000, 3), np.uint8)
+    img[:, 1000:] = 200
+    t = _thumbnail(img, 440)
+    assert t.shape == (440, 293, 3) and t.dtype == np.uint8 and t[0, 0, 0] == 0 and t[0, -1, 0] == 200
+    small = np.zeros((100, 50, 3), np.uint8)
+    assert _thumbnail(small, 440) is small or np.shares_memory(_thumbnail(small, 440), small)

@@ -33,7 +33,7 @@ __all__ = ["register"]
 @click.option("--mirror/--no-mirror", default=True, show_default=True, help="Also align the mirrored test image.")
 @click.option("--out", "out", type=click.Path(dir_okay=False), required=True, help="Output .npz of matches.")
 @click.option("--figure", type=click.Path(dir_okay=False), default=None, help="Also draw the alignment figure (PNG).")
-@overwrite_option("--out and --figure")
+@overwrite_option("--out / --figure")
 @json_option
 def align_command(net, collection, instance, pose, image, mask, viewpoint, docking_objects, dock_rule, mirror, out,
                   figure, overwrite, as_json):

@@ -61,7 +61,8 @@ def quiet_option(f: Callable) -> Callable:
 
 def overwrite_option(what: str = "the output") -> Callable[[Callable], Callable]:
     def deco(f: Callable) -> Callable:
-        return click.option("--overwrite", is_flag=True, help=f"Replace {what} if it exists (atomically).")(f)
+        return click.option("--overwrite", is_flag=True,
+                            help=f"Replace {what} when it exists, atomically (without it, an existing output is refused).")(f)
 
     return deco
 

@@ -139,6 +139,20 @@ def view_rotation(azimuth: float, elevation: float) -> np.ndarray:
     return Rx @ Ry
 
 
+def _thumbnail(image: np.ndarray, longest: int) -> np.ndarray:
+    """The image shrunk (area average) so its longer side is at most ``longest`` px: matplotlib would
+    otherwise resample a big photo in float RGBA (tens of bytes per pixel) for a 220-px tile."""
+    img = np.asarray(image)
+    h, w = img.shape[:2]
+    if max(h, w) <= longest:
+        return img
+    from PIL import Image
+
+    f = longest / max(h, w)
+    return np.asarray(Image.fromarray(np.ascontiguousarray(img)).resize((max(1, round(w * f)), max(1, round(h * f))),
+                                                                          Image.BOX))
+
+
 def render_views(
     points: np.ndarray,
     colours: np.ndarray | None = None,
@@ -186,7 +200,7 @@ def render_views(
                 s.set_visible(False)
             if image is not None and k == 0:
                 if r == 0:
-                    ax.imshow(np.asarray(image))
+                    ax.imshow(_thumbnail(image, 2 * tile_px))
                     ax.set_title("image", fontsize=8)
                 continue
             if k - off >= len(views):
