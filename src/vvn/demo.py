@@ -69,9 +69,7 @@ def run_demo(out: str | os.PathLike, settings: DemoSettings = DemoSettings(), *,
             raise VvnError(f"{final}: not a previous demo output; refusing to delete it (choose another --out)")
     # written in place (the network records its collection's path); a failure restores the old one
     with vio.replace_dir(final, overwrite=overwrite) as work:
-        summary = _run(work, settings, log, progress)
-    log(f"done in {summary['seconds']} s: see {final}/ (collection.png, alignment_*.png, recon_*/)")
-    return summary
+        return _run(work, settings, log, progress)
 
 
 def _run(out: Path, st: DemoSettings, log: Callable[[str], None], progress: bool) -> dict[str, Any]:
