@@ -147,11 +147,15 @@ def test_an_overwritten_chunk_is_an_error_naming_it(small, tmp_path, name):
     size = chunk.stat().st_size
     chunk.write_bytes(np.random.default_rng(0).bytes(size))
     t = GeodesicTable(root)
-    t.rows(0)  # other blocks still read
+    t.node_rows(np.arange(g.offsets[0], g.offsets[1]))  # other blocks still read
     with pytest.raises(VvnError, match=rf"{chunk}: geodesic table row block {name} of object 2 is corrupt"):
-        t.rows(2)
+        t.node_rows(np.array([int(g.offsets[2]) + 1]))
     with pytest.raises(VvnError, match="corrupt"):
-        t.node_rows(np.array([int(g.offsets[2])]))
+        t.to_dense()
+    crc = lay.checksum_file(3)
+    crc.write_bytes(bytes(crc.stat().st_size))  # the checksums themselves are checked too
+    with pytest.raises(VvnError, match="row checksums of object 3 is corrupt"):
+        GeodesicTable(root).node_rows(np.array([int(g.offsets[3])]))
 
 
 def test_corrupted_offsets_and_positions_are_named(small, tmp_path):

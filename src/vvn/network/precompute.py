@@ -39,7 +39,7 @@ from .table import GeodesicTable, TableLayout
 __all__ = ["PrecomputeResult", "precompute_table"]
 
 #: Names a table directory may contain; anything else means it is not ours to overwrite.
-_OWN_NAMES = {"table.zarr", "graph", "done", ".lock"}
+_OWN_NAMES = {"table.zarr", "checksums", "graph", "done", ".lock"}
 
 
 @dataclass(frozen=True)

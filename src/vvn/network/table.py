@@ -26,11 +26,13 @@ a marker is written (also temp + rename) only after both chunks of a column or r
 a run killed at any moment is resumed by redoing the chunks without a marker. All bytes are
 deterministic: a resumed run gives a byte-identical ``table.zarr``.
 
-Integrity: the SHA-256 of every row-block chunk (recorded in its marker when written, gathered into
-``attrs["vvn_table"]["sha256"]`` when the table is finalized), of ``offsets`` and of ``positions``
-is checked by :class:`GeodesicTable` on first read of each (a bit flip or overwritten chunk is a
-:class:`VvnError` naming the chunk, never silent garbage costs); the zarr crc32c codec is not used
-because the chunks must stay raw to be memory-mapped.
+Integrity: ``OUT/checksums/<i>`` holds the CRC-32 of every row of object ``i``'s row block (distance
+and index), written with the block; :class:`GeodesicTable` checks each row it is about to read
+(test time reads a few MB, so checking whole blocks would cost more than the alignment), and the
+checksum files themselves, ``offsets`` and ``positions`` against SHA-256 digests recorded (with those
+of the whole blocks) in ``attrs["vvn_table"]["sha256"]`` when the table is finalized. A bit flip or
+an overwritten chunk is a :class:`VvnError` naming the chunk, never silent garbage costs. The zarr
+crc32c codec is not used because the chunks must stay raw to be memory-mapped.
 
 Arrays are stored uncompressed (``bytes`` codec, little endian, default ``c/0/0`` chunk keys), so
 per the zarr v3 spec each chunk file is the raw C-order array: test time memory-maps the docking
@@ -44,6 +46,7 @@ import hashlib
 import json
 import os
 import shutil
+import zlib
 from dataclasses import dataclass
 from collections import OrderedDict
 from pathlib import Path
@@ -57,7 +60,7 @@ from ..errors import VvnError
 __all__ = ["GeodesicTable", "TableLayout", "TABLE_FORMAT", "TABLE_VERSION"]
 
 TABLE_FORMAT = "vvn-geodesic-table"
-TABLE_VERSION = 2  # 2: SHA-256 of every stored chunk in the metadata
+TABLE_VERSION = 2  # 2: row checksums (CRC-32) and SHA-256 digests of the stored chunks
 _ATTR = "vvn_table"
 
 
@@ -133,6 +136,11 @@ class TableLayout:
 
     def column_chunk(self, j: int, name: str) -> Path:
         return self.zarr_path / "columns" / name / "c" / str(j) / "0"
+
+    def checksum_file(self, i: int) -> Path:
+        """CRC-32 of every row of object ``i``'s row block: raw little-endian uint32, shape (M_i, 2)
+        (distance row, index row)."""
+        return self.root / "checksums" / f"{i:05d}"
 
     def graph_file(self, name: str) -> Path:
         return self.root / "graph" / f"{name}.npy"
@@ -285,9 +293,13 @@ class TableLayout:
             r0, r1 = int(self.offsets[i]) - a, int(self.offsets[i + 1]) - a
             if r1 == r0:
                 continue
+            Di = np.ascontiguousarray(dist[:, r0:r1].T, dtype="<f8")
+            Pi = np.ascontiguousarray(index[:, r0:r1].T, dtype=self.index_dtype)
+            crc = np.array([[zlib.crc32(d), zlib.crc32(q)] for d, q in zip(Di, Pi)], dtype="<u4")
             digests = {
-                "distance": _write_chunk(self.row_chunk(i, "distance"), dist[:, r0:r1].T, np.dtype("<f8")),
-                "index": _write_chunk(self.row_chunk(i, "index"), index[:, r0:r1].T, self.index_dtype),
+                "distance": _write_chunk(self.row_chunk(i, "distance"), Di, np.dtype("<f8")),
+                "index": _write_chunk(self.row_chunk(i, "index"), Pi, self.index_dtype),
+                "checksums": _write_chunk(self.checksum_file(i), crc, np.dtype("<u4")),
             }
             _write_marker(self.row_marker(i), json.dumps(digests) + "\n")
 
@@ -297,11 +309,13 @@ class TableLayout:
             return None
         try:
             rec = json.loads(self.row_marker(i).read_text())
-            if isinstance(rec, dict) and set(rec) == {"distance", "index"}:
+            if isinstance(rec, dict) and set(rec) == {"distance", "index", "checksums"}:
                 return rec
         except (OSError, ValueError):
             pass
-        return {name: vio.sha256_file(self.row_chunk(i, name)) for name in ("distance", "index")}
+        rec = {name: vio.sha256_file(self.row_chunk(i, name)) for name in ("distance", "index")}
+        rec["checksums"] = vio.sha256_file(self.checksum_file(i))
+        return rec
 
     def finalize(self) -> None:
         """Record the chunks' digests, mark the table complete, then delete the scratch (columns, graph, markers)."""
@@ -324,7 +338,7 @@ class TableLayout:
         Call only while holding the table's lock (no live writer may be using them).
         """
         n = 0
-        for folder in (self.zarr_path, self.root / "done", self.root / "graph"):
+        for folder in (self.zarr_path, self.root / "checksums", self.root / "done", self.root / "graph"):
             if not folder.exists():
                 continue
             for dirpath, _, files in os.walk(folder):
@@ -375,7 +389,8 @@ class GeodesicTable:
             raise VvnError(f"{lay.zarr_path / 'zarr.json'}: the geodesic table metadata has no chunk checksums; "
                            "rebuild the network with --overwrite")
         self._digests = digests
-        self._verified: set[int] = set()
+        self._crc: dict[int, np.ndarray] = {}
+        self._checked = np.zeros(self.n_nodes, dtype=bool)
         vio.verify_sha256(lay.zarr_path / "offsets" / "c" / "0", digests.get("offsets"), "geodesic table offsets")
         self._positions: np.ndarray | None = None
         self._positions_loaded = False
@@ -412,6 +427,9 @@ class GeodesicTable:
     def rows(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         """Row block of object ``i``: ``D`` (M_i, N) float64 and ``P`` (M_i, N), memory-mapped, read-only.
 
+        The rows are not checked here: call :meth:`verify_rows` for those you read (as
+        :meth:`node_rows` and :func:`vvn.network.geodesics.align` do).
+
         Nothing is read until rows are accessed; the maps of recently used objects are kept open.
         """
         if not 0 <= i < self.n_objects:
@@ -433,16 +451,49 @@ class GeodesicTable:
                 raise VvnError(f"{self.path}: row block {name} of object {i} is missing") from None
             if size != m * N * dtype.itemsize:
                 raise VvnError(f"{self.path}: row block {name} of object {i} has {size} bytes, expected {m * N * dtype.itemsize}")
-            if i not in self._verified:
-                vio.verify_sha256(path, (self._digests["rows"][i] or {}).get(name) or "missing",
-                                  f"geodesic table row block {name} of object {i}")
             maps.append(np.memmap(path, dtype=dtype, mode="r", shape=(m, N)))
         D, P = maps
-        self._verified.add(i)
         self._maps[i] = (D, P)
         while len(self._maps) > self.max_open_blocks:
             self._maps.popitem(last=False)
         return D, P
+
+    def _row_checksums(self, i: int) -> np.ndarray:
+        """(M_i, 2) CRC-32 of object ``i``'s rows, their file checked against its recorded SHA-256."""
+        crc = self._crc.get(i)
+        if crc is None:
+            path = self._layout.checksum_file(i)
+            vio.verify_sha256(path, (self._digests["rows"][i] or {}).get("checksums") or "missing",
+                              f"geodesic table row checksums of object {i}")
+            crc = np.fromfile(path, dtype="<u4").reshape(-1, 2)
+            self._crc[i] = crc
+        return crc
+
+    def verify_rows(self, nodes: np.ndarray) -> None:
+        """Check the rows of these global nodes against their CRC-32 (each row once per table object).
+
+        Only the rows about to be read are checked (a docking alignment reads a few MB of a table
+        of GB): an overwritten or bit-flipped chunk is a VvnError naming the chunk and the object,
+        never garbage costs. Checking costs about as much as reading the rows.
+        """
+        nodes = np.unique(np.asarray(nodes, dtype=np.int64).ravel())
+        nodes = nodes[~self._checked[nodes]] if nodes.size else nodes
+        if nodes.size == 0:
+            return
+        if nodes.min() < 0 or nodes.max() >= self.n_nodes:
+            raise VvnError(f"node id out of range [0, {self.n_nodes})")
+        obj = np.searchsorted(self.offsets, nodes, side="right") - 1
+        for i in np.unique(obj):
+            i = int(i)
+            D, P = self.rows(i)
+            crc = self._row_checksums(i)
+            for r in (nodes[obj == i] - self.offsets[i]).tolist():
+                for k, (block, name) in enumerate(((D, "distance"), (P, "index"))):
+                    if zlib.crc32(block[r]) != int(crc[r, k]):
+                        raise VvnError(f"{self._layout.row_chunk(i, name)}: geodesic table row block {name} of "
+                                       f"object {i} is corrupt (checksum mismatch in row {r}); rebuild the network "
+                                       "with --overwrite")
+        self._checked[nodes] = True
 
     def node_rows(self, nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Rows of the given global nodes: ``D`` (K, N) float64 and ``P`` (K, N), in the given order.
@@ -458,6 +509,7 @@ class GeodesicTable:
             return D, P
         if nodes.min() < 0 or nodes.max() >= self.n_nodes:
             raise VvnError(f"node id out of range [0, {self.n_nodes})")
+        self.verify_rows(nodes)
         obj = np.searchsorted(self.offsets, nodes, side="right") - 1
         if np.all(obj[1:] >= obj[:-1]):  # grouped by object already (e.g. sorted nodes): copy once
             starts = np.flatnonzero(np.r_[True, obj[1:] != obj[:-1]])
@@ -516,7 +568,8 @@ class GeodesicTable:
                     os.close(fd)
 
     def to_dense(self) -> tuple[np.ndarray, np.ndarray]:
-        """The whole table ``D`` (V, N), ``P`` (V, N) int32 in memory: for small tables and tests only."""
+        """The whole table ``D`` (V, N), ``P`` (V, N) int32 in memory (every row checked): for small tables and tests only."""
+        self.verify_rows(np.arange(self.n_nodes))
         D = np.empty((self.n_nodes, self.n_objects))
         P = np.empty((self.n_nodes, self.n_objects), dtype=np.int32)
         for i in range(self.n_objects):
