@@ -153,8 +153,11 @@ def test_an_overwritten_chunk_is_an_error_naming_it(small, tmp_path, name):
     with pytest.raises(VvnError, match="corrupt"):
         t.to_dense()
     crc = lay.checksum_file(3)
-    crc.write_bytes(bytes(crc.stat().st_size))  # the checksums themselves are checked too
-    with pytest.raises(VvnError, match="row checksums of object 3 is corrupt"):
+    crc.write_bytes(bytes(crc.stat().st_size))  # damaged checksums: an alarm, never a silent pass
+    with pytest.raises(VvnError, match="object 3 is corrupt"):
+        GeodesicTable(root).node_rows(np.array([int(g.offsets[3])]))
+    crc.write_bytes(b"")
+    with pytest.raises(VvnError, match="row checksums of object 3 have 0 rows"):
         GeodesicTable(root).node_rows(np.array([int(g.offsets[3])]))
 
 

@@ -371,7 +371,7 @@ def align(table: "GeodesicTable", edges: DockingEdges, positions: np.ndarray | N
         blocks, edge_block = np.unique(obj, return_inverse=True)
         edge_row = edges.nodes - table.offsets[obj]
         table.prefetch(edges.nodes)
-        table.verify_rows(edges.nodes)  # CRC-32 of exactly the rows the kernel reads
+        table.verify_rows(edges.nodes)  # checksums of exactly the rows the kernel reads
         Dl, Pl = numba.typed.List(), numba.typed.List()
         for i in blocks:
             D, P = table.rows(int(i))

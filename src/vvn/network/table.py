@@ -26,11 +26,11 @@ a marker is written (also temp + rename) only after both chunks of a column or r
 a run killed at any moment is resumed by redoing the chunks without a marker. All bytes are
 deterministic: a resumed run gives a byte-identical ``table.zarr``.
 
-Integrity: ``OUT/checksums/<i>`` holds the CRC-32 of every row of object ``i``'s row block (distance
-and index), written with the block; :class:`GeodesicTable` checks each row it is about to read
-(test time reads a few MB, so checking whole blocks would cost more than the alignment), and the
-checksum files themselves, ``offsets`` and ``positions`` against SHA-256 digests recorded (with those
-of the whole blocks) in ``attrs["vvn_table"]["sha256"]`` when the table is finalized. A bit flip or
+Integrity: ``OUT/checksums/<i>`` holds a 64-bit checksum (FNV-1a over the row's words,
+:func:`row_hashes`) of every row of object ``i``'s row block (distance and index), written with the block; :class:`GeodesicTable` checks each row it is about to read
+(test time reads a few MB, so checking whole blocks would cost more than the alignment), and
+``offsets`` and ``positions`` against SHA-256 digests recorded (with those of the whole blocks and
+of the checksum files) in ``attrs["vvn_table"]["sha256"]`` when the table is finalized. A bit flip or
 an overwritten chunk is a :class:`VvnError` naming the chunk, never silent garbage costs. The zarr
 crc32c codec is not used because the chunks must stay raw to be memory-mapped.
 
@@ -46,11 +46,11 @@ import hashlib
 import json
 import os
 import shutil
-import zlib
 from dataclasses import dataclass
 from collections import OrderedDict
 from pathlib import Path
 
+import numba
 import numpy as np
 import zarr
 
@@ -60,8 +60,35 @@ from ..errors import VvnError
 __all__ = ["GeodesicTable", "TableLayout", "TABLE_FORMAT", "TABLE_VERSION"]
 
 TABLE_FORMAT = "vvn-geodesic-table"
-TABLE_VERSION = 2  # 2: row checksums (CRC-32) and SHA-256 digests of the stored chunks
+TABLE_VERSION = 2  # 2: row checksums and SHA-256 digests of the stored chunks
 _ATTR = "vvn_table"
+
+
+_FNV_OFFSET = np.uint64(0xCBF29CE484222325)
+_FNV_PRIME = np.uint64(0x100000001B3)
+
+
+@numba.njit(cache=True)
+def _row_hashes(words, rows):  # pragma: no cover - numba
+    """FNV-1a over the 64- or 16-bit words of each selected row: (len(rows),) uint64.
+
+    A change of any one word always changes the hash (xor and an odd multiplier are bijections)."""
+    out = np.empty(rows.size, np.uint64)
+    for k in range(rows.size):
+        h = _FNV_OFFSET
+        r = rows[k]
+        for j in range(words.shape[1]):
+            h = (h ^ np.uint64(words[r, j])) * _FNV_PRIME
+        out[k] = h
+    return out
+
+
+def row_hashes(D: np.ndarray, P: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
+    """Checksums (K, 2) uint64 of rows of a row block: distance rows (M, N) float64, index rows (M, N) int."""
+    rows = np.arange(D.shape[0], dtype=np.int64) if rows is None else np.asarray(rows, dtype=np.int64)
+    dw = np.asarray(D).view("<u8")
+    pw = np.asarray(P).view("<u2" if P.dtype.itemsize == 2 else "<u4")
+    return np.stack([_row_hashes(dw, rows), _row_hashes(pw, rows)], axis=1)
 
 
 def _write_marker(path: Path, text: str) -> None:
@@ -138,8 +165,8 @@ class TableLayout:
         return self.zarr_path / "columns" / name / "c" / str(j) / "0"
 
     def checksum_file(self, i: int) -> Path:
-        """CRC-32 of every row of object ``i``'s row block: raw little-endian uint32, shape (M_i, 2)
-        (distance row, index row)."""
+        """Checksum (:func:`row_hashes`) of every row of object ``i``'s row block: raw little-endian
+        uint64, shape (M_i, 2) (distance row, index row)."""
         return self.root / "checksums" / f"{i:05d}"
 
     def graph_file(self, name: str) -> Path:
@@ -295,11 +322,11 @@ class TableLayout:
                 continue
             Di = np.ascontiguousarray(dist[:, r0:r1].T, dtype="<f8")
             Pi = np.ascontiguousarray(index[:, r0:r1].T, dtype=self.index_dtype)
-            crc = np.array([[zlib.crc32(d), zlib.crc32(q)] for d, q in zip(Di, Pi)], dtype="<u4")
+            crc = row_hashes(Di, Pi)
             digests = {
                 "distance": _write_chunk(self.row_chunk(i, "distance"), Di, np.dtype("<f8")),
                 "index": _write_chunk(self.row_chunk(i, "index"), Pi, self.index_dtype),
-                "checksums": _write_chunk(self.checksum_file(i), crc, np.dtype("<u4")),
+                "checksums": _write_chunk(self.checksum_file(i), crc, np.dtype("<u8")),
             }
             _write_marker(self.row_marker(i), json.dumps(digests) + "\n")
 
@@ -459,18 +486,26 @@ class GeodesicTable:
         return D, P
 
     def _row_checksums(self, i: int) -> np.ndarray:
-        """(M_i, 2) CRC-32 of object ``i``'s rows, their file checked against its recorded SHA-256."""
+        """(M_i, 2) row checksums of object ``i`` (a damaged checksum file can only cause a false alarm,
+        never let a damaged row through, so it is not checked itself on this hot path)."""
         crc = self._crc.get(i)
         if crc is None:
             path = self._layout.checksum_file(i)
-            vio.verify_sha256(path, (self._digests["rows"][i] or {}).get("checksums") or "missing",
-                              f"geodesic table row checksums of object {i}")
-            crc = np.fromfile(path, dtype="<u4").reshape(-1, 2)
+            m = int(self.offsets[i + 1] - self.offsets[i])
+            try:
+                crc = np.fromfile(path, dtype="<u8")
+            except OSError:
+                raise VvnError(f"{path}: geodesic table row checksums of object {i} are missing; rebuild the network "
+                               "with --overwrite") from None
+            if crc.size != 2 * m:
+                raise VvnError(f"{path}: geodesic table row checksums of object {i} have {crc.size // 2} rows, "
+                               f"expected {m}; rebuild the network with --overwrite")
+            crc = crc.reshape(m, 2)
             self._crc[i] = crc
         return crc
 
     def verify_rows(self, nodes: np.ndarray) -> None:
-        """Check the rows of these global nodes against their CRC-32 (each row once per table object).
+        """Check the rows of these global nodes against their checksums (each row once per table object).
 
         Only the rows about to be read are checked (a docking alignment reads a few MB of a table
         of GB): an overwritten or bit-flipped chunk is a VvnError naming the chunk and the object,
@@ -483,16 +518,17 @@ class GeodesicTable:
         if nodes.min() < 0 or nodes.max() >= self.n_nodes:
             raise VvnError(f"node id out of range [0, {self.n_nodes})")
         obj = np.searchsorted(self.offsets, nodes, side="right") - 1
-        for i in np.unique(obj):
-            i = int(i)
+        starts = np.flatnonzero(np.r_[True, obj[1:] != obj[:-1]])  # nodes are sorted: one run per object
+        for s, e in zip(starts, np.r_[starts[1:], nodes.size]):
+            i = int(obj[s])
             D, P = self.rows(i)
-            crc = self._row_checksums(i)
-            for r in (nodes[obj == i] - self.offsets[i]).tolist():
-                for k, (block, name) in enumerate(((D, "distance"), (P, "index"))):
-                    if zlib.crc32(block[r]) != int(crc[r, k]):
-                        raise VvnError(f"{self._layout.row_chunk(i, name)}: geodesic table row block {name} of "
-                                       f"object {i} is corrupt (checksum mismatch in row {r}); rebuild the network "
-                                       "with --overwrite")
+            rows = nodes[s:e] - self.offsets[i]
+            bad = row_hashes(D, P, rows) != self._row_checksums(i)[rows]
+            if bad.any():
+                r, k = (int(v[0]) for v in np.nonzero(bad))
+                name = ("distance", "index")[k]
+                raise VvnError(f"{self._layout.row_chunk(i, name)}: geodesic table row block {name} of object {i} "
+                               f"is corrupt (checksum mismatch in row {int(rows[r])}); rebuild the network with --overwrite")
         self._checked[nodes] = True
 
     def node_rows(self, nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
