@@ -16,7 +16,7 @@ def collection_group() -> None:
 
 @collection_group.group("make")
 def make_group() -> None:
-    """Make a collection with full ground truth from a synthetic source."""
+    """Make a collection from a source (synthetic with full truth, or real photos)."""
 
 
 @make_group.command("procedural")
@@ -89,6 +89,33 @@ def make_pascal(annotations: str, voc: str, class_name: str, margin: float, out:
 def _made(col, out: str, as_json: bool) -> None:
     emit({"out": str(out), "class": col.class_name, "instances": len(col), "models": len(col.source_ids)}, as_json,
          lambda r: [f"wrote {r['instances']} instances of {r['models']} {r['class']} models to {r['out']}"])
+
+
+@make_group.command("coco")
+@click.argument("annotations", metavar="ANNOTATIONS", type=click.Path(dir_okay=False))
+@click.option("--images", "images", type=click.Path(file_okay=False), required=True, help="Folder of the images.")
+@click.option("--class", "class_name", required=True, help="Keypoint category (standard COCO) or part-rule class, e.g. car.")
+@click.option("--margin", type=click.FloatRange(0, 1, max_open=True), default=0.05, show_default=True,
+              help="Crop margin (fraction of the silhouette box).")
+@click.option("--max-cut", type=click.FloatRange(0, 1), default=0.25, show_default=True,
+              help="Drop objects with more than this share of their box perimeter on the image border.")
+@click.option("--min-keypoints", type=click.IntRange(min=0), default=3, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True, help="GrabCut seed.")
+@click.option("--limit", type=click.IntRange(min=1), default=None, help="Read only the first N annotated images.")
+@click.option("--out", "out", type=click.Path(file_okay=False), required=True)
+@click.option("--overwrite", is_flag=True, help="Replace DIR if it exists.")
+@click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
+def make_coco(annotations: str, images: str, class_name: str, margin: float, max_cut: float, min_keypoints: int,
+              seed: int, limit: int | None, out: str, overwrite: bool, quiet: bool) -> None:
+    """Real photos from a COCO JSON file: standard keypoints or named part outlines (no truth)."""
+    from ..collection import save_collection
+    from ..segment import GrabCutSettings
+    from ..sources.coco import CocoSettings, make_coco_collection
+
+    st = CocoSettings(margin=margin, max_cut=max_cut, min_keypoints=min_keypoints, grabcut=GrabCutSettings(seed=seed))
+    col = make_coco_collection(annotations, images, class_name, st, limit=limit, progress=not quiet)
+    save_collection(col, out, overwrite=overwrite)
+    click.echo(f"wrote {len(col)} {class_name} instances to {out} ({len(col.meta['dropped'])} dropped)")
 
 
 def collection_summary(path: str) -> dict:
