@@ -47,6 +47,9 @@ consistent class frame, by structure from motion of the class's *mean keypoint s
    camera than visible ones), or, when no keypoint is ever missing, by the elevation prior (most
    photos are taken from above). Pass ``reference`` cameras to decide it (and the global frame)
    from known cameras instead.
+6. **Sides from names.** When the collection's ``meta["keypoint_sides"]`` is ``"object"`` (the
+   names give the object's own left and right, e.g. the COCO car parts), each start is also
+   refined *untwisted* (:func:`_untwist`) and the lower robust cost wins.
 
 Instances with fewer than ``min_visible`` (default 3) visible keypoints cannot be resected: their
 camera is ``None`` (so is their mirror's). Instances with ``min_visible`` to ``min_factorize - 1``
@@ -550,6 +553,26 @@ def _start(fr: _Frames, st: CameraSettings, variant: str, seed: int) -> tuple[np
     return X, R[:N]
 
 
+def _untwist(X: np.ndarray, fr: _Frames) -> np.ndarray | None:
+    """The start shape with every mirror pair whose left member lies at x > 0 reflected (x -> -x),
+    or None when none does.
+
+    Used when the keypoint names give the object's own sides (collection meta ``keypoint_sides``
+    = ``"object"``, as the COCO car parts): the left member of every pair is then on the object's
+    left, x < 0. A factorization start can be *twisted*: views that see only one end of the
+    object (rear views of cars) do not tie that end's left-right order to the other end's, and a
+    start with the rear mirrored lets those views be fitted from the wrong side. Refining from the
+    untwisted start as well, and keeping the lowest robust cost, avoids that minimum.
+    """
+    X = X.copy()
+    bad = [(a, b) for a, b in fr.pairs_idx if fr.known[a] and fr.known[b] and X[a, 0] > 0]
+    if not bad:
+        return None
+    for a, b in bad:
+        X[a, 0], X[b, 0] = -X[a, 0], -X[b, 0]
+    return X
+
+
 def _refine(fr: _Frames, st: CameraSettings, X: np.ndarray, R0: np.ndarray):
     """The outer robust loop (module docstring, step 4).
 
@@ -661,9 +684,14 @@ def fit_class_cameras(
     known, obs = fr.known, fr.obs
 
     sols = []
+    sides_by_name = collection.meta.get("keypoint_sides") == "object"
     for variant in st.starts:
         X0, R0 = _start(fr, st, variant, seed)
         sols.append(_refine(fr, st, X0, R0))
+        if sides_by_name:
+            Xu = _untwist(X0, fr)
+            if Xu is not None:
+                sols.append(_refine(fr, st, Xu, np.full_like(R0, np.nan)))
     if len(sols) > 1:  # the lowest robust (Cauchy) cost, at a common scale
         c = st.robust_scale * min(float(np.median(sol[5][fr.core])) for sol in sols) + 1e-12
         costs = [float(np.log1p((sol[5][fr.core] / c) ** 2).sum()) for sol in sols]
@@ -825,7 +853,8 @@ def run_cameras(path: str | Path, settings: CameraSettings = CameraSettings(), *
     Cameras of the collection's instances are written to its manifest
     (:func:`vvn.collection.update_cameras`); mirrored cameras are derivable
     (``Collection.mirrored``) and not stored. Returns a summary: ``instances``, ``with_camera`` and,
-    when every instance has truth, the errors of :func:`camera_errors` (without the per-instance list).
+    when every instance has truth, the errors of :func:`camera_errors` (without the per-instance list),
+    else ``checks``: the truth-free checks of :func:`vvn.evaluate.camera_checks.camera_checks`.
     """
     col = load_collection(path)
     fit = fit_class_cameras(col, settings, seed=seed)
@@ -835,6 +864,10 @@ def run_cameras(path: str | Path, settings: CameraSettings = CameraSettings(), *
         "instances": len(col),
         "with_camera": int(sum(c is not None for c in own.values())),
     }
+    if not col.has_truth:  # real photos: what can be checked without truth
+        from .evaluate.camera_checks import camera_checks
+
+        out["checks"] = camera_checks(col, fit)
     if col.has_truth:
         errs = camera_errors(col, own)
         errs.pop("errors_deg")

@@ -18,7 +18,8 @@ chosen by its categories:
 
 Left/right follow the object's own sides (a car facing the camera shows its right headlight on the
 image's left), as in PASCAL3D+; mirror pairs come from the left/right words of the keypoint names
-(:func:`vvn.sources.render.mirror_pairs`).
+(:func:`vvn.sources.render.mirror_pairs`); the collection's meta says so (``keypoint_sides`` =
+``"object"``), which :mod:`vvn.cameras` uses to avoid twisted class shapes.
 
 **Objects cut by the image border.** A keypoint whose part (or, for standard COCO, whose position)
 touches the image border (within ``border_px`` pixels) is dropped: the visible centre of a cut part
@@ -442,7 +443,7 @@ def _finish(class_name, names, instances, dropped, apath, idir, settings, fmt) -
         keypoint_names=list(names),
         mirror_pairs=mirror_pairs(names),
         instances=instances,
-        meta={"source": "coco", "format": fmt, "annotations": str(apath), "images": str(idir),
+        meta={"source": "coco", "format": fmt, "keypoint_sides": "object", "annotations": str(apath), "images": str(idir),
               "margin": settings.margin, "max_cut": settings.max_cut, "min_keypoints": settings.min_keypoints,
               "grabcut_seed": settings.grabcut.seed, "dropped": dropped},
     )

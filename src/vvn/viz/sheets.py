@@ -54,9 +54,14 @@ def contact_sheet(
     columns: int = 8,
     tile_height: int = 150,
     max_instances: int = 64,
+    labels: Sequence[str] | None = None,
 ) -> np.ndarray:
-    """A grid (H, W, 3) uint8 of instances with mask outlines and keypoints, and a colour legend."""
+    """A grid (H, W, 3) uint8 of instances with mask outlines and keypoints, and a colour legend.
+
+    ``labels`` (one per instance) replace the instance ids under the tiles.
+    """
     insts = list(instances if instances is not None else col.instances)[:max_instances]
+    labels = list(labels) if labels is not None else [i.id for i in insts]
     colors = keypoint_colors(len(col.keypoint_names))
     tiles = [draw_instance(i, colors, tile_height) for i in insts]
     tile_w = max(t.shape[1] for t in tiles) if tiles else tile_height
@@ -75,7 +80,7 @@ def contact_sheet(
         x0 = pad + c * cell_w + (tile_w - tile.shape[1]) // 2
         y0 = pad + r * cell_h
         sheet.paste(Image.fromarray(tile), (x0, y0))
-        draw.text((pad + c * cell_w, y0 + tile_height + 1), inst.id[:28], fill=(220, 220, 220), font=font)
+        draw.text((pad + c * cell_w, y0 + tile_height + 1), labels[n][:28], fill=(220, 220, 220), font=font)
     y = rows * cell_h + 4
     draw.text((pad, y), f"{col.class_name}: {len(col)} instances, {len(col.source_ids)} models "
               f"(showing {len(insts)})", fill=(255, 255, 255), font=font)
