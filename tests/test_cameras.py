@@ -291,7 +291,9 @@ def test_cli_without_truth(tmp_path):
     path = save_collection(col, tmp_path / "real")
     res = CliRunner().invoke(main, ["cameras", str(path), "--json"])
     assert res.exit_code == 0, res.output
-    assert json.loads(res.output) == {"instances": 20, "with_camera": 20}
+    out = json.loads(res.output)
+    assert {k: out[k] for k in ("instances", "with_camera")} == {"instances": 20, "with_camera": 20}
+    assert out["checks"]["mirror_pairs"]["flip_rate"] == 0.0  # truth-free checks replace the truth errors
     assert all(i.camera is not None for i in load_collection(path).instances)
 
 

@@ -49,7 +49,8 @@ consistent class frame, by structure from motion of the class's *mean keypoint s
    from known cameras instead.
 6. **Sides from names.** When the collection's ``meta["keypoint_sides"]`` is ``"object"`` (the
    names give the object's own left and right, e.g. the COCO car parts), each start is also
-   refined *untwisted* (:func:`_untwist`) and the lower robust cost wins.
+   refined *untwisted* (:func:`_untwist`); among the solutions within 5% of the lowest robust
+   cost, the one whose frames best agree with the visibility cue wins.
 
 Instances with fewer than ``min_visible`` (default 3) visible keypoints cannot be resected: their
 camera is ``None`` (so is their mirror's). Instances with ``min_visible`` to ``min_factorize - 1``
@@ -695,7 +696,20 @@ def fit_class_cameras(
     if len(sols) > 1:  # the lowest robust (Cauchy) cost, at a common scale
         c = st.robust_scale * min(float(np.median(sol[5][fr.core])) for sol in sols) + 1e-12
         costs = [float(np.log1p((sol[5][fr.core] / c) ** 2).sum()) for sol in sols]
-        X, R, s, t, d, res, w = sols[int(np.argmin(costs))]
+        best = int(np.argmin(costs))
+        if sides_by_name:
+            # the untwisted and the raw solutions often fit the keypoints about equally well (the
+            # twist is the ambiguity): among those within 5% of the lowest cost, the one whose frames
+            # agree best with the visibility cue (missing keypoints behind the visible ones, up to
+            # the global depth reversal decided below) wins
+            def agree(sol):
+                v = _visibility_score(sol[1][ou], sol[0], obs[ou], known, _aspect(sol[4][ou]))
+                v = v[np.isfinite(v)]
+                return max(float(np.mean(v > 0)), float(np.mean(v < 0))) if v.size else 0.0
+
+            near = [k for k in range(len(sols)) if costs[k] <= 1.05 * costs[best]]
+            best = max(near, key=lambda k: (agree(sols[k]), -costs[k]))
+        X, R, s, t, d, res, w = sols[best]
     else:
         X, R, s, t, d, res, w = sols[0]
     R = R.copy()

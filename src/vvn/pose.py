@@ -22,7 +22,20 @@ import numpy as np
 from .errors import VvnError
 from .geometry.rotations import project_to_so3, rotation_to_viewpoint
 
-__all__ = ["N_BINS", "azimuth_bin", "pose_descriptor", "PoseClassifier", "topk_accuracy"]
+__all__ = [
+    "N_BINS",
+    "POSE_FILE",
+    "azimuth_bin",
+    "pose_descriptor",
+    "PoseClassifier",
+    "topk_accuracy",
+    "fit_network_pose",
+    "train_network_pose",
+    "load_network_pose",
+]
+
+#: The classifier's file in a network folder (written by ``vvn network build``).
+POSE_FILE = "pose.npz"
 
 N_BINS = 24
 _CELLS = (3, 4)  # rows, columns of the pooling grid
@@ -134,7 +147,11 @@ class PoseClassifier:
 
     def predict_proba(self, X: np.ndarray) -> np.ndarray:
         """(n, 24) bin probabilities (zero for bins never seen in training)."""
-        p = self.model.predict_proba(np.atleast_2d(np.asarray(X, float)))
+        X = np.atleast_2d(np.asarray(X, float))
+        if isinstance(self.model, _LinearSoftmax):
+            p = self.model.predict_proba(X)
+        else:
+            p = self.model.predict_proba(X)
         out = np.zeros((p.shape[0], N_BINS))
         out[:, self.classes] = p
         return out
@@ -144,6 +161,102 @@ class PoseClassifier:
         p = self.predict_proba(X)
         top = np.argsort(-p, axis=1, kind="stable")[:, :k]
         return top, self.bin_rotations[top]
+
+
+    def save(self, path) -> None:
+        """Store the fitted classifier as arrays (``.npz``, atomically): the standardisation, the
+        logistic regression's coefficients and intercepts, the classes and the bin rotations."""
+        from .io import write_npz
+
+        m = _LinearSoftmax.from_model(self.model)
+        write_npz(path, mean=m.mean, scale=m.scale, coef=m.coef, intercept=m.intercept,
+                  classes=np.asarray(self.classes), bin_rotations=self.bin_rotations)
+
+    @classmethod
+    def load(cls, path) -> "PoseClassifier":
+        """Read a classifier written by :meth:`save`; VvnError naming the file when missing or corrupt."""
+        from pathlib import Path
+
+        path = Path(path)
+        try:
+            with np.load(path) as z:
+                m = _LinearSoftmax(z["mean"], z["scale"], z["coef"], z["intercept"])
+                return cls(m, np.array(z["bin_rotations"]), np.array(z["classes"]))
+        except FileNotFoundError:
+            raise VvnError(f"{path}: missing (the network has no pose classifier: rebuild it with `vvn network build`)") from None
+        except Exception as exc:  # zip and key errors of a corrupt file
+            raise VvnError(f"{path}: unreadable pose classifier ({type(exc).__name__}: {exc})") from None
+
+
+@dataclass(frozen=True)
+class _LinearSoftmax:
+    """The standardised multinomial logistic regression as arrays (what :meth:`PoseClassifier.save`
+    stores): ``p = softmax(((X - mean) / scale) @ coef.T + intercept)`` (a sigmoid for 2 classes)."""
+
+    mean: np.ndarray
+    scale: np.ndarray
+    coef: np.ndarray
+    intercept: np.ndarray
+
+    @classmethod
+    def from_model(cls, model) -> "_LinearSoftmax":
+        if isinstance(model, cls):
+            return model
+        sc, lr = model.steps[0][1], model.steps[-1][1]
+        return cls(np.asarray(sc.mean_, float), np.asarray(sc.scale_, float), np.asarray(lr.coef_, float),
+                   np.asarray(lr.intercept_, float))
+
+    def predict_proba(self, X: np.ndarray) -> np.ndarray:
+        z = ((X - self.mean) / self.scale) @ self.coef.T + self.intercept
+        if z.shape[1] == 1:  # binary: sklearn's sigmoid of the single decision function
+            p1 = 1.0 / (1.0 + np.exp(-z[:, 0]))
+            return np.stack([1.0 - p1, p1], axis=1)
+        z = z - z.max(1, keepdims=True)
+        e = np.exp(z)
+        return e / e.sum(1, keepdims=True)
+
+
+def fit_network_pose(net, groups=None, seed: int = 0) -> PoseClassifier:
+    """The pose classifier of a network: trained on every network object (mirrors included) with
+    the network's (estimated) rotations as labels, descriptors pooled from its grid features.
+
+    ``groups`` (one per object, e.g. the source model) group the cross-validation folds.
+    """
+    X, Rs = [], []
+    for j in range(net.num_objects):
+        a, b = int(net.offsets[j]), int(net.offsets[j + 1])
+        X.append(pose_descriptor(net.positions[a:b], net.descriptors[a:b], tuple(net.sizes[j])))
+        Rs.append(net.rotations[j])
+    return PoseClassifier.fit(np.array(X), np.array(Rs), groups=None if groups is None else np.asarray(groups), seed=seed)
+
+
+def train_network_pose(net_dir, seed: int = 0) -> PoseClassifier:
+    """Fit :func:`fit_network_pose` on the network stored in ``net_dir`` and store it as
+    ``NET/pose.npz``; the cross-validation folds are grouped by the instances' source models (read
+    from the collection the network was built from, when it is still there)."""
+    from pathlib import Path
+
+    from .collection import read_manifest
+    from .network.model import load_network
+
+    net_dir = Path(net_dir)
+    net = load_network(net_dir, mmap=True, edges=False)
+    groups = None
+    try:
+        src = {e["id"]: e["source_id"] for e in read_manifest(net.settings["collection"])["instances"]}
+        groups = [src.get(i, i) for i in net.instance_ids]
+    except (VvnError, KeyError):
+        groups = list(net.instance_ids)
+    clf = fit_network_pose(net, groups, seed=seed)
+    clf.save(net_dir / POSE_FILE)
+    return clf
+
+
+def load_network_pose(net_dir) -> PoseClassifier:
+    """The pose classifier stored in a network folder."""
+    from pathlib import Path
+
+    return PoseClassifier.load(Path(net_dir) / POSE_FILE)
 
 
 def topk_accuracy(top: np.ndarray, true_bins: np.ndarray, ks=(1, 2, 4)) -> dict[str, float]:

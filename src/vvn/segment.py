@@ -50,6 +50,8 @@ class GrabCutSettings:
     top_margin : enlargement of the seeds' box above it (share of its height; roofs are unannotated).
     border : border prior width, share of each image side, for :func:`grabcut_whole_image`.
     min_area : results covering less than this share of the box (or image) count as empty.
+    max_area : a whole-image result covering more than this share of the image inside the border
+        prior shows no distinct object.
     seed : seed of OpenCV's random generator (GrabCut's k-means initialisation).
     """
 
@@ -59,6 +61,7 @@ class GrabCutSettings:
     top_margin: float = 0.12
     border: float = 0.04
     min_area: float = 0.02
+    max_area: float = 0.95
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -201,7 +204,8 @@ def grabcut_whole_image(image: np.ndarray, settings: GrabCutSettings = GrabCutSe
                         what: str = "image") -> np.ndarray:
     """Foreground (H, W) bool of a photo with no box: a border frame of ``border`` of each side is
     certain background, the rest probable foreground. VvnError when the result is empty (less than
-    ``min_area`` of the image) or when it is an image of one flat colour (no object)."""
+    ``min_area`` of the image), nearly everything (more than ``max_area`` inside the border: no
+    distinct object) or when it is an image of one flat colour (no object)."""
     H, W = image.shape[:2]
     if H < 8 or W < 8:
         raise VvnError(f"{what}: {W}x{H} is too small to segment")
@@ -214,4 +218,8 @@ def grabcut_whole_image(image: np.ndarray, settings: GrabCutSettings = GrabCutSe
     out = _fill_holes(_component_with(_run(image, init, settings), None))
     if out.sum() < settings.min_area * H * W:
         raise VvnError(f"{what}: GrabCut found no object (empty result)")
+    interior = (H - 2 * by) * (W - 2 * bx)
+    if out.sum() > settings.max_area * interior:
+        raise VvnError(f"{what}: GrabCut found no distinct object (it kept {100 * out.sum() / interior:.0f}% of the "
+                       "image inside the border; give --box or --mask)")
     return out

@@ -24,8 +24,12 @@ __all__ = ["register"]
                    "camera (only when asked).")
 @click.option("--image", "image", metavar="IMG", type=click.Path(dir_okay=False), default=None, help="Test image.")
 @click.option("--mask", "mask", metavar="MASK", type=click.Path(dir_okay=False), default=None,
-              help="Foreground mask of --image (white = object).")
-@click.option("--viewpoint", metavar="AZ,EL,THETA", default=None, help="Viewpoint of --image in degrees.")
+              help="Foreground mask of --image (white = object) [default: GrabCut in --box or with a border prior].")
+@click.option("--box", default=None, metavar="X,Y,W,H", help="Object box in --image (GrabCut inside it when no --mask).")
+@click.option("--viewpoint", metavar="AZ,EL,THETA", default=None,
+              help="Viewpoint of --image in degrees [default: the network's pose classifier].")
+@click.option("--hypotheses", type=click.IntRange(1, 24), default=4, show_default=True,
+              help="Pose-classifier bins tried without --viewpoint; the lowest reconstruction residual is kept.")
 @click.option("--docking-objects", type=click.IntRange(min=1), default=5, show_default=True,
               help="Docking objects nearest in pose (the paper's 10 is a setting).")
 @click.option("--dock-rule", type=LibraryChoice("vvn.network.dock", "DOCK_RULES"), default="cheapest_incoming",
@@ -35,11 +39,14 @@ __all__ = ["register"]
 @click.option("--figure", type=click.Path(dir_okay=False), default=None, help="Also draw the alignment figure (PNG).")
 @overwrite_option("--out / --figure")
 @json_option
-def align_command(net, collection, instance, pose, image, mask, viewpoint, docking_objects, dock_rule, mirror, out,
-                  figure, overwrite, as_json):
+def align_command(net, collection, instance, pose, image, mask, box, viewpoint, hypotheses, docking_objects, dock_rule,
+                  mirror, out, figure, overwrite, as_json):
     """Align a test object to every object of network NET by network geodesics.
 
-    Either --collection DIR --instance I, or --image IMG --mask MASK --viewpoint AZ,EL,THETA.
+    Either --collection DIR --instance I, or --image IMG [--mask MASK] [--box X,Y,W,H]
+    [--viewpoint AZ,EL,THETA]: without a mask GrabCut segments the photo, without a viewpoint the
+    network's pose classifier proposes --hypotheses viewpoints and the one whose reconstruction has
+    the lowest residual is kept (said in the output).
     """
     from ..io import atomic_files, check_output
     from ..network.align import Aligner, align_instance, save_alignment
@@ -50,10 +57,12 @@ def align_command(net, collection, instance, pose, image, mask, viewpoint, docki
             check_output(p, overwrite)
 
     by_instance = collection is not None or instance is not None
-    by_image = image is not None or mask is not None or viewpoint is not None
+    by_image = image is not None or mask is not None or viewpoint is not None or box is not None
     if by_instance == by_image:
-        raise click.UsageError("give either --collection and --instance, or --image, --mask and --viewpoint")
+        raise click.UsageError("give either --collection and --instance, or --image (with optional --mask, --box, "
+                               "--viewpoint)")
     t0 = time.perf_counter()
+    photo_report = None
     aligner = Aligner(net, DockSettings(objects=docking_objects, rule=dock_rule))
     if by_instance:
         if collection is None or instance is None:
@@ -64,18 +73,15 @@ def align_command(net, collection, instance, pose, image, mask, viewpoint, docki
         res = align_instance(aligner, col, instance, pose=pose, mirror=mirror)
         img = col[instance].image
     else:
-        if image is None or mask is None or viewpoint is None:
-            raise click.UsageError("--image, --mask and --viewpoint go together")
-        from ..geometry.rotations import viewpoint_to_rotation
+        if image is None:
+            raise click.UsageError("--mask, --box and --viewpoint need --image")
+        from ..photo import load_photo, parse_box, run_photo
+        from ..reconstruct import ReconstructionSettings
 
-        from pathlib import Path
-
-        from ..collection import load_image_and_mask
-
-        img, msk = load_image_and_mask(image, mask)
-
-        res = aligner.align_image(img, msk, viewpoint_to_rotation(*parse_viewpoint(viewpoint)), test_id=Path(image).stem,
-                                  mirror=mirror)
+        photo = load_photo(image, mask, parse_box(box))
+        pr = run_photo(aligner, photo, viewpoint=parse_viewpoint(viewpoint) if viewpoint is not None else None,
+                       hypotheses=hypotheses, settings=ReconstructionSettings(mirror=mirror), reconstruct=False)
+        res, img, photo_report = pr.alignment, photo.image, pr.report()
     with atomic_files(out, figure) as (tmp_out, tmp_figure):  # both files appear, or neither
         save_alignment(tmp_out, res)
         if figure is not None:
@@ -85,7 +91,11 @@ def align_command(net, collection, instance, pose, image, mask, viewpoint, docki
     path = out
     a = res.original
     finite = np.isfinite(a.cost)
+    extra = {}
+    if photo_report is not None:
+        extra = {"mask_source": photo_report["mask_source"], "pose": photo_report["pose"]}
     emit({
+        **extra,
         "out": str(path),
         "test": a.test_id,
         "objects": a.num_objects,

@@ -18,7 +18,8 @@ def eval_group() -> None:
 
 def _table(report: dict) -> list[str]:
     bins = "  ".join(f"{a:>3}-{b:<3}" for a, b in report["bins_deg"])
-    lines = [f"{report['class']} ({report['backend']}), {report['pairs']} pairs; mean error (px) by viewpoint difference",
+    lines = [f"{report['class']} ({report['backend']}), {report['pairs']} pairs; mean error (px) by viewpoint difference"
+             f" (bins from {report.get('bins_from', 'truth')})",
              f"  {'method':22s} {bins}"]
     for m, vals in report["methods"].items():
         row = "  ".join(f"{v:7.1f}" if v is not None else "     - " for v in vals)
@@ -46,12 +47,20 @@ def _table(report: dict) -> list[str]:
               help="Keep only each docking point's cheapest incoming edge (the paper's rule), or all edges.")
 @click.option("--docking-objects", type=click.IntRange(min=1), default=5, show_default=True,
               help="Docking objects nearest in pose (the paper's 10 is a setting).")
+@click.option("--test", "test", metavar="TEST", type=click.Path(file_okay=False), default=None,
+              help="Separate test collection (the network is built on all of DIR; test cameras from their keypoints "
+                   "in DIR's class frame).")
+@click.option("--keypoints", default=None, metavar="NAMES", help="Score only these comma-separated keypoint names.")
 @overwrite_option("the report in --out (its training split and network are reused when they match)")
 @json_option
 @quiet_option
 def align_cmd(path, backend, weights, methods, out, test_fraction, seed, k, siftflow_pairs, workers, dock_rule,
-              docking_objects, overwrite, as_json, quiet) -> None:
-    """Keypoint-transfer error by viewpoint difference (paper eq. 5) for NN, SIFT flow and VVN."""
+              docking_objects, test, keypoints, overwrite, as_json, quiet) -> None:
+    """Keypoint-transfer error by viewpoint difference (paper eq. 5) for NN, SIFT flow and VVN.
+
+    DIR is split by model, or, with --test TEST, is the training collection and TEST the test one.
+    Without truth (real photos) the bins come from the keypoint-estimated cameras.
+    """
     from ..evaluate.alignment import AlignEvalSettings, evaluate_alignment
 
     from ..features import make_config
@@ -60,9 +69,10 @@ def align_cmd(path, backend, weights, methods, out, test_fraction, seed, k, sift
     build = BuildSettings(k=k, features=make_config(backend, weights=weights))
     st = AlignEvalSettings(build=build, methods=tuple(m.strip() for m in methods.split(",") if m.strip()),
                            test_fraction=test_fraction, seed=seed, siftflow_pairs=siftflow_pairs, workers=workers,
-                           dock_rule=dock_rule, dock_objects=docking_objects)
-    out = out or f"{Path(path).resolve()}.eval-align-{backend}"
-    report = evaluate_alignment(path, out, st, progress=not quiet, overwrite=overwrite)
+                           dock_rule=dock_rule, dock_objects=docking_objects,
+                           keypoints=tuple(n.strip() for n in keypoints.split(",") if n.strip()) if keypoints else None)
+    out = out or f"{Path(path).resolve()}.eval-align-{backend}" + (f"-test-{Path(test).name}" if test else "")
+    report = evaluate_alignment(path, out, st, test=test, progress=not quiet, overwrite=overwrite)
     emit(report, as_json, lambda r: [*_table(r), f"report, plot and example alignments in {out}"])
 
 
@@ -84,21 +94,27 @@ def register(group: click.Group) -> None:
 @click.option("--workers", type=click.IntRange(min=1), default=2, show_default=True)
 @click.option("--docking-objects", type=click.IntRange(min=1), default=5, show_default=True,
               help="Docking objects nearest in pose (the paper's 10 is a setting).")
+@click.option("--test", "test", metavar="TEST", type=click.Path(file_okay=False), default=None,
+              help="Separate test collection (network on all of DIR; test cameras from their keypoints in DIR's frame).")
 @overwrite_option("the report in --out (its training split and network are reused when they match)")
 @json_option
 @quiet_option
 def recon_cmd(path, backend, weights, out, methods, test_fraction, seed, k, max_instances, workers, docking_objects,
-              overwrite, as_json, quiet) -> None:
-    """Shape error of single-image reconstructions against the true surface, with the ablations."""
+              test, overwrite, as_json, quiet) -> None:
+    """Shape error of single-image reconstructions against the true surface, with the ablations.
+
+    With --test TEST the network is built on all of DIR and TEST's objects are reconstructed; test
+    objects without truth (real photos) get the residual and the depth extent instead of shape errors.
+    """
     from ..evaluate.reconstruction import run_reconstruction_experiment
     from ..features import make_config
     from ..network.build import BuildSettings
 
-    out = out or f"{Path(path).resolve()}.eval-recon-{backend}"
+    out = out or f"{Path(path).resolve()}.eval-recon-{backend}" + (f"-test-{Path(test).name}" if test else "")
     build = BuildSettings(k=k, features=make_config(backend, weights=weights))
     rep = run_reconstruction_experiment(path, out, build, test_fraction=test_fraction, seed=seed, workers=workers, max_instances=max_instances,
-                                        methods=[m.strip() for m in methods.split(",") if m.strip()], progress=not quiet,
-                                        dock_objects=docking_objects, overwrite=overwrite)
+                                        methods=[m.strip() for m in methods.split(",") if m.strip()], test=test,
+                                        progress=not quiet, dock_objects=docking_objects, overwrite=overwrite)
     emit({k: v for k, v in rep.items() if k != "per_instance"}, as_json, lambda r: [*_recon_table(r), f"report in {out}"])
 
 
@@ -108,6 +124,10 @@ def _recon_table(rep: dict) -> list[str]:
 
     lines = [f"{rep['class']}: {rep['instances']} test objects (chamfer and depth error over the bbox diagonal)"]
     for m, s in rep["methods"].items():
+        if s.get("chamfer") is None and s.get("depth_extent") is not None:
+            lines.append(f"  {m:14s} residual {f(s.get('residual_px'), '.2f')} px  depth extent "
+                         f"{f(s.get('depth_extent'), '.3f')} (no truth)")
+            continue
         lines.append(f"  {m:14s} chamfer {f(s.get('chamfer'), '.4f')}  depth {f(s.get('depth_error'), '.4f')}  "
                      f"rotation {f(s.get('rotation_deg'), '.1f')} deg  depth scale {f(s.get('depth_scale'), '.2f')}")
     if rep.get("failures"):

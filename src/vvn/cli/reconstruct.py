@@ -14,8 +14,13 @@ __all__ = ["register"]
 @click.command("reconstruct")
 @click.argument("net", metavar="NET", type=click.Path())
 @click.option("--image", "image_path", type=click.Path(dir_okay=False), required=True, help="RGB image of the object.")
-@click.option("--mask", "mask_path", type=click.Path(dir_okay=False), required=True, help="Foreground mask (white = object).")
-@click.option("--viewpoint", required=True, help="AZ,EL,THETA of the object in degrees (PASCAL3D+ convention).")
+@click.option("--mask", "mask_path", type=click.Path(dir_okay=False), default=None,
+              help="Foreground mask (white = object) [default: GrabCut in --box, or in the whole image with a border prior].")
+@click.option("--box", default=None, metavar="X,Y,W,H", help="Object box in pixels (GrabCut inside it when no --mask).")
+@click.option("--viewpoint", default=None,
+              help="AZ,EL,THETA of the object in degrees (PASCAL3D+ convention) [default: the network's pose classifier].")
+@click.option("--hypotheses", type=click.IntRange(1, 24), default=4, show_default=True,
+              help="Pose-classifier bins tried without --viewpoint; the lowest reconstruction residual is kept.")
 @click.option("--out", "out", type=click.Path(file_okay=False), required=True, help="Output directory.")
 @click.option("--mirror/--no-mirror", default=True, show_default=True, help="Use the mirrored image as a second view.")
 @click.option("--inliers/--no-inliers", default=True, show_default=True, help="Synthetic inlier extrapolation.")
@@ -28,36 +33,60 @@ __all__ = ["register"]
 @click.option("--ascii-ply", is_flag=True, help="Write the PLY as ASCII instead of binary.")
 @overwrite_option("--out")
 @json_option
-def reconstruct_cmd(net, image_path, mask_path, viewpoint, out, mirror, inliers, resampling, snapping, solver,
-                    class_name, ascii_ply, overwrite, as_json):
-    """Reconstruct the object in IMAGE (with MASK, seen at VIEWPOINT) using the network NET.
+def reconstruct_cmd(net, image_path, mask_path, box, viewpoint, hypotheses, out, mirror, inliers, resampling, snapping,
+                    solver, class_name, ascii_ply, overwrite, as_json):
+    """Reconstruct the object in IMAGE using the network NET.
+
+    Without --mask the object is segmented by GrabCut (in --box, or in the whole image with a border
+    prior); without --viewpoint the network's pose classifier proposes --hypotheses viewpoints and the
+    one with the lowest reconstruction residual is kept (reported in pose.json and the summary).
 
     Writes DIR/reconstruction.ply (coloured points, target camera frame: x, y pixels, z depth),
     reconstruction.png and reconstruction_views.png (renders from several azimuths and elevations),
-    reconstruction.html (offline interactive viewer) and reconstruction.json (summary).
+    reconstruction.html (offline interactive viewer), reconstruction.json (summary), pose.json (the
+    mask source and the pose hypotheses with their residuals) and mask.png.
     """
     from pathlib import Path
 
-    from ..collection import load_image_and_mask
-    from ..reconstruct import ReconstructionSettings, reconstruct
-    from ..io import check_output
+    from ..io import check_output, write_json, write_png
+    from ..network.align import Aligner
+    from ..photo import load_photo, parse_box, run_photo
+    from ..reconstruct import ReconstructionSettings
     from ..viz.pointcloud import save_reconstruction
 
     check_output(out, overwrite)
-    vp = parse_viewpoint(viewpoint)
-    image, mask = load_image_and_mask(image_path, mask_path)
+    vp = parse_viewpoint(viewpoint) if viewpoint is not None else None
+    photo = load_photo(image_path, mask_path, parse_box(box))
     st = ReconstructionSettings(inliers=inliers, resampling=resampling, mirror=mirror, solver=solver,
                                 snapping=None if snapping == "auto" else snapping == "on")
-    rec = reconstruct(net, image, mask, viewpoint=vp, settings=st, class_name=class_name,
-                      test_id=Path(image_path).stem)
-    paths = save_reconstruction(rec, out, image=image, binary_ply=not ascii_ply, overwrite=overwrite)
+    res = run_photo(Aligner(net), photo, viewpoint=vp, hypotheses=hypotheses, settings=st, class_name=class_name)
+    rec = res.reconstruction
+    paths = save_reconstruction(rec, out, image=photo.image, binary_ply=not ascii_ply, overwrite=overwrite)
+    report = res.report()
+    paths["pose"] = write_json(Path(out) / "pose.json", report)
+    paths["mask"] = write_png(Path(out) / "mask.png", photo.mask.astype("uint8") * 255, "L")
     summary = rec.summary()
+    summary.update(report)
     summary["files"] = {k: str(v) for k, v in paths.items()}
     emit(summary, as_json, lambda s: [
         f"reconstructed {s['points']} points ({s['target_points']} from the image, "
         f"{s['mirror_points']} from its mirror), residual {s['residual_px']:.2f} px",
+        f"  mask: {s['mask_source']}; " + _pose_line(s),
         *(f"  {k}: {v}" for k, v in s["files"].items()),
     ])
+
+
+def _pose_line(report: dict) -> str:
+    """One line on the viewpoint used: given, or which classifier hypothesis was kept and why."""
+    pose = report["pose"]
+    h = pose["hypotheses"][pose["chosen"]]
+    az, el, th = h["viewpoint"]
+    if h["source"] == "given":
+        return f"viewpoint given ({az:g}, {el:g}, {th:g})"
+    tried = ", ".join(f"bin {x['bin']} ({x['probability']:.2f}): "
+                      + ("failed" if x["residual_px"] is None else f"{x['residual_px']:.2f} px") for x in pose["hypotheses"])
+    return (f"viewpoint from the pose classifier: kept hypothesis {pose['chosen'] + 1} of {len(pose['hypotheses'])} "
+            f"(bin {h['bin']}, azimuth {az:.0f}, lowest reconstruction residual); tried {tried}")
 
 
 def register(group: click.Group) -> None:

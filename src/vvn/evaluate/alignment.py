@@ -1,6 +1,8 @@
 """Alignment evaluation with the paper's protocol (section 5.1, eq. 5, figures 4-6).
 
-``evaluate_alignment`` reproduces the experiment on one collection with ground truth:
+``evaluate_alignment`` reproduces the experiment on one collection (with ground truth, or real
+photos: then the bins come from the keypoint-estimated cameras) or on a training collection and a
+separate test collection (``test=``, see :func:`evaluate_alignment`):
 
 1. Cameras are estimated from keypoints for the whole collection when absent (``vvn cameras``); the
    test objects' keypoint cameras are the paper's "ground-truth camera" setting and the test
@@ -29,7 +31,7 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -38,19 +40,20 @@ import numpy as np
 from .. import io as vio
 from ..baselines.nn import nearest_neighbor_indices
 from ..baselines.siftflow import dense_sift, siftflow_match, siftflow_match_grid
-from ..collection import Collection
+from ..collection import Collection, load_collection
 from ..errors import VvnError
 from ..features.extract import FeatureConfig
 from ..features.grid import preprocess
 from ..network.align import Aligner, feature_box
 from ..network.build import BuildSettings
 from ..network.dock import DockSettings
-from ..pose import PoseClassifier, azimuth_bin, pose_descriptor, topk_accuracy
+from ..pose import POSE_FILE, azimuth_bin, fit_network_pose, load_network_pose, pose_descriptor, topk_accuracy
 from ..progress import bar as progress_bar
 from ..viz.alignment import alignment_figure
 from ..viz.report import alignment_report
 from .protocol import BINS_DEG, bin_index, bin_means, transfer_error
-from .setup import prepare_network, require_truth
+from .crosscams import cameras_in_frame, remap_keypoints, training_shape
+from .setup import prepare_full_network, prepare_network
 
 __all__ = ["METHODS", "AlignEvalSettings", "evaluate_alignment", "plot_alignment_curves"]
 
@@ -72,6 +75,7 @@ class AlignEvalSettings:
     dock_rule : docking rule, "cheapest_incoming" (the paper's) or "all" (see vvn.network.dock).
     dock_objects : docking objects, nearest in pose (default 5 as :class:`vvn.network.dock.DockSettings`;
         the paper's 10 is a setting).
+    keypoints : score only these keypoint names (e.g. those another collection also has); None: all.
     """
 
     build: BuildSettings = BuildSettings()
@@ -83,6 +87,7 @@ class AlignEvalSettings:
     examples: int = 2
     dock_rule: str = "cheapest_incoming"
     dock_objects: int = 5
+    keypoints: tuple[str, ...] | None = None
 
     def __post_init__(self) -> None:
         bad = [m for m in self.methods if m not in METHODS]
@@ -104,15 +109,16 @@ class _Obj:
     feature: Any = None  # GridFeatures for test objects
 
 
-def _network_objects(net, by_id: dict) -> dict[str, _Obj]:
-    """Training objects (originals only) as stored in the network, with their true rotations."""
+def _network_objects(net, by_id: dict, ref_R) -> dict[str, _Obj]:
+    """Training objects (originals only) as stored in the network, with the rotations that bin
+    the pairs (``ref_R(instance)``: the true ones, or the estimated ones without truth)."""
     out = {}
     for j, oid in enumerate(net.object_ids):
         if net.mirrored[j]:
             continue
         a, b = int(net.offsets[j]), int(net.offsets[j + 1])
         out[oid] = _Obj(oid, np.asarray(net.positions[a:b]), np.asarray(net.descriptors[a:b], np.float32),
-                        np.asarray(net.keypoints[j]), by_id[oid].truth.camera.R, np.asarray(net.rotations[j]),
+                        np.asarray(net.keypoints[j]), ref_R(by_id[oid]), np.asarray(net.rotations[j]),
                         np.asarray(net.boxes[j]))
     return out
 
@@ -122,10 +128,19 @@ def evaluate_alignment(
     out: str | os.PathLike,
     settings: AlignEvalSettings = AlignEvalSettings(),
     *,
+    test: str | os.PathLike | None = None,
     progress: bool = True,
     overwrite: bool = False,
 ) -> dict[str, Any]:
-    """Run the alignment experiment on a collection with truth; write the report under ``out``.
+    """Run the alignment experiment; write the report under ``out``.
+
+    Without ``test`` the collection is split by source model (test fraction and seed of the
+    settings). With ``test`` (another collection of the same class) the network is built on the
+    whole ``collection`` and the test objects are ``test``'s, their cameras resected from their own
+    keypoints against the training collection's mean shape (:mod:`vvn.evaluate.crosscams`); only
+    the keypoint names both collections have are scored. Pairs are binned by the true viewpoint
+    difference when every object involved has truth, else by the estimated cameras' difference
+    (``bins_from`` in the report).
 
     Returns the report dictionary (also written to ``out/report.json``, and as a page with the plot
     and example figures to ``out/report.html``): ``bins_deg``, ``methods``
@@ -143,42 +158,73 @@ def _evaluate_alignment(collection, out, settings: AlignEvalSettings, *, progres
     cpath = Path(collection)
     out = Path(out)
     st = settings
-    require_truth(cpath, "alignment evaluation")
-    prep = prepare_network(cpath, out, st.build, test_fraction=st.test_fraction, seed=st.seed, workers=st.workers,
-                           progress=progress)
-    col, split, train_col, net_dir = prep.collection, prep.split, prep.train, prep.net_dir
-    by_id = {i.id: i for i in col.instances}
+    test_info: dict[str, Any] = {}
+    if test is None:
+        prep = prepare_network(cpath, out, st.build, test_fraction=st.test_fraction, seed=st.seed,
+                               workers=st.workers, progress=progress)
+        col, split, train_col, net_dir = prep.collection, prep.split, prep.train, prep.net_dir
+        by_id = {i.id: i for i in col.instances}
+        test_insts = [by_id[i] for i in split.test]
+        bins_from = "truth" if col.has_truth else "estimated cameras"
+    else:
+        prep = prepare_full_network(cpath, out, st.build, workers=st.workers, progress=progress)
+        col, split, train_col, net_dir = prep.collection, prep.split, prep.train, prep.net_dir
+        by_id = {i.id: i for i in col.instances}
+        tcol_raw = load_collection(test)
+        shared_names = [n for n in col.keypoint_names if n in set(tcol_raw.keypoint_names)]
+        if len(shared_names) < 3:
+            raise VvnError(f"{test}: shares {len(shared_names)} keypoint name(s) with {cpath} ({shared_names}); "
+                           "cameras in the training frame need >= 3")
+        tcol = remap_keypoints(tcol_raw, col.keypoint_names)
+        tc = cameras_in_frame(tcol, training_shape(col, seed=st.seed))
+        test_insts = [replace(i, camera=tc["cameras"][i.id]) for i in tcol.instances]
+        bins_from = "truth" if (col.has_truth and tcol.has_truth) else "estimated cameras"
+        rms = [v for v in tc["rms"].values() if np.isfinite(v)]
+        test_info = {"test_collection": str(test), "shared_keypoints": shared_names,
+                     "test_camera_rms_median": float(np.median(rms)) if rms else None,
+                     "test_cameras": "resected against the training collection's mean shape (its frame)"}
+    if bins_from == "truth":
+        def ref_R(inst):
+            return inst.truth.camera.R
+    else:
+        def ref_R(inst):
+            return inst.camera.R
     aligner = Aligner(net_dir, DockSettings(objects=st.dock_objects, rule=st.dock_rule))
     net = aligner.network
-    train = _network_objects(net, by_id)
+    train = _network_objects(net, by_id, ref_R)
     t_build = time.perf_counter() - t0
 
     # ---- test objects
     tests: list[_Obj] = []
     skipped = []
-    for iid in split.test:
-        inst = by_id[iid]
+    for inst in test_insts:
+        iid = inst.id
         if inst.camera is None:
             skipped.append(iid)
             continue
         f = aligner.features(inst.image, inst.mask)
-        tests.append(_Obj(iid, f.positions, f.descriptors, f.to_resized(inst.keypoints), inst.truth.camera.R,
+        tests.append(_Obj(iid, f.positions, f.descriptors, f.to_resized(inst.keypoints), ref_R(inst),
                           inst.camera.R, feature_box(f, inst.mask), f))
     if not tests:
-        raise VvnError(f"{cpath}: no test instance with an estimated camera")
+        raise VvnError(f"{test or cpath}: no test instance with an estimated camera")
+    test_by_id = {i.id: i for i in test_insts}
+    if st.keypoints is not None:  # score only the named keypoints
+        unknown = [n for n in st.keypoints if n not in col.keypoint_names]
+        if unknown:
+            raise VvnError(f"--keypoints: {unknown} not among {cpath}'s keypoints ({', '.join(col.keypoint_names)})")
+        drop = np.array([n not in st.keypoints for n in col.keypoint_names])
+        for t in tests:
+            t.keypoints = np.where(drop[:, None], np.nan, t.keypoints)
 
     # ---- pose classifier on the training split
     want_pose = any(m.startswith("vvn_pred_pose") for m in st.methods)
     pose_acc = None
     top_rots = {}
     if want_pose:
-        X, Rs, groups = [], [], []
-        for j, oid in enumerate(net.object_ids):
-            a, b = int(net.offsets[j]), int(net.offsets[j + 1])
-            X.append(pose_descriptor(net.positions[a:b], net.descriptors[a:b], tuple(net.sizes[j])))
-            Rs.append(net.rotations[j])
-            groups.append(by_id[net.instance_ids[j]].source_id)
-        clf = PoseClassifier.fit(np.array(X), np.array(Rs), groups=np.array(groups), seed=st.seed)
+        if (Path(net_dir) / POSE_FILE).exists():  # trained by the network build on the same objects
+            clf = load_network_pose(net_dir)
+        else:
+            clf = fit_network_pose(net, [by_id[i].source_id for i in net.instance_ids], seed=st.seed)
         Xt = np.array([pose_descriptor(t.positions, t.descriptors, t.feature.size) for t in tests])
         top, rots = clf.predict_topk(Xt, k=4)
         pose_acc = topk_accuracy(top, np.array([azimuth_bin(t.est_R) for t in tests]))
@@ -220,7 +266,8 @@ def _evaluate_alignment(collection, out, settings: AlignEvalSettings, *, progres
     if "siftflow" in st.methods:
         sample = _stratified_pairs(bins, st.siftflow_pairs, st.seed)
         sf_pairs = len(sample)
-        errors["siftflow"] = _siftflow_errors(sample, tests, train, by_id, aligner.feature_config, progress)
+        errors["siftflow"] = _siftflow_errors(sample, tests, train, {**by_id, **test_by_id}, aligner.feature_config,
+                                              progress)
 
     keys = list(bins)
     report: dict[str, Any] = {
@@ -234,6 +281,9 @@ def _evaluate_alignment(collection, out, settings: AlignEvalSettings, *, progres
         "pairs_per_bin": [int(sum(1 for k in keys if bins[k] == b)) for b in range(len(BINS_DEG))],
         "siftflow_pairs": sf_pairs,
         "pose_accuracy": pose_acc,
+        "bins_from": bins_from,
+        "keypoints_scored": list(st.keypoints) if st.keypoints is not None else list(col.keypoint_names),
+        **({"test": test_info} if test_info else {}),
         "split": {"train_models": split.train_sources, "test_models": split.test_sources,
                   "train_instances": len(train_col), "test_instances": len(tests), "test_skipped_no_camera": skipped},
         "network": {"objects": net.num_objects, "nodes": net.num_nodes, "k": int(net.settings["k"]),
@@ -254,7 +304,7 @@ def _evaluate_alignment(collection, out, settings: AlignEvalSettings, *, progres
         **{m: np.array([errors[m].get(k, np.nan) for k in keys]) for m in st.methods},
     )
     plot_alignment_curves(report, out / "alignment_error.png")
-    _example_figures(aligner, tests[: st.examples], by_id, train_col, out)
+    _example_figures(aligner, tests[: st.examples], {**by_id, **test_by_id}, train_col, out)
     vio.write_json(out / "report.json", report, default=float, nonfinite_as_null=True)
     alignment_report(out, report, examples=[t.id for t in tests[: st.examples]])
     return report

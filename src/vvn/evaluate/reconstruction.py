@@ -54,7 +54,7 @@ Metrics (all lengths divided by the diagonal of the reference surface's bounding
 from __future__ import annotations
 
 import os
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -65,7 +65,7 @@ from .. import io as vio
 from ..collection import Collection, Instance, Truth, load_collection
 from ..progress import bar as progress_bar
 from ..errors import VvnError
-from ..geometry.rotations import MIRROR, project_to_so3, rotation_angle_deg
+from ..geometry.rotations import MIRROR, project_to_so3, rotation_angle_deg, rotation_to_viewpoint
 from ..network.align import Aligner
 from ..network.build import BuildSettings
 from ..network.model import read_network_settings
@@ -79,7 +79,8 @@ from ..reconstruct import (
 )
 from ..viz.pointcloud import save_reconstruction
 from ..viz.report import reconstruction_report
-from .setup import prepare_network, require_truth
+from .crosscams import cameras_in_frame, remap_keypoints, training_shape
+from .setup import prepare_full_network, prepare_network
 
 __all__ = [
     "ShapeScore",
@@ -308,8 +309,29 @@ def score_reconstruction(rec, truth: Truth) -> ShapeScore:
     return score_points(rec.points, rec.positions, rec.mirror, rec.target, truth)
 
 
+def truthless_scores(rec) -> dict:
+    """What a reconstruction of a real photo shows without a true surface: the factorization's
+    residual (px of the 150-px frames), the point counts and the depth extent of the target's own
+    points (5th-95th percentile depth range over the diagonal of their image box; 0 for a flat
+    shape, the typical failure)."""
+    t = rec.target
+    z = rec.points[t, 2]
+    xy = rec.points[t, :2]
+    diag = float(np.linalg.norm(xy.max(0) - xy.min(0))) if t.any() else float("nan")
+    ext = float(np.percentile(z, 95) - np.percentile(z, 5)) / diag if t.sum() > 2 and diag > 0 else float("nan")
+    return {"residual_px": float(rec.residual), "points": int(len(rec)), "target_points": int(t.sum()),
+            "depth_extent": ext}
+
+
 def _mean_scores(rows: list[dict]) -> dict:
-    return {k: float(np.mean([r[k] for r in rows])) if rows else None for k in METRICS}
+    keys = list(METRICS) if rows and all(k in rows[0] for k in METRICS) else []
+    keys += [k for r in rows for k in r if k not in keys]
+    keys = list(dict.fromkeys(keys)) or list(METRICS)
+    out = {}
+    for k in keys:
+        v = [float(r[k]) for r in rows if isinstance(r.get(k), (int, float)) and np.isfinite(r[k])]
+        out[k] = float(np.mean(v)) if v else None
+    return out
 
 
 def evaluate_reconstruction(
@@ -380,8 +402,8 @@ def evaluate_reconstruction(
     bar = progress_bar(test_ids, desc="reconstruct", unit="obj", progress=progress)
     for iid in bar:
         inst = col[iid]
-        if inst.truth is None:
-            raise VvnError(f"instance {iid}: no ground truth to score against")
+        if inst.truth is None and pose == "truth":
+            raise VvnError(f"instance {iid}: no ground truth to dock with")
         cam = inst.truth.camera if pose == "truth" else inst.camera
         if cam is None:  # too few keypoints for a camera: reported, excluded from the means
             failures[iid] = "no estimated camera (fewer than 3 visible keypoints)"
@@ -402,7 +424,11 @@ def evaluate_reconstruction(
             if "flat" in methods:
                 recs["flat"] = flat_reconstruction(recs["full"])
             for m in methods:
-                scores[m] = score_reconstruction(recs[m], inst.truth).to_json()
+                if inst.truth is not None:
+                    scores[m] = score_reconstruction(recs[m], inst.truth).to_json()
+                    scores[m]["residual_px"] = float(recs[m].residual)
+                else:  # real photos: what can be said without a true surface
+                    scores[m] = truthless_scores(recs[m])
         except VvnError as exc:
             failures[iid] = str(exc)
             continue
@@ -411,6 +437,7 @@ def evaluate_reconstruction(
             on_reconstruction(inst, recs[methods[0]])
     rows = list(per_instance.values())
     means = {m: _mean_scores([r[m] for r in rows]) for m in methods}
+    truthless = sum(1 for iid in per_instance if col[iid].truth is None)
     return {
         "class": col.class_name,
         "instances": len(rows),
@@ -420,6 +447,7 @@ def evaluate_reconstruction(
         "failures": failures,
         "metrics": list(METRICS),
         "pose": pose,
+        "instances_without_truth": truthless,
         "settings": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(base).items()},
     }
 
@@ -435,11 +463,17 @@ def run_reconstruction_experiment(
     methods: Sequence[str] = ("full", "no_inliers", "no_resampling", "no_snapping", "no_mirror", "flat"),
     max_instances: int | None = None,
     examples: int = 2,
+    test: str | os.PathLike | None = None,
     progress: bool = True,
     dock_objects: int | None = None,
     overwrite: bool = False,
 ) -> dict:
     """``vvn eval recon``: the paper's section 5.2 protocol on a collection with truth.
+
+    With ``test`` the network is built on the whole ``collection`` and the objects of ``test`` are
+    reconstructed, docked with cameras resected from their keypoints against the training
+    collection's mean shape (:mod:`vvn.evaluate.crosscams`). Test objects without truth (real
+    photos) get what can be measured without a surface (:func:`truthless_scores`) and no flat row.
 
     Cameras are estimated from keypoints when absent, the collection is split by model, the network
     is built on the training split with the estimated cameras (:func:`vvn.evaluate.setup.prepare_network`),
@@ -450,19 +484,27 @@ def run_reconstruction_experiment(
     reused when their settings match). A folder ``out`` made by a failing run is removed again.
     ``dock_objects``: docking objects (default :class:`vvn.network.dock.DockSettings`'s; the paper's 10).
     """
-    require_truth(collection, "reconstruction evaluation")
     vio.check_output(Path(out) / "report.json", overwrite)
     with vio.work_dir(out):
         return _run_experiment(collection, out, prepare_network, build, test_fraction, seed, workers, methods,
-                               max_instances, examples, progress, dock_objects)
+                               max_instances, examples, progress, dock_objects, test)
 
 
 def _run_experiment(collection, out, prepare_network, build, test_fraction, seed, workers, methods, max_instances,
-                    examples, progress, dock_objects) -> dict:
-    prep = prepare_network(collection, out, build, test_fraction=test_fraction, seed=seed, workers=workers,
-                           progress=progress)
-    if not prep.collection.has_truth:
-        raise VvnError(f"{collection}: reconstruction evaluation needs ground truth (a procedural or CAD collection)")
+                    examples, progress, dock_objects, test=None) -> dict:
+    if test is None:
+        prep = prepare_network(collection, out, build, test_fraction=test_fraction, seed=seed, workers=workers,
+                               progress=progress)
+        tcol, split = prep.collection, prep.split
+    else:
+        prep = prepare_full_network(collection, out, build, workers=workers, progress=progress)
+        traw = load_collection(test)
+        tcol = remap_keypoints(traw, prep.collection.keypoint_names)
+        cams = cameras_in_frame(tcol, training_shape(prep.collection, seed=seed))["cameras"]
+        tcol.instances = [replace(i, camera=cams[i.id]) for i in tcol.instances]
+        split = [i.id for i in tcol.instances]
+    if not tcol.has_truth:
+        methods = [m for m in methods if m != "flat"]  # a flat baseline needs a surface to be scored on
     clouds: dict[str, tuple] = {}
 
     def keep(inst: Instance, rec: Reconstruction) -> None:
@@ -474,13 +516,16 @@ def _run_experiment(collection, out, prepare_network, build, test_fraction, seed
     from ..network.dock import DockSettings
 
     dock = DockSettings() if dock_objects is None else DockSettings(objects=dock_objects)
-    rep = evaluate_reconstruction(prep.collection, Aligner(prep.net_dir, dock), split=prep.split, methods=methods,
+    rep = evaluate_reconstruction(tcol, Aligner(prep.net_dir, dock), split=split, methods=methods,
                                   pose="estimated", max_instances=max_instances, progress=progress,
                                   on_reconstruction=keep)
     rep["dock_objects"] = dock.objects
-    rep["split"] = {"train_models": prep.split.train_sources, "test_models": prep.split.test_sources}
+    rep["split"] = ({"train_models": prep.split.train_sources, "test_models": prep.split.test_sources} if test is None
+                    else {"train_collection": str(collection), "test_collection": str(test),
+                          "test_cameras": "resected against the training collection's mean shape (its frame)"})
     rep["backend"] = read_network_settings(prep.net_dir)["backend"]
     vio.write_json(Path(out) / "report.json", rep, default=float, nonfinite_as_null=True)
-    viewpoints = {i.id: i.truth.azimuth for i in prep.collection.instances if i.id in rep["per_instance"]}
+    viewpoints = {i.id: (i.truth.azimuth if i.truth is not None else rotation_to_viewpoint(i.camera.R)[0])
+                  for i in tcol.instances if i.id in rep["per_instance"]}
     reconstruction_report(out, rep, viewpoints=viewpoints, examples=list(clouds), clouds=clouds)
     return rep

@@ -14,7 +14,7 @@ from ..io import os_errors
 from ..network.build import BuildSettings, build_network
 from .protocol import Split, split_by_source
 
-__all__ = ["Prepared", "prepare_network", "require_truth"]
+__all__ = ["Prepared", "prepare_network", "prepare_full_network", "require_truth"]
 
 
 def require_truth(collection: str | os.PathLike, what: str) -> None:
@@ -90,3 +90,33 @@ def prepare_network(
     build = replace(build, k=min(build.k, 2 * len(train_ids) - 1))
     net_dir = build_network(train_dir, out / "net", build, workers=workers, progress=progress)
     return Prepared(col, split, train, Path(net_dir))
+
+
+def prepare_full_network(
+    collection: str | os.PathLike,
+    out: str | os.PathLike,
+    build: BuildSettings = BuildSettings(),
+    *,
+    workers: int = 2,
+    progress: bool = True,
+) -> Prepared:
+    """The network on a WHOLE training collection (``--test`` evaluations: the test objects come from
+    another collection). Cameras are estimated when absent; the network goes to ``out/net``."""
+    cpath = Path(collection)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    col = load_collection(cpath)
+    if any(i.camera is None for i in col.instances):
+        from ..cameras import run_cameras
+
+        if progress:
+            print(f"[eval] estimating cameras of {cpath}", flush=True)
+        run_cameras(cpath)
+        col = load_collection(cpath)
+    ids = [i.id for i in col.instances if i.camera is not None]
+    if len(ids) < 2:
+        raise VvnError(f"{cpath}: fewer than 2 training instances with a camera")
+    split = Split(ids, [], sorted({i.source_id for i in col.instances if i.camera is not None}), [])
+    build = replace(build, k=min(build.k, 2 * len(ids) - 1))
+    net_dir = build_network(cpath, out / "net", build, workers=workers, progress=progress)
+    return Prepared(col, split, col, Path(net_dir))

@@ -32,6 +32,7 @@ from ..features import cached_config, compute_collection_features, load_features
 from ..features.extract import DEFAULT_BACKEND, DEFAULT_STRIDE, FeatureConfig
 from ..geometry.rotations import rotation_to_viewpoint
 from ..geometry.warps import COLLINEAR_TOL, DUPLICATE_TOL, mask_box
+from ..pose import POSE_FILE, train_network_pose
 from ..progress import bar as progress_bar
 from .edges import (
     DEFAULT_ALPHA_SCALE,
@@ -339,7 +340,9 @@ def build_network(
     """Build the network of a collection, store it in ``out`` and precompute its geodesic table.
 
     Computes (or reuses, cached) the collection's grid features, builds the graph, writes it
-    atomically, then runs the exact multi-source precompute (``vvn.network.precompute``) with a
+    atomically, trains the 24-bin pose classifier on the network's objects and rotations
+    (``NET/pose.npz``, :func:`vvn.pose.train_network_pose`: photo-only test time uses it), then runs
+    the exact multi-source precompute (``vvn.network.precompute``) with a
     local process pool of ``workers`` or on the Dask cluster at ``scheduler``. Running it again with
     the same settings on an existing ``out`` (same collection manifest, cameras and settings) reuses
     the graph and only finishes the table (resume after an interruption).
@@ -411,6 +414,8 @@ def build_network(
             raise VvnError(f"{cpath}: cached features have settings {got}, expected {record}")
         net = build_graph(objects, settings, progress=progress, extra_settings=extra)
         save_network(net, out, overwrite=overwrite)
+    if not (out / POSE_FILE).exists():  # the 24-bin pose classifier of photo-only test time
+        train_network_pose(out, seed=settings.seed)
     if precompute:
         precompute_network(out, workers=workers, scheduler=scheduler, progress=progress)
     return out

@@ -57,6 +57,7 @@ __all__ = [
     "part_keypoints",
     "assign_wheels",
     "make_coco_collection",
+    "split_image_ids",
 ]
 
 
@@ -369,6 +370,9 @@ def make_coco_collection(
     *,
     rule: PartRule | None = None,
     limit: int | None = None,
+    split: str | None = None,
+    test_fraction: float = 0.2,
+    seed: int = 0,
     progress: bool = False,
 ) -> Collection:
     """Collection of the objects of ``class_name`` in a COCO JSON file (module docstring).
@@ -381,7 +385,9 @@ def make_coco_collection(
         part-outline file (its :class:`PartRule` from :data:`PART_RULES` or ``rule``).
     settings : :class:`CocoSettings`.
     rule : part rule overriding :data:`PART_RULES`.
-    limit : read only the first ``limit`` images with annotations (by image id), for quick looks.
+    limit : read only the first ``limit`` images with annotations (by image id; after ``split``).
+    split : "train" or "test": only that side of a split by image (:func:`split_image_ids` with
+        ``test_fraction`` and ``seed``), for separate training and test collections.
 
     Raises
     ------
@@ -406,6 +412,8 @@ def make_coco_collection(
         except (KeyError, TypeError, ValueError):
             raise VvnError(f"{apath}: annotation without an image_id ({str(a)[:80]})") from None
     ids = sorted(i for i in by_image if i in imgs)
+    if split is not None:
+        ids = split_image_ids(ids, split, test_fraction, seed)
     if limit is not None:
         ids = ids[:limit]
     if kcat:
@@ -419,7 +427,25 @@ def make_coco_collection(
         col = _parts(apath, idir, class_name, rule, cats, imgs, by_image, ids, settings, progress)
     if not col.instances:
         raise VvnError(f"{apath}: no {class_name} object kept (see the border and keypoint rules)")
+    col.meta["limit"] = limit
+    if split is not None:
+        col.meta["split"] = {"side": split, "test_fraction": test_fraction, "seed": seed, "by": "image"}
     return col
+
+
+def split_image_ids(ids: Sequence[int], side: str, test_fraction: float = 0.2, seed: int = 0) -> list[int]:
+    """One side of a seeded random split of image ids: a permutation of the sorted ids (numpy
+    ``default_rng(seed)``); the first ``round(test_fraction * n)`` (at least 1) are the test side.
+    Returns that side's ids, sorted."""
+    if side not in ("train", "test"):
+        raise VvnError(f"split side must be 'train' or 'test', got {side!r}")
+    if not 0 < test_fraction < 1:
+        raise VvnError(f"test fraction must be in (0, 1), got {test_fraction}")
+    ids = sorted(int(i) for i in ids)
+    perm = np.random.default_rng(seed).permutation(len(ids))
+    n_test = min(max(1, int(round(test_fraction * len(ids)))), max(len(ids) - 1, 1))
+    chosen = perm[:n_test] if side == "test" else perm[n_test:]
+    return sorted(ids[i] for i in chosen)
 
 
 def _image_path(idir: Path, entry: dict) -> Path:

@@ -1,0 +1,244 @@
+"""Photo-only test time: a photo, nothing else, through segmentation, pose, alignment and reconstruction.
+
+``vvn reconstruct NET --image photo.jpg`` and ``vvn align NET --image photo.jpg`` run this stage:
+
+1. **Mask** (:func:`load_photo`): the given ``--mask``; else GrabCut inside ``--box`` X,Y,W,H; else
+   GrabCut on the whole image with a border prior (:mod:`vvn.segment`). A box outside the image, an
+   empty GrabCut result or an image without a distinct object (one flat colour, or GrabCut keeping
+   nearly the whole image) is a :class:`vvn.errors.VvnError`.
+2. **Pose hypotheses** (:func:`pose_hypotheses`): the given ``--viewpoint``; else the top
+   ``hypotheses`` bins of the network's 24-bin pose classifier (``NET/pose.npz``, trained by
+   ``vvn network build``: :func:`vvn.pose.train_network_pose`), each with its bin's mean training
+   rotation.
+3. **Alignment** of the photo and its mirror for each hypothesis (grid features computed once), and
+   **reconstruction** from each; the hypothesis with the lowest reconstruction residual (RMS
+   reprojection error of the factorization, pixels of the 150-px frames) is kept
+   (:func:`run_photo`). The report says which was kept and lists every hypothesis's residual.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .collection import read_image
+from .errors import VvnError
+from .segment import GrabCutSettings, check_box, grabcut_in_box, grabcut_whole_image
+
+__all__ = ["Photo", "PoseHypothesis", "PhotoResult", "load_photo", "photo_from_arrays", "pose_hypotheses",
+           "run_photo", "parse_box"]
+
+
+@dataclass(frozen=True)
+class Photo:
+    """A test photo and its mask.
+
+    Attributes
+    ----------
+    image : (H, W, 3) uint8 RGB; mask : (H, W) bool foreground.
+    mask_source : "given", "grabcut-box" or "grabcut-border".
+    box : (x, y, w, h) the box given, or None.
+    name : the photo's name (file stem).
+    """
+
+    image: np.ndarray
+    mask: np.ndarray
+    mask_source: str
+    box: tuple[float, float, float, float] | None = None
+    name: str = "photo"
+
+
+@dataclass(frozen=True)
+class PoseHypothesis:
+    """One viewpoint tried for a photo.
+
+    Attributes
+    ----------
+    rotation : (3, 3) object -> camera.
+    source : "given" (--viewpoint) or "classifier".
+    bin : the classifier's azimuth bin (None when given); probability : its probability (None when given).
+    """
+
+    rotation: np.ndarray
+    source: str
+    bin: int | None = None
+    probability: float | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        from .geometry.rotations import rotation_to_viewpoint
+
+        az, el, th = rotation_to_viewpoint(self.rotation)
+        return {"source": self.source, "bin": self.bin, "probability": self.probability,
+                "viewpoint": [round(float(az), 2), round(float(el), 2), round(float(th), 2)]}
+
+
+@dataclass(frozen=True)
+class PhotoResult:
+    """What :func:`run_photo` returns.
+
+    Attributes
+    ----------
+    photo : the input; hypotheses : the viewpoints tried, in order.
+    residuals : (len(hypotheses),) reconstruction residual of each (NaN where it failed).
+    chosen : index of the kept hypothesis.
+    alignment : the kept hypothesis's :class:`vvn.network.align.AlignmentResult`.
+    reconstruction : its :class:`vvn.reconstruct.pipeline.Reconstruction`.
+    """
+
+    photo: Photo
+    hypotheses: list[PoseHypothesis]
+    residuals: np.ndarray
+    chosen: int
+    alignment: Any
+    reconstruction: Any
+    failures: dict[int, str] = field(default_factory=dict)
+
+    def report(self) -> dict[str, Any]:
+        """JSON-able account: mask source, every hypothesis with its residual, which was kept."""
+        hyp = []
+        for k, h in enumerate(self.hypotheses):
+            d = h.to_json()
+            d["residual_px"] = None if not np.isfinite(self.residuals[k]) else float(self.residuals[k])
+            if k in self.failures:
+                d["failed"] = self.failures[k]
+            hyp.append(d)
+        return {"photo": self.photo.name, "mask_source": self.photo.mask_source,
+                "mask_pixels": int(self.photo.mask.sum()), "box": self.photo.box,
+                "pose": {"chosen": self.chosen, "rule": "lowest reconstruction residual" if len(hyp) > 1 else "only one",
+                         "hypotheses": hyp}}
+
+
+def parse_box(text: str | None) -> tuple[float, float, float, float] | None:
+    """``"X,Y,W,H"`` -> a 4-tuple of floats (None stays None); VvnError naming the setting otherwise."""
+    if text is None:
+        return None
+    try:
+        v = tuple(float(p) for p in str(text).split(","))
+    except ValueError:
+        v = ()
+    if len(v) != 4 or not all(np.isfinite(v)):
+        raise VvnError(f"--box: expected X,Y,W,H (four numbers), got {text!r}")
+    return v  # type: ignore[return-value]
+
+
+def photo_from_arrays(image: np.ndarray, mask: np.ndarray | None = None, box=None,
+                      grabcut: GrabCutSettings = GrabCutSettings(), name: str = "photo") -> Photo:
+    """A :class:`Photo` from arrays: ``mask`` used as is (restricted to ``box`` when both are given),
+    else GrabCut in ``box``, else GrabCut on the whole image with a border prior."""
+    image = np.ascontiguousarray(np.asarray(image))
+    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+        raise VvnError(f"{name}: image must be (H, W, 3) uint8, got {image.shape} {image.dtype}")
+    H, W = image.shape[:2]
+    if mask is not None:
+        mask = np.asarray(mask, bool)
+        if mask.shape != (H, W):
+            raise VvnError(f"{name}: mask is {mask.shape[1]}x{mask.shape[0]}, the image {W}x{H}")
+        if box is not None:
+            x0, y0, x1, y1 = check_box(box, (H, W), "--box")
+            inside = np.zeros_like(mask)
+            inside[y0:y1, x0:x1] = True
+            mask = mask & inside
+        if not mask.any():
+            raise VvnError(f"{name}: the mask is empty" + (" inside the box" if box is not None else ""))
+        return Photo(image, mask, "given", None if box is None else tuple(box), name)
+    if box is not None:
+        return Photo(image, grabcut_in_box(image, box, grabcut, what="--box"), "grabcut-box", tuple(box), name)
+    return Photo(image, grabcut_whole_image(image, grabcut, what=name), "grabcut-border", None, name)
+
+
+def load_photo(image_path: str | os.PathLike, mask_path: str | os.PathLike | None = None, box=None,
+               grabcut: GrabCutSettings = GrabCutSettings()) -> Photo:
+    """Read a photo (and its mask, grey > 127 = object) and segment it when no mask is given
+    (see :func:`photo_from_arrays`)."""
+    image = read_image(image_path, "RGB")
+    mask = None
+    if mask_path is not None:
+        mask = read_image(mask_path, "L") > 127
+        if mask.shape != image.shape[:2]:
+            raise VvnError(f"{mask_path}: mask is {mask.shape[1]}x{mask.shape[0]}, the image "
+                           f"{image.shape[1]}x{image.shape[0]}")
+        if not mask.any():
+            raise VvnError(f"{mask_path}: mask is empty (no pixel > 127)")
+    return photo_from_arrays(image, mask, box, grabcut, name=Path(image_path).stem)
+
+
+def pose_hypotheses(net_dir: str | os.PathLike, positions: np.ndarray, descriptors: np.ndarray,
+                    size: tuple[int, int], k: int = 4, classifier=None) -> list[PoseHypothesis]:
+    """The top ``k`` bins of the network's pose classifier for a photo's grid features.
+
+    Parameters
+    ----------
+    net_dir : the NET directory holding ``pose.npz``; positions (M, 2), descriptors (M, D), size
+        (H', W') : the photo's grid features; classifier : a loaded classifier to reuse.
+    """
+    from .pose import load_network_pose, pose_descriptor
+
+    clf = classifier if classifier is not None else load_network_pose(net_dir)
+    x = pose_descriptor(positions, descriptors, tuple(size))
+    p = clf.predict_proba(x[None])[0]
+    top, rots = clf.predict_topk(x[None], k=k)
+    out = []
+    for b, R in zip(top[0], rots[0]):
+        if np.all(np.isfinite(R)) and p[b] > 0:
+            out.append(PoseHypothesis(np.asarray(R), "classifier", int(b), float(p[b])))
+    if not out:
+        raise VvnError(f"{net_dir}: the pose classifier gave no usable bin")
+    return out
+
+
+def run_photo(aligner, photo: Photo, *, viewpoint=None, hypotheses: int = 4, settings=None,
+              classifier=None, reconstruct: bool = True, class_name: str | None = None) -> PhotoResult:
+    """Align (and reconstruct) a photo with an open :class:`vvn.network.align.Aligner`.
+
+    ``viewpoint`` (az, el, theta) degrees overrides the pose classifier; otherwise its top
+    ``hypotheses`` bins are tried and the lowest reconstruction residual wins (module docstring).
+    With ``reconstruct=False`` and one hypothesis only the alignment is made.
+    """
+    from .collection import mirror_id
+    from .geometry.rotations import check_rotation, mirror_rotation, viewpoint_to_rotation
+    from .network.align import AlignmentResult, feature_box
+    from .reconstruct.pipeline import reconstruct_from_alignment
+    from .reconstruct.recon import ReconstructionSettings
+
+    st = settings if settings is not None else ReconstructionSettings()
+    img, mask = photo.image, photo.mask
+    f = aligner.features(img, mask)
+    if len(f.positions) < 3:
+        raise VvnError(f"{photo.name}: the object is too small ({len(f.positions)} grid points)")
+    fm = None
+    if st.mirror:
+        fm = aligner.features(np.ascontiguousarray(img[:, ::-1]), np.ascontiguousarray(mask[:, ::-1]))
+    if viewpoint is not None:
+        hyps = [PoseHypothesis(check_rotation(viewpoint_to_rotation(*viewpoint)), "given")]
+    else:
+        hyps = pose_hypotheses(aligner.path, f.positions, f.descriptors, f.size, k=hypotheses, classifier=classifier)
+    results, res, failures = [], np.full(len(hyps), np.nan), {}
+    for n, h in enumerate(hyps):
+        a0 = aligner.align_features(f.positions, f.descriptors, feature_box(f, mask), h.rotation, test_id=photo.name,
+                                    feature_scale=f.scale, feature_offset=f.offset, size=f.size)
+        a1 = None
+        if fm is not None:
+            a1 = aligner.align_features(fm.positions, fm.descriptors, feature_box(fm, mask[:, ::-1]),
+                                        mirror_rotation(h.rotation), test_id=mirror_id(photo.name), mirrored=True,
+                                        feature_scale=fm.scale, feature_offset=fm.offset, size=fm.size)
+        al = AlignmentResult(a0, a1, str(aligner.path))
+        rec = None
+        if reconstruct or len(hyps) > 1:
+            descs = [f.descriptors] + ([fm.descriptors] if fm is not None else [])
+            try:
+                rec = reconstruct_from_alignment(aligner.network, al, img, st, descriptors=descs, class_name=class_name)
+                res[n] = rec.residual
+            except VvnError as exc:
+                failures[n] = str(exc)
+        results.append((al, rec))
+    if len(hyps) > 1 and not np.isfinite(res).any():
+        raise VvnError(f"{photo.name}: no pose hypothesis could be reconstructed ({failures.get(0, '')})")
+    chosen = int(np.nanargmin(res)) if np.isfinite(res).any() else 0
+    al, rec = results[chosen]
+    if reconstruct and rec is None:
+        raise VvnError(f"{photo.name}: reconstruction failed ({failures.get(chosen, '')})")
+    return PhotoResult(photo, hyps, res, chosen, al, rec, failures)
