@@ -47,3 +47,21 @@ def test_classifier_needs_two_bins():
     R = np.stack([viewpoint_to_rotation(0, 0, 0)] * 5)
     with pytest.raises(VvnError, match="one bin"):
         PoseClassifier.fit(np.random.default_rng(0).normal(size=(5, 3)), R)
+
+
+def test_save_load_round_trip(tmp_path):
+    rng = np.random.default_rng(0)
+    az = rng.uniform(0, 360, 60)
+    R = np.stack([viewpoint_to_rotation(a, 10, 0) for a in az])
+    X = np.c_[np.cos(np.deg2rad(az)), np.sin(np.deg2rad(az))] + 0.05 * rng.normal(size=(60, 2))
+    clf = PoseClassifier.fit(X, R, Cs=(10.0,))
+    clf.save(tmp_path / "pose.npz")
+    back = PoseClassifier.load(tmp_path / "pose.npz")
+    Xt = rng.normal(size=(5, 2))
+    assert np.allclose(back.predict_proba(Xt), clf.predict_proba(Xt), atol=1e-9)
+    assert np.array_equal(back.predict_topk(Xt, 4)[0], clf.predict_topk(Xt, 4)[0])
+    (tmp_path / "bad.npz").write_bytes(b"not a zip")
+    with pytest.raises(VvnError, match="bad.npz: unreadable pose classifier"):
+        PoseClassifier.load(tmp_path / "bad.npz")
+    with pytest.raises(VvnError, match="missing"):
+        PoseClassifier.load(tmp_path / "none.npz")

@@ -31,6 +31,7 @@ _LAZY = {
     "make_procedural_collection": "vvn.sources.procedural",
     "make_cad_collection": "vvn.sources.cad",
     "make_pascal_collection": "vvn.sources.pascal",
+    "make_coco_collection": "vvn.sources.coco",
     # cameras
     "CameraSettings": "vvn.cameras",
     "estimate_cameras": "vvn.cameras",
@@ -53,6 +54,9 @@ _LAZY = {
     "ReconstructionSettings": "vvn.reconstruct.recon",
     "reconstruct_image": ("vvn.reconstruct.pipeline", "reconstruct"),
     "reconstruct_from_alignment": "vvn.reconstruct.pipeline",
+    # photo-only test time
+    "load_photo": "vvn.photo",
+    "run_photo": "vvn.photo",
     # evaluation
     "AlignEvalSettings": "vvn.evaluate.alignment",
     "evaluate_alignment": "vvn.evaluate.alignment",

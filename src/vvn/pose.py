@@ -241,12 +241,13 @@ def train_network_pose(net_dir, seed: int = 0) -> PoseClassifier:
 
     net_dir = Path(net_dir)
     net = load_network(net_dir, mmap=True, edges=False)
-    groups = None
-    try:
-        src = {e["id"]: e["source_id"] for e in read_manifest(net.settings["collection"])["instances"]}
-        groups = [src.get(i, i) for i in net.instance_ids]
-    except (VvnError, KeyError):
-        groups = list(net.instance_ids)
+    groups = list(net.instance_ids)
+    if net.settings.get("collection"):
+        try:
+            src = {e["id"]: e["source_id"] for e in read_manifest(net.settings["collection"])["instances"]}
+            groups = [src.get(i, i) for i in net.instance_ids]
+        except (VvnError, KeyError):
+            pass
     clf = fit_network_pose(net, groups, seed=seed)
     clf.save(net_dir / POSE_FILE)
     return clf
