@@ -150,10 +150,10 @@ def evaluate_alignment(
     """
     vio.check_output(Path(out) / "report.json", overwrite)
     with vio.work_dir(out):
-        return _evaluate_alignment(collection, out, settings, progress=progress)
+        return _evaluate_alignment(collection, out, settings, test=test, progress=progress)
 
 
-def _evaluate_alignment(collection, out, settings: AlignEvalSettings, *, progress: bool) -> dict[str, Any]:
+def _evaluate_alignment(collection, out, settings: AlignEvalSettings, *, test=None, progress: bool) -> dict[str, Any]:
     t0 = time.perf_counter()
     cpath = Path(collection)
     out = Path(out)
