@@ -92,7 +92,7 @@ def test_cli_reconstruct_and_align_a_photo(tiny, tmp_path):
     assert (tmp_path / "R" / "pose.json").exists() and (tmp_path / "R" / "reconstruction.ply").exists()
     box = ",".join(str(v) for v in tiny["box"])
     r = CliRunner().invoke(main, ["align", str(tiny["net"]), "--image", str(tiny["photo"]), "--box", box,
-                                  "--viewpoint", "30,10,0", "--out", str(tmp_path / "m.npz")])
+                                  "--viewpoint", "30,10,0", "--out", str(tmp_path / "m.npz"), "--json"])
     assert r.exit_code == 0, r.output
     out = json.loads(r.output)
     assert out["mask_source"] == "grabcut-box" and out["pose"]["hypotheses"][0]["source"] == "given"
@@ -123,13 +123,13 @@ def test_eval_align_and_recon_with_a_separate_test_collection(tiny, tmp_path):
     t = load_collection(root / "test")
     t.instances = [replace(i, truth=None) for i in t.instances]
     save_collection(t, tmp_path / "test_photos")
-    rep2 = evaluate_alignment(root / "train", root, st, test=tmp_path / "test_photos", progress=False)
+    rep2 = evaluate_alignment(root / "train", root, st, test=tmp_path / "test_photos", progress=False, overwrite=True)
     assert rep2["bins_from"] == "estimated cameras" and rep2["pairs"] == rep["pairs"]
     v1 = [x for x in rep["methods"]["vvn"] if x is not None]
     assert v1 and all(np.isfinite(v1))
     r = CliRunner().invoke(main, ["eval", "recon", str(root / "train"), "--test", str(tmp_path / "test_photos"),
                                   "--k", "5", "--max-instances", "2", "--methods", "full,no_mirror,flat", "--json",
-                                  "-q", "--out", str(root)])
+                                  "-q", "--out", str(root), "--overwrite"])
     assert r.exit_code == 0, r.output
     rr = json.loads(r.output)
     assert rr["instances_without_truth"] == rr["instances"] == 2 and "flat" not in rr["methods"]

@@ -12,7 +12,8 @@ from vvn.cli import _COMMAND_MODULES, main
 
 #: Commands that write an output of their own: they refuse an existing one without --overwrite.
 WRITERS = {
-    "demo", "collection make procedural", "collection make cad", "collection make pascal", "collection show",
+    "demo", "collection make procedural", "collection make cad", "collection make pascal", "collection make coco",
+    "collection show",
     "cameras", "network build", "align", "reconstruct", "eval align", "eval recon", "eval dense",
 }
 #: Commands that only update a cache beside their input, or a benchmark's scratch folder.

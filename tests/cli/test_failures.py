@@ -223,9 +223,9 @@ def test_existing_output_needs_overwrite(tiny, tmp_path, command):
     r = run(*args, "--overwrite")
     assert r.exit_code == 0, r.output
     if command == "reconstruct":
-        assert sorted(p.name for p in out.iterdir()) == ["reconstruction.html", "reconstruction.json",
-                                                         "reconstruction.ply", "reconstruction.png",
-                                                         "reconstruction_views.png"]
+        assert sorted(p.name for p in out.iterdir()) == ["mask.png", "pose.json", "reconstruction.html",
+                                                         "reconstruction.json", "reconstruction.ply",
+                                                         "reconstruction.png", "reconstruction_views.png"]
     else:
         assert out.read_bytes() != b"keep"
     no_temps(tmp_path)

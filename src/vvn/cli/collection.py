@@ -107,21 +107,25 @@ def _made(col, out: str, as_json: bool) -> None:
 @click.option("--test-fraction", type=click.FloatRange(0, 1, min_open=True, max_open=True), default=0.2, show_default=True)
 @click.option("--split-seed", type=int, default=0, show_default=True)
 @click.option("--out", "out", type=click.Path(file_okay=False), required=True)
-@click.option("--overwrite", is_flag=True, help="Replace DIR if it exists.")
-@click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
+@overwrite_option("--out")
+@json_option
+@quiet_option
 def make_coco(annotations: str, images: str, class_name: str, margin: float, max_cut: float, min_keypoints: int,
               seed: int, limit: int | None, split: str | None, test_fraction: float, split_seed: int, out: str,
-              overwrite: bool, quiet: bool) -> None:
+              overwrite: bool, as_json: bool, quiet: bool) -> None:
     """Real photos from a COCO JSON file: standard keypoints or named part outlines (no truth)."""
     from ..collection import save_collection
+    from ..io import check_output
     from ..segment import GrabCutSettings
     from ..sources.coco import CocoSettings, make_coco_collection
 
+    check_output(out, overwrite)
     st = CocoSettings(margin=margin, max_cut=max_cut, min_keypoints=min_keypoints, grabcut=GrabCutSettings(seed=seed))
     col = make_coco_collection(annotations, images, class_name, st, limit=limit, split=split, test_fraction=test_fraction,
                                seed=split_seed, progress=not quiet)
     save_collection(col, out, overwrite=overwrite)
-    click.echo(f"wrote {len(col)} {class_name} instances to {out} ({len(col.meta['dropped'])} dropped)")
+    emit({"out": str(out), "class": class_name, "instances": len(col), "dropped": len(col.meta["dropped"])}, as_json,
+         lambda r: [f"wrote {r['instances']} {r['class']} instances to {r['out']} ({r['dropped']} dropped)"])
 
 
 def collection_summary(path: str) -> dict:
