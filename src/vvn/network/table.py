@@ -26,7 +26,7 @@ a marker is written (also temp + rename) only after both chunks of a column or r
 a run killed at any moment is resumed by redoing the chunks without a marker. All bytes are
 deterministic: a resumed run gives a byte-identical ``table.zarr``.
 
-Integrity: ``OUT/checksums/<i>`` holds a 64-bit checksum (FNV-1a over the row's words,
+Integrity: ``OUT/checksums/<i>`` holds a 64-bit checksum (FNV-1a in 4 lanes over the row's words,
 :func:`row_hashes`) of every row of object ``i``'s row block (distance and index), written with the block; :class:`GeodesicTable` checks each row it is about to read
 (test time reads a few MB, so checking whole blocks would cost more than the alignment), and
 ``offsets`` and ``positions`` against SHA-256 digests recorded (with those of the whole blocks and
@@ -70,15 +70,34 @@ _FNV_PRIME = np.uint64(0x100000001B3)
 
 @numba.njit(cache=True)
 def _row_hashes(words, rows):  # pragma: no cover - numba
-    """FNV-1a over the 64- or 16-bit words of each selected row: (len(rows),) uint64.
+    """FNV-1a in 4 interleaved lanes over the 64- or 16-bit words of each selected row: (len(rows),) uint64.
 
-    A change of any one word always changes the hash (xor and an odd multiplier are bijections)."""
+    Word ``j`` goes to lane ``j % 4``; the four lane hashes are then folded by FNV-1a into one. Four
+    independent multiply chains run about 4x faster than one on this hot path (the rows an alignment
+    reads are checked before every first read). A change of any one word always changes the hash:
+    xor and an odd multiplier are bijections, in the lane and again in the fold.
+    """
     out = np.empty(rows.size, np.uint64)
+    n = words.shape[1]
+    n4 = n - n % 4
     for k in range(rows.size):
-        h = _FNV_OFFSET
         r = rows[k]
-        for j in range(words.shape[1]):
-            h = (h ^ np.uint64(words[r, j])) * _FNV_PRIME
+        h0 = _FNV_OFFSET
+        h1 = _FNV_OFFSET
+        h2 = _FNV_OFFSET
+        h3 = _FNV_OFFSET
+        for j in range(0, n4, 4):
+            h0 = (h0 ^ np.uint64(words[r, j])) * _FNV_PRIME
+            h1 = (h1 ^ np.uint64(words[r, j + 1])) * _FNV_PRIME
+            h2 = (h2 ^ np.uint64(words[r, j + 2])) * _FNV_PRIME
+            h3 = (h3 ^ np.uint64(words[r, j + 3])) * _FNV_PRIME
+        for j in range(n4, n):
+            h0 = (h0 ^ np.uint64(words[r, j])) * _FNV_PRIME
+        h = _FNV_OFFSET
+        h = (h ^ h0) * _FNV_PRIME
+        h = (h ^ h1) * _FNV_PRIME
+        h = (h ^ h2) * _FNV_PRIME
+        h = (h ^ h3) * _FNV_PRIME
         out[k] = h
     return out
 
