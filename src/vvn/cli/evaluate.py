@@ -11,6 +11,23 @@ from .common import LibraryChoice, backend_option, emit, json_option, overwrite_
 __all__ = ["register"]
 
 
+def experiment_options(f):
+    """The options every evaluation shares: features, split, network size, workers and docking."""
+    for opt in reversed((
+        backend_option,
+        click.option("--weights", type=click.Path(dir_okay=False), default=None, help="MobileNet weights (.tflite)."),
+        click.option("--test-fraction", type=click.FloatRange(0, 1, min_open=True, max_open=True), default=0.2,
+                     show_default=True),
+        click.option("--seed", type=int, default=0, show_default=True),
+        click.option("--k", type=click.IntRange(min=1), default=30, show_default=True, help="Pose neighbours in the network."),
+        click.option("--workers", type=click.IntRange(min=1), default=2, show_default=True),
+        click.option("--docking-objects", type=click.IntRange(min=1), default=5, show_default=True,
+                     help="Docking objects nearest in pose (the paper's 10 is a setting)."),
+    )):
+        f = opt(f)
+    return f
+
+
 @click.group("eval")
 def eval_group() -> None:
     """Evaluate alignment and reconstruction against ground truth."""
@@ -32,21 +49,14 @@ def _table(report: dict) -> list[str]:
 
 @eval_group.command("align")
 @click.argument("path", metavar="DIR", type=click.Path())
-@backend_option
-@click.option("--weights", type=click.Path(dir_okay=False), default=None, help="MobileNet weights (.tflite).")
+@experiment_options
 @click.option("--methods", default=",".join(("nn", "siftflow", "vvn", "vvn_pred_pose", "vvn_pred_pose_top2", "vvn_pred_pose_top4")),
               show_default=True, help="Comma-separated methods.")
 @click.option("--out", "out", type=click.Path(file_okay=False), default=None,
               help="Report folder [default: DIR.eval-align-<backend>].")
-@click.option("--test-fraction", type=click.FloatRange(0, 1, min_open=True, max_open=True), default=0.2, show_default=True)
-@click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--k", type=click.IntRange(min=1), default=30, show_default=True, help="Pose neighbours in the network.")
 @click.option("--siftflow-pairs", type=click.IntRange(min=1), default=20, show_default=True, help="SIFT flow pairs per bin.")
-@click.option("--workers", type=click.IntRange(min=1), default=2, show_default=True)
 @click.option("--dock-rule", type=LibraryChoice("vvn.network.dock", "DOCK_RULES"), default="cheapest_incoming", show_default=True,
               help="Keep only each docking point's cheapest incoming edge (the paper's rule), or all edges.")
-@click.option("--docking-objects", type=click.IntRange(min=1), default=5, show_default=True,
-              help="Docking objects nearest in pose (the paper's 10 is a setting).")
 @click.option("--test", "test", metavar="TEST", type=click.Path(file_okay=False), default=None,
               help="Separate test collection (the network is built on all of DIR; test cameras from their keypoints "
                    "in DIR's class frame).")
@@ -82,18 +92,11 @@ def register(group: click.Group) -> None:
 
 @eval_group.command("recon")
 @click.argument("path", metavar="DIR", type=click.Path())
-@backend_option
-@click.option("--weights", type=click.Path(dir_okay=False), default=None, help="MobileNet weights (.tflite).")
+@experiment_options
 @click.option("--out", "out", type=click.Path(file_okay=False), default=None,
               help="Report folder [default: DIR.eval-recon-<backend>].")
 @click.option("--methods", default="full,no_inliers,no_resampling,no_snapping,no_mirror,flat", show_default=True)
-@click.option("--test-fraction", type=click.FloatRange(0, 1, min_open=True, max_open=True), default=0.2, show_default=True)
-@click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--k", type=click.IntRange(min=1), default=30, show_default=True)
 @click.option("--max-instances", type=click.IntRange(min=1), default=None, help="Score only the first N test objects.")
-@click.option("--workers", type=click.IntRange(min=1), default=2, show_default=True)
-@click.option("--docking-objects", type=click.IntRange(min=1), default=5, show_default=True,
-              help="Docking objects nearest in pose (the paper's 10 is a setting).")
 @click.option("--test", "test", metavar="TEST", type=click.Path(file_okay=False), default=None,
               help="Separate test collection (network on all of DIR; test cameras from their keypoints in DIR's frame).")
 @overwrite_option("the report in --out (its training split and network are reused when they match)")
@@ -137,17 +140,10 @@ def _recon_table(rep: dict) -> list[str]:
 
 @eval_group.command("dense")
 @click.argument("path", metavar="DIR", type=click.Path())
-@backend_option
-@click.option("--weights", type=click.Path(dir_okay=False), default=None, help="MobileNet weights (.tflite).")
+@experiment_options
 @click.option("--out", "out", type=click.Path(file_okay=False), default=None,
               help="Report folder [default: DIR.eval-recon-<backend>, shared with eval recon].")
-@click.option("--test-fraction", type=click.FloatRange(0, 1, min_open=True, max_open=True), default=0.2, show_default=True)
-@click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--k", type=click.IntRange(min=1), default=30, show_default=True)
 @click.option("--max-instances", type=click.IntRange(min=1), default=None, help="Score only the first N test objects.")
-@click.option("--workers", type=click.IntRange(min=1), default=2, show_default=True)
-@click.option("--docking-objects", type=click.IntRange(min=1), default=5, show_default=True,
-              help="Docking objects nearest in pose (the paper's 10 is a setting).")
 @overwrite_option("dense.json in --out (its training split and network are reused when they match)")
 @json_option
 @quiet_option
