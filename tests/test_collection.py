@@ -153,3 +153,16 @@ def test_leftover_of_a_killed_save_is_removed_by_the_next(tmp_path, toy_collecti
     assert len(left) == 1 and left[0].startswith(".C.") and left[0].endswith(".partial")
     save_collection(toy_collection, tmp_path / "C")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["C"]
+
+
+def test_subset_and_of_sources_keep_the_class_and_add_meta(toy_collection):
+    col = toy_collection
+    first = col.source_ids[0]
+    sub = col.of_sources([first])
+    assert sub.class_name == col.class_name and sub.keypoint_names == col.keypoint_names
+    assert sub.mirror_pairs == col.mirror_pairs
+    assert [i.id for i in sub.instances] == [i.id for i in col.instances if i.source_id == first]
+    assert sub.meta == col.meta
+    picked = col.subset(reversed(col.instances[:2]), split="train")
+    assert [i.id for i in picked.instances] == [col.instances[1].id, col.instances[0].id]
+    assert picked.meta == dict(col.meta, split="train") and "split" not in col.meta

@@ -13,7 +13,7 @@ from PIL import Image
 
 from vvn.cameras import run_cameras
 from vvn.cli import main
-from vvn.collection import Collection, save_collection
+from vvn.collection import save_collection
 from vvn.errors import VvnError
 from vvn.network.align import Aligner
 from vvn.network.build import BuildSettings, build_network
@@ -27,10 +27,8 @@ def tiny(tmp_path_factory, shared):
     root = tmp_path_factory.mktemp("photo")
     col = make_cad_collection(shared / "data" / "pascal3d_cad", "car", 5, seed=1, progress=False)
     src = col.source_ids
-    pick = lambda ids: Collection(col.class_name, col.keypoint_names, col.mirror_pairs,  # noqa: E731
-                                  [i for i in col.instances if i.source_id in ids], col.meta)
-    save_collection(pick(src[:2]), root / "train")
-    test = pick(src[2:3])
+    save_collection(col.of_sources(src[:2]), root / "train")
+    test = col.of_sources(src[2:3])
     save_collection(test, root / "test")
     run_cameras(root / "train")
     net = build_network(root / "train", root / "net", BuildSettings(k=5), workers=1, progress=False)

@@ -257,6 +257,21 @@ class Collection:
     def mirror_permutation(self) -> np.ndarray:
         return mirror_permutation(self.keypoint_names, self.mirror_pairs)
 
+    def subset(self, instances: Iterable[Instance], **meta: Any) -> "Collection":
+        """A collection of the same class with these instances (in this order) and ``meta`` added.
+
+        >>> toy = Collection("car", ["a"], [], [])
+        >>> toy.subset([], split="train").meta
+        {'split': 'train'}
+        """
+        return Collection(self.class_name, self.keypoint_names, self.mirror_pairs, list(instances),
+                          dict(self.meta, **meta))
+
+    def of_sources(self, sources: Iterable[str]) -> "Collection":
+        """The instances whose source (model or physical object) is one of ``sources``."""
+        keep = set(sources)
+        return self.subset(i for i in self.instances if i.source_id in keep)
+
     def mirrored(self, inst: Instance) -> Instance:
         return mirror_instance(inst, self.mirror_permutation())
 

@@ -17,7 +17,7 @@ from typing import Any, Callable
 import numpy as np
 
 from .cameras import camera_errors, run_cameras
-from .collection import Collection, load_collection, save_collection
+from .collection import load_collection, save_collection
 from . import io as vio
 from .errors import VvnError
 from .evaluate.protocol import split_by_source, transfer_error
@@ -27,6 +27,7 @@ from .geometry.rotations import rotation_angle_deg
 from .network.align import Aligner
 from .network.build import BuildSettings, build_network
 from .network.model import load_network
+from .parallel import DEFAULT_WORKERS
 from .reconstruct import flat_reconstruction, reconstruct_from_alignment
 from .sources.procedural import make_procedural_collection
 from .viz.alignment import alignment_figure
@@ -54,7 +55,7 @@ class DemoSettings:
     test_models: int = 6
     reconstructions: int = 2
     build: BuildSettings = BuildSettings()
-    workers: int = 2
+    workers: int = DEFAULT_WORKERS
 
 
 def run_demo(out: str | os.PathLike, settings: DemoSettings = DemoSettings(), *, overwrite: bool = False,
@@ -91,8 +92,7 @@ def _run(out: Path, st: DemoSettings, log: Callable[[str], None], progress: bool
 
     split = split_by_source(col, st.test_models / len(col.source_ids), seed=st.seed)
     by_id = {i.id: i for i in col.instances}
-    train = Collection(col.class_name, col.keypoint_names, col.mirror_pairs,
-                       [by_id[i] for i in split.train if by_id[i].camera is not None], dict(col.meta, split="train"))
+    train = col.subset([by_id[i] for i in split.train if by_id[i].camera is not None], split="train")
     tdir = save_collection(train, out / "train", overwrite=True)
     summary["split"] = {"train_instances": len(train), "test_models": split.test_sources}
 

@@ -24,7 +24,10 @@ from urllib.parse import urlsplit
 
 from .errors import VvnError
 
-__all__ = ["check_scheduler", "process_pool", "PARENT_CHECK_S"]
+__all__ = ["check_scheduler", "process_pool", "PARENT_CHECK_S", "DEFAULT_WORKERS"]
+
+#: Local worker processes of the evaluations, the demo and the benchmarks (this project's 2-core laptop).
+DEFAULT_WORKERS = 2
 
 #: How often (seconds) a worker checks that its parent is alive.
 PARENT_CHECK_S = 0.5

@@ -1,4 +1,5 @@
-"""One home per default: every command's --k, --stride and --backend default to the library's value."""
+"""One home per default: every command's --k, --stride, --backend, --test-fraction and --workers default to the
+library's value (the CLI modules stay light, so they repeat the literal; this test keeps them equal)."""
 
 from __future__ import annotations
 
@@ -6,9 +7,12 @@ import click
 
 from vvn.cli import main
 from vvn.features import BACKENDS, DEFAULT_BACKEND, DEFAULT_STRIDE
+from vvn.evaluate.protocol import DEFAULT_TEST_FRACTION
 from vvn.network.edges import DEFAULT_K
+from vvn.parallel import DEFAULT_WORKERS
 
-LIBRARY = {"k": DEFAULT_K, "stride": DEFAULT_STRIDE, "backend": DEFAULT_BACKEND}
+LIBRARY = {"k": DEFAULT_K, "stride": DEFAULT_STRIDE, "backend": DEFAULT_BACKEND,
+           "test_fraction": DEFAULT_TEST_FRACTION, "workers": DEFAULT_WORKERS}
 
 
 def _commands(group: click.Group, path=()):
@@ -26,6 +30,8 @@ def test_cli_defaults_are_the_library_defaults():
             if isinstance(p, click.Option) and p.name in LIBRARY and p.default is not None:
                 if p.name == "k" and "bench" in path:
                     continue  # benchmark sizes, not a network setting
+                if p.name == "workers" and path[0] in ("features", "network"):
+                    continue  # extraction and build default to one process, as build_network does
                 assert p.default == LIBRARY[p.name], f"vvn {' '.join(path)} {p.opts[0]} defaults to {p.default!r}"
                 if p.name == "backend" and isinstance(p.type, click.Choice):
                     assert tuple(p.type.choices) == BACKENDS

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from vvn.cameras import run_cameras
-from vvn.collection import Collection, save_collection
+from vvn.collection import save_collection
 from vvn.errors import VvnError
 from vvn.network.align import Aligner, align_image, align_instance, load_alignment, save_alignment
 from vvn.network.build import BuildSettings, build_network
@@ -28,9 +28,7 @@ def cad(tmp_path_factory, shared):
     root = tmp_path_factory.mktemp("cad")
     col = make_cad_collection(shared / "data" / "pascal3d_cad", "car", 4, seed=3, progress=False)
     src = col.source_ids
-    pick = lambda ids: Collection(col.class_name, col.keypoint_names, col.mirror_pairs,  # noqa: E731
-                                  [i for i in col.instances if i.source_id in ids], col.meta)
-    train, test = pick(src[:2]), pick(src[2:3])
+    train, test = col.of_sources(src[:2]), col.of_sources(src[2:3])
     save_collection(train, root / "train")
     save_collection(test, root / "test")
     run_cameras(root / "train")

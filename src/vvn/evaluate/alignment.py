@@ -51,7 +51,8 @@ from ..pose import POSE_FILE, azimuth_bin, fit_network_pose, load_network_pose, 
 from ..progress import bar as progress_bar
 from ..viz.alignment import alignment_figure
 from ..viz.report import alignment_report
-from .protocol import BINS_DEG, bin_index, bin_means, transfer_error
+from ..parallel import DEFAULT_WORKERS
+from .protocol import BINS_DEG, DEFAULT_SPLIT_SEED, DEFAULT_TEST_FRACTION, bin_index, bin_means, transfer_error
 from .crosscams import cameras_in_frame, remap_keypoints, training_shape
 from .setup import prepare_full_network, prepare_network
 
@@ -80,10 +81,10 @@ class AlignEvalSettings:
 
     build: BuildSettings = BuildSettings()
     methods: tuple[str, ...] = METHODS
-    test_fraction: float = 0.2
-    seed: int = 0
+    test_fraction: float = DEFAULT_TEST_FRACTION
+    seed: int = DEFAULT_SPLIT_SEED
     siftflow_pairs: int = 20
-    workers: int = 2
+    workers: int = DEFAULT_WORKERS
     examples: int = 2
     dock_rule: str = "cheapest_incoming"
     dock_objects: int = 5

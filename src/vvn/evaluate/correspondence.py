@@ -57,7 +57,8 @@ from tqdm import tqdm
 
 from ..collection import Collection, Instance
 from ..errors import VvnError
-from .protocol import BINS_DEG, bin_index
+from ..parallel import DEFAULT_WORKERS
+from .protocol import BINS_DEG, DEFAULT_SPLIT_SEED, DEFAULT_TEST_FRACTION, bin_index
 from .reconstruction import _surface_at
 
 __all__ = [
@@ -349,9 +350,9 @@ def run_correspondence_experiment(
     out: str | os.PathLike,
     build=None,
     *,
-    test_fraction: float = 0.2,
-    seed: int = 0,
-    workers: int = 2,
+    test_fraction: float = DEFAULT_TEST_FRACTION,
+    seed: int = DEFAULT_SPLIT_SEED,
+    workers: int = DEFAULT_WORKERS,
     max_instances: int | None = None,
     progress: bool = True,
     dock_objects: int | None = None,

@@ -17,10 +17,15 @@ from ..collection import Collection
 from ..errors import VvnError
 from ..geometry.rotations import rotation_angle_deg
 
-__all__ = ["BINS_DEG", "Split", "split_by_source", "nearest_grid_points", "transfer_error", "bin_index", "bin_means"]
+__all__ = ["BINS_DEG", "DEFAULT_TEST_FRACTION", "DEFAULT_SPLIT_SEED", "Split", "split_by_source", "nearest_grid_points", "transfer_error", "bin_index", "bin_means"]
 
 #: Viewpoint-difference bins in degrees.
 BINS_DEG: tuple[tuple[int, int], ...] = ((0, 30), (30, 60), (60, 90), (90, 120), (120, 150), (150, 180))
+
+#: Share of source models held out for testing (the evaluations' standard split).
+DEFAULT_TEST_FRACTION = 0.2
+#: Seed of the standard split (and of the evaluations' sampling).
+DEFAULT_SPLIT_SEED = 0
 
 
 @dataclass(frozen=True)
@@ -39,7 +44,7 @@ class Split:
     test_sources: list[str]
 
 
-def split_by_source(col: Collection, test_fraction: float = 0.2, seed: int = 0) -> Split:
+def split_by_source(col: Collection, test_fraction: float = DEFAULT_TEST_FRACTION, seed: int = DEFAULT_SPLIT_SEED) -> Split:
     """Random split of the collection's sources (seeded); at least one source on each side."""
     sources = col.source_ids
     if len(sources) < 2:

@@ -69,6 +69,8 @@ from ..geometry.rotations import MIRROR, project_to_so3, rotation_angle_deg, rot
 from ..network.align import Aligner
 from ..network.build import BuildSettings
 from ..network.model import read_network_settings
+from ..parallel import DEFAULT_WORKERS
+from .protocol import DEFAULT_SPLIT_SEED, DEFAULT_TEST_FRACTION
 from ..reconstruct import (
     METHODS,
     Reconstruction,
@@ -457,9 +459,9 @@ def run_reconstruction_experiment(
     out: str | os.PathLike,
     build: BuildSettings = BuildSettings(),
     *,
-    test_fraction: float = 0.2,
-    seed: int = 0,
-    workers: int = 2,
+    test_fraction: float = DEFAULT_TEST_FRACTION,
+    seed: int = DEFAULT_SPLIT_SEED,
+    workers: int = DEFAULT_WORKERS,
     methods: Sequence[str] = ("full", "no_inliers", "no_resampling", "no_snapping", "no_mirror", "flat"),
     max_instances: int | None = None,
     examples: int = 2,

@@ -12,7 +12,8 @@ from ..collection import Collection, load_collection, read_manifest, save_collec
 from ..errors import VvnError
 from ..io import os_errors
 from ..network.build import BuildSettings, build_network
-from .protocol import Split, split_by_source
+from ..parallel import DEFAULT_WORKERS
+from .protocol import DEFAULT_SPLIT_SEED, DEFAULT_TEST_FRACTION, Split, split_by_source
 
 __all__ = ["Prepared", "prepare_network", "prepare_full_network", "require_truth"]
 
@@ -47,9 +48,9 @@ def prepare_network(
     out: str | os.PathLike,
     build: BuildSettings = BuildSettings(),
     *,
-    test_fraction: float = 0.2,
-    seed: int = 0,
-    workers: int = 2,
+    test_fraction: float = DEFAULT_TEST_FRACTION,
+    seed: int = DEFAULT_SPLIT_SEED,
+    workers: int = DEFAULT_WORKERS,
     progress: bool = True,
 ) -> Prepared:
     """Estimate cameras when absent (``vvn cameras``), split by model, build the training network.
@@ -77,8 +78,7 @@ def prepare_network(
         raise VvnError(f"{cpath}: fewer than 2 training instances with a camera")
     split_key = {"parent": str(cpath.resolve()), "seed": seed, "test_fraction": test_fraction,
                  "test_models": split.test_sources}
-    train = Collection(col.class_name, col.keypoint_names, col.mirror_pairs, [by_id[i] for i in train_ids],
-                       dict(col.meta, split="train", split_key=split_key))
+    train = col.subset([by_id[i] for i in train_ids], split="train", split_key=split_key)
     train_dir = out / "train"
     if (train_dir / "manifest.json").exists():
         old = read_manifest(train_dir).get("meta", {}).get("split_key")
@@ -97,7 +97,7 @@ def prepare_full_network(
     out: str | os.PathLike,
     build: BuildSettings = BuildSettings(),
     *,
-    workers: int = 2,
+    workers: int = DEFAULT_WORKERS,
     progress: bool = True,
 ) -> Prepared:
     """The network on a WHOLE training collection (``--test`` evaluations: the test objects come from

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import VvnError
+from ..parallel import DEFAULT_WORKERS
 from .edges import DEFAULT_K
 from .geodesics import align, align_dijkstra, compare_alignments
 from .precompute import precompute_table
@@ -51,7 +52,7 @@ def bench_precompute(
     points: int,
     k: int = DEFAULT_K,
     *,
-    workers: int = 2,
+    workers: int = DEFAULT_WORKERS,
     scheduler: str | None = None,
     seed: int = 0,
     work_dir: str | os.PathLike | None = None,
@@ -106,7 +107,7 @@ def bench_align(
     tests: int = 5,
     dijkstra_points: int = 4,
     docking: int = 10,
-    workers: int = 2,
+    workers: int = DEFAULT_WORKERS,
     seed: int = 0,
     work_dir: str | os.PathLike | None = None,
     progress: bool = False,
