@@ -8,6 +8,9 @@
   line every few seconds (:func:`vvn.progress.bar`).
 - ``--backend``: the grid features (``sift`` or ``mobilenet``), under this one name everywhere.
 - ``--mirror/--no-mirror``: the one style of boolean flag.
+- ``--learned/--no-learned``, ``--learned-dim``, ``--learned-from``: the descriptor learned on the
+  truth of the training renders (:mod:`vvn.features.learned`); :func:`learned_settings` turns them
+  into the build's settings.
 
 Choices are the library's own tuples (:class:`LibraryChoice` imports them when first needed, so
 ``vvn`` starts fast).
@@ -24,6 +27,8 @@ import click
 __all__ = [
     "LibraryChoice",
     "backend_option",
+    "learned_options",
+    "learned_settings",
     "emit",
     "json_option",
     "overwrite_option",
@@ -72,6 +77,32 @@ def backend_option(f: Callable) -> Callable:
 
     return click.option("--backend", type=LibraryChoice("vvn.features.extract", "BACKENDS"), default=DEFAULT_BACKEND,
                         show_default=True, help="Grid features.")(f)
+
+
+def learned_options(f: Callable) -> Callable:
+    for opt in reversed((
+        click.option("--learned/--no-learned", default=False, show_default=True,
+                     help="Match with a descriptor projection learned from the truth correspondences of the "
+                          "training renders (needs truth; beyond the paper)."),
+        click.option("--learned-dim", type=click.IntRange(min=1), default=None,
+                     help="Dimension of the learned descriptor [default: 64]."),
+        click.option("--learned-from", metavar="NET", type=click.Path(exists=True), default=None,
+                     help="Use the learned descriptor of another network (its NET or descriptor.npz) instead."),
+    )):
+        f = opt(f)
+    return f
+
+
+def learned_settings(learned: bool, learned_dim: int | None, learned_from: str | None) -> dict[str, Any]:
+    """``{"learned": LearnedSettings | None, "learned_from": str | None}`` for :class:`BuildSettings`."""
+    from ..features.learned import LearnedSettings
+
+    if learned and learned_from is not None:
+        raise click.UsageError("give either --learned or --learned-from, not both")
+    if learned_dim is not None and not learned:
+        raise click.UsageError("--learned-dim applies with --learned only")
+    st = LearnedSettings(**({} if learned_dim is None else {"dim": learned_dim})) if learned else None
+    return {"learned": st, "learned_from": learned_from}
 
 
 def emit(result: dict[str, Any], as_json: bool, text: Callable[[dict[str, Any]], list[str]] | None = None) -> None:

@@ -6,7 +6,7 @@ import time
 
 import click
 
-from .common import backend_option, emit, json_option, quiet_option
+from .common import backend_option, emit, json_option, learned_options, learned_settings, quiet_option
 
 __all__ = ["register"]
 
@@ -27,6 +27,7 @@ def network_group() -> None:
 @backend_option
 @click.option("--stride", type=click.IntRange(1, 64), default=8, show_default=True, help="Grid step (px of the 150-px frame).")
 @click.option("--weights", type=click.Path(dir_okay=False), default=None, help="MobileNetV2 .tflite file.")
+@learned_options
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
               help="Local worker processes (features and precompute).")
 @click.option("--scheduler", metavar="ADDR", default=None, help="Dask scheduler address for the precompute.")
@@ -36,8 +37,8 @@ def network_group() -> None:
 @click.option("--overwrite", is_flag=True, help="Rebuild NET from scratch (without it, a NET with other settings is refused and one with the same settings is resumed).")
 @json_option
 @quiet_option
-def build_command(collection, out, k, alpha, alpha_scale, backend, stride, weights, workers, scheduler, mirrors,
-                  precompute, overwrite, as_json, quiet):
+def build_command(collection, out, k, alpha, alpha_scale, backend, stride, weights, learned, learned_dim, learned_from,
+                  workers, scheduler, mirrors, precompute, overwrite, as_json, quiet):
     """Build the network of collection DIR into NET and precompute its point-to-point geodesics.
 
     Running it again with the same settings resumes an interrupted precompute.
@@ -52,7 +53,8 @@ def build_command(collection, out, k, alpha, alpha_scale, backend, stride, weigh
         raise click.UsageError("--weights applies to --backend mobilenet only")
     t0 = time.perf_counter()
     features = cached_config(collection, backend, stride, weights)
-    settings = BuildSettings(k=k, alpha=alpha, alpha_scale=alpha_scale, features=features)
+    settings = BuildSettings(k=k, alpha=alpha, alpha_scale=alpha_scale, features=features,
+                             **learned_settings(learned, learned_dim, learned_from))
     path = build_network(collection, out, settings, mirrors=mirrors, workers=workers,
                          scheduler=scheduler, precompute=precompute, overwrite=overwrite, progress=not quiet)
     st = read_network_settings(path)
@@ -65,6 +67,7 @@ def build_command(collection, out, k, alpha, alpha_scale, backend, stride, weigh
         "alpha": st["alpha"],
         "warps": st["warps"],
         "skipped_instances": len(st.get("skipped_instances", [])),
+        "learned": st.get("learned_info"),
         "precomputed": (path / "table").is_dir() and precompute,
         "seconds": round(time.perf_counter() - t0, 2),
     }
@@ -73,7 +76,8 @@ def build_command(collection, out, k, alpha, alpha_scale, backend, stride, weigh
         f"({r['pairs']} object pairs, alpha {r['alpha']:.4g})",
         f"  geodesic table: {'precomputed' if r['precomputed'] else 'not computed (--no-precompute)'}; "
         f"{r['skipped_instances']} instance(s) skipped; {r['seconds']} s",
-    ])
+    ] + ([f"  learned descriptor: trained on {r['learned']['positives']} truth matches of {r['learned']['models']} "
+          f"{r['learned']['class']} models"] if r["learned"] else []))
 
 
 @network_group.command("info")

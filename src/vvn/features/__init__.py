@@ -2,7 +2,8 @@
 inside each object's mask, after the paper's preprocessing (150 px tall, grey, [30, 255], background 0).
 
 Modules: :mod:`.grid` (preprocessing, grid, :class:`GridFeatures`), :mod:`.sift`, :mod:`.mobilenet`,
-:mod:`.extract` (:func:`extract_features`), :mod:`.cache` (per-collection features on disk).
+:mod:`.extract` (:func:`extract_features`), :mod:`.cache` (per-collection features on disk),
+:mod:`.learned` (a projection learned from truth correspondences of training renders; beyond the paper).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from .cache import (
 )
 from .extract import BACKENDS, DEFAULT_BACKEND, DEFAULT_STRIDE, FeatureConfig, extract_features, make_config
 from .grid import GridFeatures, Preprocessed, grid_points, preprocess
+from .learned import LEARNED_FILE, LearnedProjection, LearnedSettings, learn_projection, load_projection
 from .mobilenet import WEIGHTS_ENV, MobileNetSettings
 from .sift import SiftSettings
 
@@ -28,6 +30,9 @@ __all__ = [
     "FeatureConfig",
     "FeatureUpdate",
     "GridFeatures",
+    "LEARNED_FILE",
+    "LearnedProjection",
+    "LearnedSettings",
     "MobileNetSettings",
     "Preprocessed",
     "SiftSettings",
@@ -37,6 +42,8 @@ __all__ = [
     "extract_features",
     "features_dir",
     "grid_points",
+    "learn_projection",
+    "load_projection",
     "load_collection_features",
     "load_features",
     "make_config",

@@ -164,6 +164,9 @@ def update_collection_features(
         config = make_config()
     if not isinstance(config, FeatureConfig):
         raise TypeError(f"config must be a FeatureConfig (vvn.features.make_config), got {type(config).__name__}")
+    if config.learned is not None:
+        raise VvnError("learned descriptors are not cached per collection (the projection lives in a network): "
+                       "cache the base features, config.base()")
     if int(workers) != workers or workers < 1:
         raise VvnError(f"workers must be an integer >= 1, got {workers!r}")
     col = load_collection(path, with_truth=False)

@@ -7,13 +7,19 @@ Backends (``backend=``):
   ``context``, ``threads`` (:class:`vvn.features.mobilenet.MobileNetSettings`); needs ``weights``.
 
 Every backend also takes ``height`` (object height after resizing, default 150).
+
+A configuration may carry a learned projection of its backend's descriptor
+(:class:`vvn.features.learned.LearnedProjection`, trained on truth of TRAINING renders only and
+stored with a network): ``FeatureConfig.learned``; extraction then returns the projected
+descriptors. Such a configuration is never cached per collection (the projection lives in the
+network); :meth:`FeatureConfig.base` is the configuration without it.
 """
 
 from __future__ import annotations
 
 import json
 import os
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +27,7 @@ import numpy as np
 
 from ..errors import VvnError
 from .grid import DEFAULT_HEIGHT, GridFeatures, grid_points, preprocess
+from .learned import LearnedProjection
 from .mobilenet import MobileNetSettings, get_extractor, resolve_weights, weights_digest
 from .sift import SiftSettings, sift_descriptors
 
@@ -56,6 +63,8 @@ class FeatureConfig:
     height : object height in the resized frame.
     settings : the backend's settings dataclass.
     weights : resolved weights file (mobilenet) or None.
+    learned : a learned projection applied to the backend's descriptors (its ``base`` record must be
+        this configuration's without it), or None (the paper's descriptors).
     """
 
     backend: str
@@ -63,12 +72,34 @@ class FeatureConfig:
     height: int
     settings: SiftSettings | MobileNetSettings
     weights: str | None = None
+    learned: LearnedProjection | None = None
+
+    def __post_init__(self) -> None:
+        if self.learned is not None:
+            if not isinstance(self.learned, LearnedProjection):
+                raise VvnError(f"learned must be a LearnedProjection, got {type(self.learned).__name__}")
+            base = json.loads(json.dumps(self.base().record()))
+            if json.loads(json.dumps(self.learned.base)) != base:
+                raise VvnError(f"the learned descriptor was trained on features {self.learned.base}, "
+                               f"not on these ({base})")
+
+    def base(self) -> "FeatureConfig":
+        """This configuration without its learned projection."""
+        return self if self.learned is None else replace(self, learned=None)
+
+    @property
+    def dim(self) -> int | None:
+        """Output dimension of a learned projection (None: the backend's own)."""
+        return None if self.learned is None else self.learned.dim
 
     @classmethod
-    def from_record(cls, record: dict[str, Any], weights: str | os.PathLike | None = None) -> "FeatureConfig":
-        """The configuration a :meth:`record` describes (``weights``: the mobilenet file it names by digest).
+    def from_record(cls, record: dict[str, Any], weights: str | os.PathLike | None = None,
+                    learned: LearnedProjection | None = None) -> "FeatureConfig":
+        """The configuration a :meth:`record` describes (``weights``: the mobilenet file it names by digest;
+        ``learned``: the projection a record with a ``"learned"`` entry names by digest).
 
-        VvnError when the record is malformed, or when ``weights`` is not the file it was made with.
+        VvnError when the record is malformed, or when ``weights`` or ``learned`` is not the one it
+        was made with.
 
         Examples
         --------
@@ -83,6 +114,10 @@ class FeatureConfig:
         except (KeyError, TypeError, ValueError) as exc:
             raise VvnError(f"malformed feature settings record {record!r} ({exc!r})") from None
         config = make_config(backend, stride, weights, **kw)
+        if "learned" in record:
+            if learned is None:
+                raise VvnError(f"feature settings {record} name a learned descriptor, and none was given")
+            config = replace(config, learned=learned)
         if json.loads(json.dumps(config.record())) != json.loads(json.dumps(record)):
             raise VvnError(f"feature settings {record} cannot be reproduced here (they come out as "
                            f"{config.record()}; other weights or another format version?)")
@@ -103,6 +138,8 @@ class FeatureConfig:
         }
         if self.weights is not None:
             rec["weights_sha256"] = weights_digest(Path(self.weights))
+        if self.learned is not None:
+            rec["learned"] = {"sha256": self.learned.digest, "dim": self.learned.dim}
         return rec
 
 
@@ -138,6 +175,8 @@ def _extract(image: np.ndarray, mask: np.ndarray, config: FeatureConfig) -> Grid
     else:
         ext = get_extractor(config.weights, config.settings.threads)
         desc = ext(pre, pos, config.settings)
+    if config.learned is not None:
+        desc = config.learned.apply(desc)
     return GridFeatures(
         positions=pos,
         descriptors=desc,

@@ -194,7 +194,12 @@ class Aligner:
         if self._features is None:
             st = self.network.settings
             try:
-                self._features = FeatureConfig.from_record(st["features"], st.get("weights"))
+                learned = None
+                if "learned" in st["features"]:  # the projection stored with the network
+                    from ..features.learned import load_projection
+
+                    learned = load_projection(self.path)
+                self._features = FeatureConfig.from_record(st["features"], st.get("weights"), learned)
             except KeyError:
                 raise VvnError(f"{self.path}: network settings hold no feature record (rebuild it)") from None
             except VvnError as exc:

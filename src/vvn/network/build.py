@@ -30,6 +30,7 @@ from ..collection import Instance, base_id, load_collection, mirror_instance, re
 from ..errors import VvnError
 from ..features import cached_config, compute_collection_features, load_features
 from ..features.extract import DEFAULT_BACKEND, DEFAULT_STRIDE, FeatureConfig
+from ..features.learned import LEARNED_FILE, LearnedSettings, learn_projection, load_projection
 from ..geometry.rotations import rotation_to_viewpoint
 from ..geometry.warps import COLLINEAR_TOL, DUPLICATE_TOL, mask_box
 from ..pose import POSE_FILE, train_network_pose
@@ -78,6 +79,11 @@ class BuildSettings:
     median_samples : random node pairs for the median descriptor distance.
     seed : seed of that sample.
     duplicate_tol, collinear_tol : TPS degeneracy tests (``vvn.geometry.warps``).
+    learned : train a learned projection of the descriptors (:mod:`vvn.features.learned`) on the
+        truth correspondences of the collection being built (its TRAINING models; needs truth) and
+        match with it; None (default): the paper's descriptors.
+    learned_from : instead, use the projection trained with another network (its NET directory or
+        its ``descriptor.npz``), e.g. on another class; its base features must be these.
     """
 
     k: int = DEFAULT_K
@@ -88,6 +94,8 @@ class BuildSettings:
     seed: int = 0
     duplicate_tol: float = DUPLICATE_TOL
     collinear_tol: float = COLLINEAR_TOL
+    learned: LearnedSettings | None = None
+    learned_from: str | None = None
 
     def __post_init__(self) -> None:
         if int(self.k) != self.k or self.k < 1:
@@ -100,6 +108,13 @@ class BuildSettings:
             raise VvnError(f"features must be a FeatureConfig (vvn.features.make_config), got {self.features!r}")
         if self.median_samples < 1:
             raise VvnError(f"median_samples must be >= 1, got {self.median_samples!r}")
+        if self.learned is not None and not isinstance(self.learned, LearnedSettings):
+            raise VvnError(f"learned must be a LearnedSettings, got {self.learned!r}")
+        if self.learned is not None and self.learned_from is not None:
+            raise VvnError("give either a learned descriptor to train (learned) or one to use (learned_from), not both")
+        if self.features is not None and self.features.learned is not None:
+            raise VvnError("features must be the base configuration; the learned projection comes from the "
+                           "learned / learned_from settings")
 
 
 
@@ -295,11 +310,27 @@ def collection_objects(
 
 
 _KEY_FIELDS = ("k", "alpha_given", "alpha_scale", "backend", "stride", "collection", "collection_sha256",
-               "cameras_sha256", "mirrors", "median_samples", "seed", "features", "weights")
+               "cameras_sha256", "mirrors", "median_samples", "seed", "features", "weights", "learned")
 
 
 def _settings_key(st: dict[str, Any]) -> dict[str, Any]:
-    return {k: st.get(k) for k in _KEY_FIELDS}
+    key = {k: st.get(k) for k in _KEY_FIELDS}
+    if isinstance(key["features"], dict):  # compare the base features; "learned" says how it was learned
+        key["features"] = {k: v for k, v in key["features"].items() if k != "learned"}
+    return key
+
+
+def _learned_key(settings: BuildSettings) -> dict[str, Any] | None:
+    if settings.learned is not None:
+        return {"train": settings.learned.to_json()}
+    if settings.learned_from is not None:
+        p = Path(settings.learned_from)
+        p = p / LEARNED_FILE if p.is_dir() else p
+        if not p.is_file():
+            raise VvnError(f"{settings.learned_from}: no learned descriptor there (a NET built with --learned, "
+                           f"or its {LEARNED_FILE})")
+        return {"from": str(p.resolve()), "sha256": _file_sha256(p)}
+    return None
 
 
 def _file_sha256(path: Path) -> str:
@@ -388,6 +419,7 @@ def build_network(
         "seed": int(settings.seed),
         "features": record,
         "weights": None if config.weights is None else str(Path(config.weights).resolve()),
+        "learned": _learned_key(settings),
     }
     reuse = False
     if out.exists() and not overwrite and (out / "settings.json").exists():
@@ -396,6 +428,8 @@ def build_network(
             raise VvnError(f"{out}: holds a network of another collection state or other settings "
                            "(use --overwrite to replace it)")
         reuse = True
+        if key["learned"] is not None and not (out / LEARNED_FILE).is_file():
+            raise VvnError(f"{out}: the learned descriptor {LEARNED_FILE} is missing (use --overwrite to rebuild)")
     if not reuse:
         col = load_collection(cpath, with_truth=False)
         compute_collection_features(cpath, config, mirrors=mirrors, workers=workers, progress=progress)
@@ -412,8 +446,25 @@ def build_network(
         got = load_features(cpath, objects[0].object_id, config.backend, config.stride).settings
         if json.loads(json.dumps(got)) != json.loads(json.dumps(record)):
             raise VvnError(f"{cpath}: cached features have settings {got}, expected {record}")
+        projection = None
+        if key["learned"] is not None:
+            if settings.learned is not None:  # truth of this (training) collection only
+                tcol = load_collection(cpath, with_truth=True)
+                feats = {o.object_id: load_features(cpath, o.object_id, config.backend, config.stride)
+                         for o in objects}
+                keep = {o.instance_id for o in objects}
+                tcol = replace(tcol, instances=[i for i in tcol.instances if i.id in keep])
+                projection = learn_projection(tcol, feats, record, settings.learned, mirrors=mirrors)
+            else:
+                projection = load_projection(settings.learned_from)
+            lconfig = replace(config, learned=projection)  # VvnError when trained on other base features
+            objects = [replace(o, descriptors=projection.apply(o.descriptors)) for o in objects]
+            extra["features"] = lconfig.record()
+            extra["learned_info"] = projection.info
         net = build_graph(objects, settings, progress=progress, extra_settings=extra)
         save_network(net, out, overwrite=overwrite)
+        if projection is not None:
+            projection.save(out / LEARNED_FILE)
     if not (out / POSE_FILE).exists():  # the 24-bin pose classifier of photo-only test time
         train_network_pose(out, seed=settings.seed)
     if precompute:
