@@ -6,7 +6,8 @@ estimated from keypoints when absent; test models are only ever scored):
 * ``--quick``: no network. The argmin edges of the matching cost (paper eq. 1, alpha from the
   descriptors' median distance as the build does) between every test object and every training
   object (and mirror), scored against the truth correspondence of
-  :mod:`vvn.evaluate.correspondence` by viewpoint bin, for the base descriptor and for the learned
+  :mod:`vvn.evaluate.correspondence` by viewpoint bin (``--prior box``: the docking cost instead,
+  one box-affine term and no test keypoints), for the base descriptor and for the learned
   projection trained on the TRAINING split's truth (or loaded with ``--learned-from``). Minutes.
 * default: the network of ``vvn eval`` built with the given feature settings (``--learned``: the
   projection trained at build time on the training split), then ``vvn eval dense`` (dense error
@@ -53,7 +54,7 @@ def _learned(a):
     from vvn.features.learned import LearnedSettings
 
     return LearnedSettings(dim=a.dim, reg=a.reg, max_angle=a.max_angle, negatives=a.negatives,
-                           neg_min=a.neg_min, neg_max=a.neg_max, seed=a.seed) if a.learned else None
+                           neg_min=a.neg_min, neg_max=a.neg_max, mining=a.mining, seed=a.seed) if a.learned else None
 
 
 def quick(a) -> dict:
@@ -64,7 +65,7 @@ def quick(a) -> dict:
     from vvn.evaluate.reconstruction import _surface_at
     from vvn.features import compute_collection_features, load_collection_features
     from vvn.features.learned import learn_projection, load_projection
-    from vvn.geometry.warps import mask_box
+    from vvn.geometry.warps import box_affine, mask_box
     from vvn.network.edges import default_alpha, median_descriptor_distance, pair_costs
     from vvn.network.model import NetworkObject
 
@@ -109,7 +110,12 @@ def quick(a) -> dict:
             X = _surface_at(np.asarray(t.truth.visible_points, np.float64), ft.to_original(ft.positions))
             for o in train_objs:
                 j = objs[o.id]
-                E = pair_costs(to, j, alpha, exact=False)
+                if a.prior == "tps":
+                    E = pair_costs(to, j, alpha, exact=False)
+                else:  # the docking cost: one box-affine term, no test keypoints (vvn.network.dock)
+                    h = box_affine(to.box, j.box)(to.positions)
+                    dd = np.linalg.norm(to.descriptors[:, None, :] - j.descriptors[None, :, :], axis=-1)
+                    E = dd + alpha * np.linalg.norm(h[:, None, :] - j.positions[None, :, :], axis=-1)
                 m = j.positions[np.argmin(E, axis=1)]
                 p = pair_correspondence(X, t.truth.camera.R, t.truth.keypoints_3d, ft.positions, to.keypoints, to.box,
                                         m, surfaces[o.id], j.keypoints, j.box, feats[o.id].scale, feats[o.id].offset,
@@ -190,8 +196,11 @@ def main() -> None:
     ap.add_argument("--negatives", type=int, default=4)
     ap.add_argument("--neg-min", type=float, default=1.5)
     ap.add_argument("--neg-max", type=float, default=6.0)
+    ap.add_argument("--mining", default="random")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--prior", choices=("tps", "box"), default="tps",
+                    help="(--quick) the 2D prior: the network edges' keypoint TPS, or docking's box map")
     ap.add_argument("--skip-recon", action="store_true")
     ap.add_argument("--max-instances", type=int, default=None)
     a = ap.parse_args()

@@ -84,7 +84,7 @@ def test_apply_round_trip_and_errors(tmp_path):
 
 
 @pytest.mark.parametrize("kw", [{"dim": 0}, {"max_angle": 0}, {"neg_min": 3, "neg_max": 2}, {"reg": -1},
-                                {"negatives": 1.5}])
+                                {"negatives": 1.5}, {"mining": "easy"}])
 def test_bad_settings(kw):
     with pytest.raises(VvnError):
         LearnedSettings(**kw)
@@ -147,6 +147,9 @@ def test_training_pairs_come_from_truth_across_models(cars):
     assert dp < dn
     again = training_pairs(cars, feats, st)
     assert np.array_equal(again.pos_b, s.pos_b) and np.array_equal(again.neg_b, s.neg_b)
+    hard = training_pairs(cars, feats, replace(st, mining="hard"))
+    assert np.array_equal(hard.pos_b, s.pos_b)  # same points, harder negatives: nearer in descriptor space
+    assert np.linalg.norm(hard.neg_a - hard.neg_b, axis=1).mean() < dn
     other = training_pairs(cars, feats, replace(st, seed=1))
     assert not (len(other.pos_b) == len(s.pos_b) and np.array_equal(other.pos_b, s.pos_b))
     proj = learn_projection(cars, feats, config.record(), replace(st, dim=16))

@@ -19,9 +19,10 @@ Training pairs (:func:`training_pairs`, all seeded): each object (instance or mi
 collection is paired with up to ``pairs_per_object`` objects of OTHER models whose TRUE viewpoints
 differ by at most ``max_angle`` degrees; in each pair up to ``points_per_pair`` grid points with a
 visible truth match are drawn. The positive is the grid point of the other object nearest to the
-truth match (kept if within ``0.75 * stride``); the negatives are ``negatives`` grid points drawn
-from those between ``neg_min`` and ``neg_max`` strides from it: the near competitors that the
-matching cost's 2D-warp prior does not rule out.
+truth match (kept if within ``0.75 * stride``); the negatives are ``negatives`` grid points among
+those between ``neg_min`` and ``neg_max`` strides from it (the near competitors that the matching
+cost's 2D-warp prior does not rule out): drawn at random (``mining="random"``, default) or the ones
+nearest to the point in base-descriptor space (``mining="hard"``, the competitors that win today).
 
 Truth is used ONLY on the training collection (the network's own objects, or another training
 collection for a projection carried across classes); at test time the projection is a fixed matrix
@@ -57,6 +58,8 @@ __all__ = [
 
 #: File name of the learned projection inside a network directory.
 LEARNED_FILE = "descriptor.npz"
+#: Negative mining modes (``LearnedSettings.mining``).
+MINING = ("random", "hard")
 _FORMAT = 1
 
 
@@ -73,6 +76,7 @@ class LearnedSettings:
     points_per_pair : grid points drawn per pair.
     negatives : non-matching partners per positive.
     neg_min, neg_max : the negatives' distance from the truth match, in grid strides.
+    mining : "random" or "hard" negatives (module docstring).
     seed : random seed.
     """
 
@@ -84,6 +88,7 @@ class LearnedSettings:
     negatives: int = 4
     neg_min: float = 1.5
     neg_max: float = 6.0
+    mining: str = "random"
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -99,6 +104,8 @@ class LearnedSettings:
             object.__setattr__(self, name, v)
         if not 0 < self.max_angle <= 180:
             raise VvnError(f"learned descriptor max_angle setting must be in (0, 180], got {self.max_angle}")
+        if self.mining not in MINING:
+            raise VvnError(f"learned descriptor mining setting must be one of {MINING}, got {self.mining!r}")
         if self.neg_max <= self.neg_min:
             raise VvnError(f"learned descriptor neg_max ({self.neg_max}) must exceed neg_min ({self.neg_min})")
 
@@ -301,7 +308,8 @@ def training_pairs(collection, features: Mapping[str, Any], settings: LearnedSet
     for o in objs:
         if o.id not in features:
             raise VvnError(f"learned descriptor: no base features for object {o.id!r}")
-    rng = np.random.default_rng(settings.seed)
+    rng = np.random.default_rng(settings.seed)  # pairs and points
+    rng_neg = np.random.default_rng([settings.seed, 1])  # negatives (the same points whatever the mining)
     surf: dict[int, Any] = {}
     pa, pb, na, nb = [], [], [], []
     n_pairs = 0
@@ -339,8 +347,12 @@ def training_pairs(collection, features: Mapping[str, Any], settings: LearnedSet
                 ring = np.flatnonzero((d2[k] >= (settings.neg_min * stride) ** 2) & (d2[k] <= (settings.neg_max * stride) ** 2))
                 if len(ring) == 0:
                     continue
-                negs = ring[rng.choice(len(ring), size=min(settings.negatives, len(ring)), replace=False)]
                 da = fa.descriptors[sel[k]]
+                if settings.mining == "hard":
+                    dr = np.linalg.norm(fb.descriptors[ring] - da, axis=1)
+                    negs = ring[np.argsort(dr, kind="stable")[: settings.negatives]]
+                else:
+                    negs = ring[rng_neg.choice(len(ring), size=min(settings.negatives, len(ring)), replace=False)]
                 pa.append(da)
                 pb.append(fb.descriptors[near[k]])
                 na.append(np.repeat(da[None], len(negs), 0))
