@@ -25,9 +25,9 @@ import time
 import numpy as np
 
 VARIANTS = {
-    "default": {},  # the current defaults (5 docking objects)
-    "paper": {"_objects": 10},  # the paper's 10 docking objects
-    "inliers8": {"inliers_per_pair": 8},  # the layout before issue 13 (8 new points per pair)
+    "default": {},  # the current defaults (5 docking objects, anchored target rotations)
+    "paper": {"_objects": 10, "anchor_targets": False},  # the paper's 10 docking objects, fitted target rotations
+    "inliers8": {"inliers_per_pair": 8, "anchor_targets": False},  # the layout before issue 13 (8 new points per pair)
     "view60": {"max_view_angle": 60.0},
     "view90": {"max_view_angle": 90.0},
     "view120": {"max_view_angle": 120.0},
@@ -40,14 +40,45 @@ VARIANTS = {
     "factorize": {"solver": "factorize"},
     "target0.2": {"target_weight": 0.2},
     "no_neighbours": {"neighbour_weight": 0.0},
+    # consistency and test-time levers (docs/fidelity.md, "Consistency and test-time levers")
+    "cycle5": {"cycle_tol": 5.0},
+    "cycle10": {"cycle_tol": 10.0},
+    "cycle10_s25": {"cycle_tol": 10.0, "cycle_min_share": 0.25},
+    "cycle20": {"cycle_tol": 20.0},
+    "debias0.2": {"warp_debias": 0.2},
+    "debias0.35": {"warp_debias": 0.35},
+    "debias0.5": {"warp_debias": 0.5},
+    "debias0.65": {"warp_debias": 0.65},
+    "anchor_targets": {"anchor_targets": True},
+    "fitted_targets": {"anchor_targets": False},  # the default before issue 13's consistency levers
+    "anchor_debias0.5": {"anchor_targets": True, "warp_debias": 0.5},
+    "anchor_no_neighbours": {"anchor_targets": True, "neighbour_weight": 0.0},
+    "minview15": {"min_view_angle": 15.0},
+    "minview30": {"min_view_angle": 30.0},
+    "anchor_minview15": {"anchor_targets": True, "min_view_angle": 15.0},
+    "anchor_minview30": {"anchor_targets": True, "min_view_angle": 30.0},
+    "anchor_minview45": {"anchor_targets": True, "min_view_angle": 45.0},
+    "anchor_cycle10": {"anchor_targets": True, "cycle_tol": 10.0},
+    "anchor_cycle20": {"anchor_targets": True, "cycle_tol": 20.0},
+    "anchor_cycle20_s25": {"anchor_targets": True, "cycle_tol": 20.0, "cycle_min_share": 0.25},
     # alignment levers (keys starting with "_" go to the aligner's DockSettings)
     "dock_all": {"_rule": "all"},
     "dock20": {"_objects": 20},
     "dock5": {"_objects": 5},
     "dock3": {"_objects": 3},
     "dock1": {"_objects": 1},
+    "aniso": {"anisotropic_network": True},
+    "anchor_aniso": {"anchor_targets": True, "anisotropic_network": True},
+    "dock_alpha0.5": {"_alpha_scale": 0.5},
+    "dock_alpha0.25": {"_alpha_scale": 0.25},
+    "dock_alpha2": {"_alpha_scale": 2.0},
+    "anchor_dock_alpha0.5": {"anchor_targets": True, "_alpha_scale": 0.5},
     "dock5_cheap75": {"_objects": 5, "match_quantile": 0.75},
 }
+# Every variant but "default" keeps the target rotations fitted (the default before issue 13's
+# consistency levers, which its rows in docs/fidelity.md were measured with) unless it says otherwise.
+VARIANTS = {k: (v if k == "default" or "anchor_targets" in v else {"anchor_targets": False, **v})
+            for k, v in VARIANTS.items()}
 
 
 def main() -> None:
@@ -81,6 +112,7 @@ def main() -> None:
                            progress=False)
     out = {"collection": a.collection, "features": a.features, "k": a.k, "alpha_scale": a.alpha_scale,
            "variants": {}}
+    dense_done: dict[str, dict] = {}
     for v in names:
         kw = {k: x for k, x in VARIANTS[v].items() if not k.startswith("_")}
         dock = {k[1:]: x for k, x in VARIANTS[v].items() if k.startswith("_")}
@@ -97,13 +129,19 @@ def main() -> None:
                                   per_instance={i: {k: r["full"][k] for k in ("chamfer", "rotation_deg", "depth_scale")}
                                                 for i, r in rep["per_instance"].items()})
         m = out["variants"][v]
-        if a.dense:
+        # the dense error depends only on the matches: variants that share the docking and the match
+        # treatment share it
+        mkey = json.dumps([dock, st.cycle_tol, st.cycle_min_share, st.warp_debias])
+        if a.dense and mkey in dense_done:
+            m["dense"] = dense_done[mkey]
+        elif a.dense:
             from vvn.evaluate.correspondence import evaluate_correspondence
 
             d = evaluate_correspondence(prep.collection, aligner, prep.split, max_instances=a.max_instances,
-                                        progress=False)
+                                        progress=False, settings=st)
             m["dense"] = {k: d[k] for k in ("median_error", "median_error_visible", "warp_coefficient", "pairs")}
             m["dense"]["overall_median_error"] = d["overall"]["median_error"]
+            dense_done[mkey] = m["dense"]
             print(f"{v:10s} dense median error by bin " + " ".join("-" if x is None else f"{x:.1f}"
                                                              for x in d["median_error"]), file=sys.stderr, flush=True)
         print(f"{v:10s} chamfer {m['chamfer']:.4f} depth {m['depth_error']:.4f} rot {m['rotation_deg']:.1f} "

@@ -130,6 +130,16 @@ def test_evaluate_correspondence_end_to_end(col, tmp_path):
     assert np.isfinite(rep["overall"]["warp_coefficient"])
     orig = evaluate_correspondence(col, net, sp, max_instances=1, originals_only=True, progress=False)
     assert orig["overall"]["pairs"] == len(train.instances)
+    # the reconstruction's match treatment: a cycle check that every edge passes changes nothing; a
+    # strict one drops matches (the network's edges are read from its directory)
+    from vvn.reconstruct import ReconstructionSettings
+
+    loose = evaluate_correspondence(col, net, sp, max_instances=1, progress=False,
+                                    settings=ReconstructionSettings(cycle_tol=1e6))
+    assert loose["overall"] == rep["overall"]
+    strict = evaluate_correspondence(col, net, sp, max_instances=1, progress=False,
+                                     settings=ReconstructionSettings(cycle_tol=1e-3, cycle_min_share=1.0))
+    assert 0 < strict["overall"]["points"] < rep["overall"]["points"]
     with pytest.raises(VvnError, match="in the network"):
         evaluate_correspondence(col, net, sp.train[:1], progress=False)
     with pytest.raises(VvnError, match="pose"):

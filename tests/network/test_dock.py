@@ -119,3 +119,23 @@ def test_dock_errors():
         DockSettings(rule="best")
     with pytest.raises(VvnError, match="docking objects"):
         DockSettings(objects=0)
+
+
+def test_alpha_scale_reweights_the_box_prior():
+    net = _network()
+    x, d, box = _test_object()
+    R = random_rotations(1, 5)[0]
+    base = dock(net, x, d, box, R, DockSettings(objects=3, rule="all"))
+    same = dock(net, x, d, box, R, DockSettings(objects=3, rule="all", alpha_scale=1.0))
+    assert np.array_equal(base.dst, same.dst) and np.array_equal(base.cost, same.cost)
+    for scale in (0.0, 3.0):
+        dk = dock(net, x, d, box, R, DockSettings(objects=3, rule="all", alpha_scale=scale))
+        for k, j in enumerate(dk.objects):
+            a, b = net.offsets[j], net.offsets[j + 1]
+            hx = box_affine(box, net.boxes[j])(x)
+            desc = np.linalg.norm(d[:, None] - np.asarray(net.descriptors[a:b], np.float64)[None], axis=-1)
+            warp = np.linalg.norm(hx[:, None] - net.positions[a:b][None], axis=-1)
+            want = np.argmin(desc + scale * net.alpha * warp, axis=1)
+            assert np.array_equal(dk.dst[k * len(x):(k + 1) * len(x)] - a, want)
+    with pytest.raises(VvnError, match="alpha_scale"):
+        DockSettings(alpha_scale=-1.0)

@@ -274,6 +274,7 @@ def evaluate_correspondence(
     max_instances: int | None = None,
     visible_tol: float = 0.03,
     progress: bool = True,
+    settings=None,
 ) -> dict:
     """Dense correspondence error of the network's matches for every test instance (module docstring).
 
@@ -285,6 +286,9 @@ def evaluate_correspondence(
     pose : "estimated" (keypoint camera, the paper's setting) or "truth": the camera that docks a test object.
     originals_only : score only the network's originals (not its mirrored copies).
     max_instances : score the first n test instances only.
+    settings : a :class:`vvn.reconstruct.ReconstructionSettings` whose match treatment (cycle check,
+        warp de-biasing: :func:`vvn.reconstruct.pipeline.treat_matches`) is applied to the matches
+        before scoring, as the reconstruction sees them; None = the aligner's matches.
 
     Returns
     -------
@@ -328,12 +332,17 @@ def evaluate_correspondence(
         f = aligner.features(inst.image, inst.mask)
         box = feature_box(f, inst.mask)
         a = aligner.align_features(f.positions, f.descriptors, box, cam.R, test_id=iid)
+        loc = a.location
+        if settings is not None:
+            from ..reconstruct.pipeline import treat_matches
+
+            loc = treat_matches(network, a, loc, settings)
         orig = np.asarray(f.positions, np.float64) / f.scale + np.asarray(f.offset, np.float64)
         X = _surface_at(np.asarray(inst.truth.visible_points, np.float64), orig)
         kp = f.to_resized(inst.keypoints)
         for j, surf in surfaces.items():
             p = pair_correspondence(X, inst.truth.camera.R, inst.truth.keypoints_3d, f.positions, kp, box,
-                                    a.location[j], surf, network.keypoints[j], network.boxes[j],
+                                    loc[j], surf, network.keypoints[j], network.boxes[j],
                                     float(network.feature_scales[j]), network.feature_offsets[j], test_id=iid,
                                     object_id=network.object_ids[j], visible_tol=visible_tol)
             if p is not None:

@@ -53,14 +53,19 @@ class DockSettings:
         lowered the keypoint-transfer error in every viewpoint bin (by 18-33%) and the dense
         correspondence error in every bin (docs/fidelity.md).
     rule : "cheapest_incoming" (paper) or "all" (see the module docstring).
+    alpha_scale : beyond the paper: the box prior's weight is ``alpha_scale`` times the network's
+        alpha (1 = the paper: the network's alpha). Lower trusts the descriptors more at docking.
     """
 
     objects: int = 5
     rule: str = "cheapest_incoming"
+    alpha_scale: float = 1.0
 
     def __post_init__(self) -> None:
         if int(self.objects) != self.objects or self.objects < 1:
             raise VvnError(f"docking objects setting must be a positive integer, got {self.objects!r}")
+        if not (np.isfinite(self.alpha_scale) and self.alpha_scale >= 0):
+            raise VvnError(f"docking alpha_scale setting must be >= 0, got {self.alpha_scale!r}")
         if self.rule not in DOCK_RULES:
             raise VvnError(f"dock rule setting must be one of {DOCK_RULES}, got {self.rule!r}")
 
@@ -158,7 +163,7 @@ def dock(
             f"test descriptors have {d.shape[1]} dimensions, the network's {net.descriptors.shape[1]}"
             f" (backend {net.settings.get('backend')!r})"
         )
-    alpha = net.alpha
+    alpha = net.alpha if settings.alpha_scale == 1.0 else net.alpha * float(settings.alpha_scale)
     objs = docking_objects(net, rotation, settings.objects)
     src_l, dst_l, cost_l = [], [], []
     d2 = (d * d).sum(1)

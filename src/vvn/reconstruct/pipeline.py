@@ -29,10 +29,12 @@ from ..collection import Camera
 from ..errors import VvnError
 from ..geometry.rotations import check_rotation, check_viewpoint, rotation_angle_deg, viewpoint_to_rotation
 from ..network.align import Aligner
+from .matches import cycle_filter, edge_csr, warp_debias
 from .observation import TargetView
 from .recon import ReconstructionSettings, _single_thread_blas, appearance_descriptor, resampling_weights, solve_views
 
-__all__ = ["Reconstruction", "reconstruct", "reconstruct_from_alignment", "flat_reconstruction", "symmetric_hidden_side"]
+__all__ = ["Reconstruction", "reconstruct", "reconstruct_from_alignment", "flat_reconstruction", "symmetric_hidden_side",
+           "treat_matches", "network_edge_csr"]
 
 
 @dataclass(frozen=True)
@@ -201,12 +203,17 @@ def _reconstruct_from_alignment(net, alignment, image, settings, descriptors, cl
                 far = rotation_angle_deg(np.asarray(net.rotations) @ np.asarray(a.rotation, np.float64).T) \
                     > settings.max_view_angle
                 loc = np.where(far[:, None, None], np.nan, loc)
+            if settings.min_view_angle is not None:
+                near = rotation_angle_deg(np.asarray(net.rotations) @ np.asarray(a.rotation, np.float64).T) \
+                    < settings.min_view_angle
+                loc = np.where(near[:, None, None], np.nan, loc)
             if settings.match_quantile is not None:
                 c = np.asarray(a.cost, np.float64)
                 fin = np.isfinite(c) & np.isfinite(loc).all(2)
                 if fin.any():
                     thr = np.quantile(c[fin], settings.match_quantile)
                     loc = np.where((fin & (c <= thr))[:, :, None], loc, np.nan)
+            loc = treat_matches(net, a, loc, settings)
             views.append(TargetView(a.positions, loc, mirror_of=of, sources=src, name=a.test_id))
             rots.append(np.asarray(a.rotation, np.float64))
             descs.append(None if pair is None or len(pair) <= part else pair[part])
@@ -220,7 +227,7 @@ def _reconstruct_from_alignment(net, alignment, image, settings, descriptors, cl
     rs = resampling_weights(np.stack(rots), np.asarray(net.rotations), n_train, settings, ta,
                             _network_appearance(net) if ta is not None else None)
     vr = solve_views(views, np.asarray(net.keypoints), np.asarray(net.rotations), rs.weights, settings,
-                     snapping=settings.snap(cls))
+                     snapping=settings.snap(cls), target_rotations=np.stack(rots))
     if settings.symmetric_hidden:
         vr = replace(vr, object_points=symmetric_hidden_side(vr.object_points, vr.view, vr.index, views))
     cam = vr.cameras[0]
@@ -261,6 +268,42 @@ def _reconstruct_from_alignment(net, alignment, image, settings, descriptors, cl
         settings=settings,
         class_name=cls,
     )
+
+
+_EDGE_CACHE: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def network_edge_csr(net) -> tuple[np.ndarray, np.ndarray]:
+    """Both-direction CSR of the network's stored edges (:func:`vvn.reconstruct.matches.edge_csr`).
+
+    A network loaded without its edge list (the aligner's) reads ``edges.npz`` from its directory
+    once; the result is cached per directory and graph fingerprint.
+    """
+    src, dst = np.asarray(net.edge_src), np.asarray(net.edge_dst)
+    if len(src) == 0 and net.path is not None:
+        key = (str(net.path), str(net.settings.get("graph_sha256")))
+        if key not in _EDGE_CACHE:
+            from ..network.model import load_network
+
+            full = load_network(net.path, mmap=True, edges=True)
+            _EDGE_CACHE.clear()
+            _EDGE_CACHE[key] = edge_csr(full.num_nodes, full.edge_src, full.edge_dst)
+        return _EDGE_CACHE[key]
+    return edge_csr(net.num_nodes, src, dst)
+
+
+def treat_matches(net, a, loc: np.ndarray, settings: ReconstructionSettings) -> np.ndarray:
+    """(N, T, 2) a view's matches ``loc`` after the cycle check and the warp de-biasing of ``settings``
+    (:mod:`vvn.reconstruct.matches`; both off: ``loc`` itself). ``a`` is the view's
+    :class:`vvn.network.align.ImageAlignment` (its ``index`` and nearest docking object)."""
+    if settings.cycle_tol is not None:
+        idx = np.where(np.isfinite(loc).all(2), np.asarray(a.index), -1)
+        loc = cycle_filter(loc, idx, np.asarray(net.offsets), np.asarray(net.positions), network_edge_csr(net),
+                           settings.cycle_tol, settings.cycle_min_share)
+    if settings.warp_debias > 0:
+        loc = warp_debias(loc, int(a.docking.objects[0]), np.asarray(net.keypoints), np.asarray(net.boxes),
+                          np.asarray(net.rotations), settings.warp_debias)
+    return loc
 
 
 def symmetric_hidden_side(X: np.ndarray, view: np.ndarray, index: np.ndarray, views,

@@ -110,12 +110,39 @@ class ReconstructionSettings:
         viewpoint differs from the view's by more than this many degrees are left out (NaN); None =
         every network image (the paper). Far views see little of what the target shows, so most of
         their matches land on other surface (``vvn eval dense``: hidden share and error by bin).
+    min_view_angle : beyond the paper: a target view's matches in network images whose (estimated)
+        viewpoint differs from the view's by less than this many degrees are left out (NaN); None =
+        every network image (the paper). Near views add little parallax (depth moves a point by
+        ``sin(theta)`` of itself) and their matches follow the 2D warp most (``vvn eval dense``:
+        warp coefficient 0.4-0.55 at 0-30 degrees), so they pull depth towards the warp's.
     symmetric_hidden : beyond the paper: after the factorization, each mirror-view point is replaced
         by the mirror image, about the object's symmetry plane, of the target point it came from
         (:func:`vvn.reconstruct.pipeline.symmetric_hidden_side`); the mirror view still takes part
         in the factorization and locates the plane. False = the mirror view's own points (the paper).
     match_quantile : beyond the paper: keep only the cheapest share (0, 1] of a target view's matches
         by geodesic cost (over all its points and network images); None = all (the paper).
+    cycle_tol : beyond the paper: drop the matches that disagree with the network's stored edges
+        (:func:`vvn.reconstruct.matches.cycle_filter`): an edge from a match in image j to image k
+        agrees when it lands within this many pixels (150-px frames) of the point's match in k; a
+        match with fewer than ``cycle_min_share`` of its checkable edges agreeing is dropped. None =
+        no check (the paper).
+    cycle_min_share : see ``cycle_tol``.
+    warp_debias : beyond the paper: the warp coefficient c0 of
+        :func:`vvn.reconstruct.matches.warp_debias`, in [0, 1): every match is moved away from the
+        2D warp's prediction by ``c / (1 - c)`` of its offset from it, ``c = c0 (1 - theta / 180)``.
+        0 = the matches as aligned (the paper).
+    anchor_targets : beyond the paper: hold the target views' rotations at the rotations they were
+        docked with (the target's estimated camera and its mirror), as the network images' are.
+        Default True since issue 13: on the tuning collections (procedural car and chair, seed 7)
+        it lowered the residual rotation from 10.4 to 7.0 and 8.5 to 6.5 degrees and the Chamfer
+        distance slightly, and the depth scale from 1.04 to 0.85 and 0.60 to 0.56 (docs/fidelity.md,
+        "Consistency and test-time levers"). False = fitted with the shape (the "anchored" solver
+        before). Only the "anchored" solver reads it (the paper's "factorize" fits every camera),
+        and only when the caller gives the docking rotations (:func:`solve_views`).
+    anisotropic_network : beyond the paper: the network images' frames get separate x and y scales
+        in the "anchored" solver, so that a view whose matches are squeezed along one image axis
+        (a per-view systematic error) is absorbed by its camera instead of the shape. False = one
+        scale per frame (scaled orthography, the paper's camera model).
     mirror : use the mirrored target image as a second view.
     solver : "anchored" (default) or "factorize", see :func:`solve_views`.
     robust_scale : "anchored" only: scale (pixels of the 150-px frames) of the Cauchy reweighting of
@@ -135,8 +162,14 @@ class ReconstructionSettings:
     neighbour_angles: tuple[float, float] = (30.0, 60.0)
     snapping: bool | None = None
     max_view_angle: float | None = None
+    min_view_angle: float | None = None
     match_quantile: float | None = None
     symmetric_hidden: bool = False
+    cycle_tol: float | None = None
+    cycle_min_share: float = 0.5
+    warp_debias: float = 0.0
+    anchor_targets: bool = True
+    anisotropic_network: bool = False
     mirror: bool = True
     solver: str = "anchored"
     robust_scale: float | None = 10.0
@@ -159,8 +192,18 @@ class ReconstructionSettings:
         object.__setattr__(self, "neighbour_angles", (float(lo), float(hi)))
         if self.max_view_angle is not None and not (0 < self.max_view_angle <= 180):
             raise VvnError(f"max_view_angle setting must be in (0, 180] degrees or None, got {self.max_view_angle!r}")
+        if self.min_view_angle is not None and not (0 < self.min_view_angle < 180):
+            raise VvnError(f"min_view_angle setting must be in (0, 180) degrees or None, got {self.min_view_angle!r}")
         if self.match_quantile is not None and not (0 < self.match_quantile <= 1):
             raise VvnError(f"match_quantile setting must be in (0, 1] or None, got {self.match_quantile!r}")
+        if self.cycle_tol is not None and not (np.isfinite(self.cycle_tol) and self.cycle_tol > 0):
+            raise VvnError(f"cycle_tol setting must be > 0 pixels or None, got {self.cycle_tol!r}")
+        if not (0 <= self.cycle_min_share <= 1):
+            raise VvnError(f"cycle_min_share setting must be in [0, 1], got {self.cycle_min_share!r}")
+        if not (np.isfinite(self.warp_debias) and 0 <= self.warp_debias < 1):
+            raise VvnError(f"warp_debias setting must be in [0, 1), got {self.warp_debias!r}")
+        if self.anisotropic_network and self.solver != "anchored":
+            raise VvnError("anisotropic_network setting needs the anchored solver")
         if self.solver not in SOLVERS:
             raise VvnError(f"solver setting must be one of {', '.join(SOLVERS)}, got {self.solver!r}")
         if self.robust_scale is not None and not (np.isfinite(self.robust_scale) and self.robust_scale > 0):
@@ -377,6 +420,7 @@ def anchored_factorization(
     *,
     robust_scale: float | None = 10.0,
     robust_frames: np.ndarray | None = None,
+    anisotropic_frames: np.ndarray | None = None,
     max_iter: int = 200,
     tol: float = 1e-6,
 ):
@@ -406,6 +450,9 @@ def anchored_factorization(
     robust_scale : Cauchy scale in pixels, or None.
     robust_frames : (F,) bool frames whose observations get the robust loss (default all); the others
         keep least squares (the target views: their entries are their own grid positions, exact).
+    anisotropic_frames : (F,) bool frames (anchored ones) whose image x and y get separate scales,
+        ``x = diag(kx, ky) s R[:2] X + t`` (beyond the paper, see ``ReconstructionSettings``); None =
+        none (every frame one scale).
     max_iter, tol : stop after ``max_iter`` sweeps or when the objective decreases by less than
         ``tol`` times its value.
 
@@ -429,6 +476,8 @@ def anchored_factorization(
         raise VvnError("anchored factorization: every point needs 2 observing frames and every frame 3 points")
     R = np.where(free[:, None, None], np.eye(3), Rf)
     rf = np.ones(F, bool) if robust_frames is None else np.asarray(robust_frames, bool).reshape(F)
+    an = np.zeros(F, bool) if anisotropic_frames is None else np.asarray(anisotropic_frames, bool).reshape(F) & ~free
+    kx, ky = np.ones(F), np.ones(F)  # per-row scale factors of the anisotropic frames (exactly 1 elsewhere)
     base = obs * w[:, None]
     c = base.copy()
     cs = np.maximum(c.sum(1), 1e-300)
@@ -447,9 +496,14 @@ def anchored_factorization(
             cc = c.copy()
             cc[free] = 0.0
         cx, cy = cc * x, cc * y
-        G = np.einsum("fai,faj->fij", R[:, :2], R[:, :2]).reshape(F, 9)
-        A = cc.T @ (G * (s * s)[:, None])  # (P, 9)
-        sr0, sr1 = s[:, None] * R[:, 0], s[:, None] * R[:, 1]
+        if an.any():
+            sr0, sr1 = (s * kx)[:, None] * R[:, 0], (s * ky)[:, None] * R[:, 1]
+            G = (sr0[:, :, None] * sr0[:, None, :] + sr1[:, :, None] * sr1[:, None, :]).reshape(F, 9)
+            A = cc.T @ G
+        else:
+            G = np.einsum("fai,faj->fij", R[:, :2], R[:, :2]).reshape(F, 9)
+            A = cc.T @ (G * (s * s)[:, None])  # (P, 9)
+            sr0, sr1 = s[:, None] * R[:, 0], s[:, None] * R[:, 1]
         b = cx.T @ sr0 + cy.T @ sr1 - cc.T @ (t[:, :1] * sr0 + t[:, 1:] * sr1)
         A = A + 1e-9 * (A[:, [0, 4, 8]].sum(1, keepdims=True) + 1e-300) * eye9
         X = np.linalg.solve(A.reshape(P, 3, 3), b[:, :, None])[:, :, 0]
@@ -474,12 +528,18 @@ def anchored_factorization(
         num = np.einsum("fij,fij->f", R2, Gx)
         den = np.einsum("fij,fjk,fik->f", R2, Cx, R2)
         s = np.maximum(num / np.maximum(den, 1e-300), 1e-9 * np.median(np.abs(s)))
-        t = np.stack([xm, ym], 1) - s[:, None] * np.einsum("fij,fj->fi", R2, Xm)
+        if an.any():  # each row its own scale: s kx, s ky, with s their mean
+            nr = np.einsum("fij,fij->fi", R2, Gx)[an]
+            dr = np.einsum("fij,fjk,fik->fi", R2, Cx, R2)[an]
+            sxy = np.maximum(nr / np.maximum(dr, 1e-300), 1e-9 * np.median(np.abs(s)))
+            s[an] = sxy.mean(1)
+            kx[an], ky[an] = sxy[:, 0] / s[an], sxy[:, 1] / s[an]
+        t = np.stack([xm, ym], 1) - np.stack([s * kx, s * ky], 1) * np.einsum("fij,fj->fi", R2, Xm)
         # --- residuals, robust weights, objective
-        ex = (s[:, None] * R[:, 0]) @ X.T
+        ex = ((s * kx)[:, None] * R[:, 0]) @ X.T
         ex += t[:, :1]
         ex -= x
-        ey = (s[:, None] * R[:, 1]) @ X.T
+        ey = ((s * ky)[:, None] * R[:, 1]) @ X.T
         ey += t[:, 1:]
         ey -= y
         ex *= ex
@@ -511,6 +571,7 @@ def solve_views(
     settings: ReconstructionSettings = ReconstructionSettings(),
     *,
     snapping: bool = True,
+    target_rotations: np.ndarray | None = None,
 ) -> ViewReconstruction:
     """Factorize the observation matrix of the target views and read back their 3D points.
 
@@ -525,6 +586,9 @@ def solve_views(
     weights : (T + N,) frame weights (:func:`resampling_weights`); None = all 1.
     settings : reconstruction settings (solver, inliers, iterations, seed).
     snapping : apply :func:`xy_snap` (callers resolve the class default).
+    target_rotations : (T, 3, 3) rotations the target views were docked with; held fixed by the
+        "anchored" solver when ``settings.anchor_targets``. None: the target views' rotations are
+        fitted (there is nothing to hold them at).
 
     Columns seen by fewer than 2 frames of positive weight (a target point matched nowhere, an
     inlier whose pair is visible in one training image only) and frames with fewer than 3 points are
@@ -553,6 +617,11 @@ def solve_views(
         raise VvnError("frame weights must be finite and >= 0")
     ref = np.full((T + N, 3, 3), np.nan)
     ref[T:] = Rn
+    if settings.anchor_targets and settings.solver == "anchored" and target_rotations is not None:
+        Rt = np.asarray(target_rotations, dtype=np.float64)
+        if Rt.shape != (T, 3, 3):
+            raise VvnError(f"target rotations must have shape ({T}, 3, 3), got {Rt.shape}")
+        ref[:T] = Rt
     rows, cols = _solvable(obs, w)
     P = int(obs.blocks[-1])
     keep_pts = cols[cols < P]
@@ -560,7 +629,9 @@ def solve_views(
     with _single_thread_blas():
         if settings.solver == "anchored":
             fac = anchored_factorization(W, w[rows], ref[rows], robust_scale=settings.robust_scale,
-                                         robust_frames=rows >= T, max_iter=settings.max_iter or 200,
+                                         robust_frames=rows >= T,
+                                         anisotropic_frames=(rows >= T) if settings.anisotropic_network else None,
+                                         max_iter=settings.max_iter or 200,
                                          tol=settings.tol or 1e-6)
         else:
             fac = _factorize(W, w[rows], ref[rows], settings)

@@ -1,0 +1,191 @@
+"""Where the depth compression comes from (issue 13): reconstructions from partly-oracle matches.
+
+DIAGNOSTIC ONLY, it uses truth as an input: for each test object of a tuning collection the
+network's matches of the target view and of its mirror are replaced, in part, by the truth matches
+of ``vvn eval dense`` (:mod:`vvn.evaluate.correspondence`: the true surface point carried into each
+network model by the keypoint fit, then the nearest visible point), and the reconstruction is scored
+as ``bench_levers.py`` does. Nothing here is a method; it only says which matches to fix.
+
+Variants: ``network`` (as aligned); ``oracle`` (every match the truth match, hidden points
+included: they land where the nearest visible point is); ``oracle_visible`` (truth where the point
+is visible in the network image, dropped where hidden); ``network_visible`` (the network's matches,
+hidden ones dropped); ``oracle_visible_network_hidden`` (truth where visible, the network's where
+hidden); ``oracle_warp0.4`` (truth pulled 40% of the way to the 2D warp's prediction, the TPS from
+the test image's own keypoints as in ``vvn eval dense``); ``oracle_noise`` (truth plus isotropic
+Gaussian noise as large as the network's errors, per pair); ``network_debias_true_warpC`` (the
+network's matches moved away from that true-keypoint warp by ``C / (1 - C)`` of their offset).
+
+``oracle_docking`` (the network's own geodesics, but every test point docked by one edge per
+docking object to the grid point nearest its truth match there, instead of the box-prior docking
+match; ``oracle_docking_nearest``: to the nearest docking object only).
+
+Usage::
+
+    .venv/bin/python benchmarks/diag_oracle.py DIR --out OUT [--anchor-targets] [--max-instances N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import replace
+
+import numpy as np
+
+VARIANTS = ("network", "oracle", "oracle_visible", "network_visible", "oracle_visible_network_hidden",
+            "oracle_warp0.4", "oracle_noise", "network_debias_true_warp0.4", "network_debias_true_warp0.25",
+            "oracle_docking", "oracle_docking_nearest", "local_affine1.5", "local_affine2.5",
+            *[f"network_only_{b}" for b in range(0, 180, 30)], *[f"oracle_only_{b}" for b in range(0, 180, 30)])
+
+
+def truth_matches(view_inst, a, network, surfaces):
+    """(N, T, 2) truth matches, (N, T) hidden flags and (N, T, 2) the true-keypoint 2D warp's
+    predictions of one target view (NaN where not scored)."""
+    from vvn.geometry.warps import fit_keypoint_warp
+    from vvn.network.align import feature_box
+    from vvn.evaluate.correspondence import fit_keypoints_3d
+    from vvn.evaluate.reconstruction import _surface_at
+
+    N, T = a.location.shape[:2]
+    G = np.full((N, T, 2), np.nan)
+    H = np.zeros((N, T), bool)
+    Wp = np.full((N, T, 2), np.nan)
+    kp = (np.asarray(view_inst.keypoints, np.float64) - a.feature_offset) * a.feature_scale
+    from vvn.geometry.warps import mask_box
+
+    box = ((mask_box(view_inst.mask).reshape(2, 2) - a.feature_offset) * a.feature_scale).reshape(4)
+    X = _surface_at(np.asarray(view_inst.truth.visible_points, np.float64), a.test_original())
+    ok = np.isfinite(X).all(1)
+    for j, surf in surfaces.items():
+        fit = fit_keypoints_3d(view_inst.truth.keypoints_3d, surf.keypoints_3d)
+        if fit is None:
+            continue
+        pix, dist = surf.nearest(fit(X[ok]))
+        G[j, ok] = (pix - np.asarray(network.feature_offsets[j], np.float64)) * float(network.feature_scales[j])
+        H[j, ok] = dist > 0.03 * surf.diagonal
+        Wp[j, ok] = fit_keypoint_warp(kp, network.keypoints[j], box, network.boxes[j])(a.positions[ok])
+    return G, H, Wp
+
+
+def local_affine(positions, m, radius):
+    """(N, T, 2) each match replaced by the least-squares affine map of its grid neighbourhood's matches."""
+    from scipy.spatial import cKDTree
+
+    nb = cKDTree(positions).query_ball_point(positions, radius)
+    out = np.full_like(m, np.nan)
+    for t, ids in enumerate(nb):
+        ids = np.asarray(ids)
+        X = np.c_[positions[ids], np.ones(len(ids))]  # (K, 3)
+        for j in range(m.shape[0]):
+            y = m[j, ids]
+            ok = np.isfinite(y).all(1)
+            if ok.sum() < 4 or not np.isfinite(m[j, t]).all():
+                out[j, t] = m[j, t]
+                continue
+            coef, *_ = np.linalg.lstsq(X[ok], y[ok], rcond=None)
+            out[j, t] = np.r_[positions[t], 1.0] @ coef
+    return out
+
+
+def oracle_docking(aligner, ia, G, objects):
+    """(N, T, 2) geodesic matches from docking edges to the grid points nearest the truth matches."""
+    from scipy.spatial import cKDTree
+
+    from vvn.network.geodesics import align
+    from vvn.network.graph import DockingEdges
+
+    net = aligner.network
+    T = G.shape[1]
+    src, dst = [], []
+    for d in objects:
+        d = int(d)
+        ok = np.flatnonzero(np.isfinite(G[d]).all(1))
+        a, b = int(net.offsets[d]), int(net.offsets[d + 1])
+        k = cKDTree(np.asarray(net.positions[a:b])).query(G[d, ok])[1]
+        src.append(ok)
+        dst.append(a + k)
+    src, dst = np.concatenate(src), np.concatenate(dst)
+    edges = DockingEdges.from_arrays(src, dst, np.full(len(src), 1e-3), T)
+    return align(aligner.table, edges, positions=np.asarray(net.positions)).location
+
+
+def main() -> None:
+    from vvn.evaluate.correspondence import VisibleSurface
+    from vvn.evaluate.reconstruction import score_reconstruction
+    from vvn.evaluate.setup import prepare_network
+    from vvn.features import make_config
+    from vvn.network.align import Aligner
+    from vvn.network.build import BuildSettings
+    from vvn.reconstruct import ReconstructionSettings, reconstruct_from_alignment
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("collection")
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--k", type=int, default=30)
+    ap.add_argument("--anchor-targets", action="store_true")
+    ap.add_argument("--max-instances", type=int, default=None)
+    a = ap.parse_args()
+    prep = prepare_network(a.collection, a.out, BuildSettings(k=a.k, features=make_config("sift")), progress=False)
+    aligner = Aligner(prep.net_dir)
+    net = aligner.network
+    col = prep.collection
+    by_id = {i.id: i for i in col.instances}
+    surfaces = {j: VisibleSurface(col.mirrored(by_id[iid]) if net.mirrored[j] else by_id[iid])
+                for j, iid in enumerate(net.instance_ids)}
+    st = ReconstructionSettings(anchor_targets=a.anchor_targets)
+    rows = {v: [] for v in VARIANTS}
+    tests = list(prep.split.test)[: a.max_instances]
+    for iid in tests:
+        inst = by_id[iid]
+        al, descs = aligner.align_views(inst.image, inst.mask, inst.camera.R, test_id=iid)
+        parts = {}
+        for name, view_inst, ia in (("original", inst, al.original), ("mirror", col.mirrored(inst), al.mirror)):
+            G, H, Wp = truth_matches(view_inst, ia, net, surfaces)
+            m = np.asarray(ia.location, np.float64)
+            scored = np.isfinite(G).all(2)
+            vis = scored & ~H
+            loc = {
+                "network": m,
+                "oracle": np.where(scored[..., None], G, m),
+                "oracle_visible": np.where(vis[..., None], G, np.where(H[..., None], np.nan, m)),
+                "network_visible": np.where(H[..., None], np.nan, m),
+                "oracle_visible_network_hidden": np.where(vis[..., None], G, m),
+                "oracle_warp0.4": np.where(scored[..., None], G + 0.4 * (Wp - G), m),
+            }
+            err = np.linalg.norm(m - G, axis=2)
+            sig = np.nanmedian(np.where(scored, err, np.nan), axis=1) / np.sqrt(2 * np.log(2))  # Rayleigh median
+            rng = np.random.default_rng(0)
+            loc["oracle_noise"] = np.where(scored[..., None], G + sig[:, None, None] * rng.normal(size=G.shape), m)
+            for c in (0.4, 0.25):
+                loc[f"network_debias_true_warp{c}"] = np.where(scored[..., None], m + c / (1 - c) * (m - Wp), m)
+            for v, objs in (("oracle_docking", ia.docking.objects), ("oracle_docking_nearest", ia.docking.objects[:1])):
+                loc[v] = oracle_docking(aligner, ia, G, objs)
+            from vvn.geometry.rotations import rotation_angle_deg
+
+            ang = rotation_angle_deg(np.asarray(net.rotations) @ np.asarray(ia.rotation).T)
+            for b in range(0, 180, 30):
+                inb = ((ang >= b) & (ang < b + 30))[:, None, None]
+                loc[f"network_only_{b}"] = np.where(inb | ~scored[..., None], m, G)
+                loc[f"oracle_only_{b}"] = np.where(inb & scored[..., None], G, m)
+            for r in (1.5, 2.5):
+                loc[f"local_affine{r}"] = local_affine(ia.positions, m, r * 8.0)
+            parts[name] = {v: replace(ia, location=x) for v, x in loc.items()}
+        for v in VARIANTS:
+            alv = replace(al, original=parts["original"][v], mirror=parts["mirror"][v])
+            rec = reconstruct_from_alignment(net, alv, inst.image, st, descriptors=descs)
+            sc = score_reconstruction(rec, inst.truth)
+            rows[v].append({"chamfer": sc.chamfer, "rotation_deg": sc.rotation_deg, "depth_scale": sc.depth_scale,
+                            "depth_error": sc.depth_error})
+    out = {"collection": a.collection, "anchor_targets": a.anchor_targets, "instances": len(tests), "variants": {}}
+    for v, rs in rows.items():
+        m = {k: float(np.mean([r[k] for r in rs])) for k in rs[0]}
+        m.update({f"median_{k}": float(np.median([r[k] for r in rs])) for k in ("rotation_deg", "depth_scale")})
+        out["variants"][v] = m
+        print(f"{v:30s} chamfer {m['chamfer']:.4f} rot {m['rotation_deg']:.1f} (median {m['median_rotation_deg']:.1f}) "
+              f"depth_scale {m['depth_scale']:.2f} (median {m['median_depth_scale']:.2f})", file=sys.stderr, flush=True)
+    print(json.dumps(out, indent=1))
+
+
+if __name__ == "__main__":
+    main()
