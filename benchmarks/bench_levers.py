@@ -25,7 +25,7 @@ import time
 import numpy as np
 
 VARIANTS = {
-    "default": {},  # the current defaults (5 docking objects, target rotations fitted)
+    "default": {},  # the current defaults (5 docking objects, target rotations held at the docking camera)
     "paper": {"_objects": 10, "anchor_targets": False},  # the paper's 10 docking objects, fitted target rotations
     "inliers8": {"inliers_per_pair": 8, "anchor_targets": False},  # the layout before issue 13 (8 new points per pair)
     "view60": {"max_view_angle": 60.0},
@@ -50,7 +50,7 @@ VARIANTS = {
     "debias0.5": {"warp_debias": 0.5},
     "debias0.65": {"warp_debias": 0.65},
     "anchor_targets": {"anchor_targets": True},
-    "fitted_targets": {"anchor_targets": False},  # the default (explicitly)
+    "fitted_targets": {"anchor_targets": False},  # the default before issue 13's section 2b
     "anchor_debias0.5": {"anchor_targets": True, "warp_debias": 0.5},
     "anchor_no_neighbours": {"anchor_targets": True, "neighbour_weight": 0.0},
     "minview15": {"min_view_angle": 15.0},
@@ -73,10 +73,12 @@ VARIANTS = {
     "dock_alpha0.25": {"_alpha_scale": 0.25},
     "dock_alpha2": {"_alpha_scale": 2.0},
     "anchor_dock_alpha0.5": {"anchor_targets": True, "_alpha_scale": 0.5},
+    "anchor_dock_alpha0.25": {"anchor_targets": True, "_alpha_scale": 0.25},
+    "anchor_dock_alpha2": {"anchor_targets": True, "_alpha_scale": 2.0},
     "dock5_cheap75": {"_objects": 5, "match_quantile": 0.75},
 }
-# Every variant keeps the target rotations fitted (the default, which the rows of docs/fidelity.md
-# were measured with) unless it says otherwise, whatever ReconstructionSettings' default.
+# Every variant but "default" keeps the target rotations fitted (the default before docs/fidelity.md
+# section 2b, which its rows were measured with) unless it says otherwise.
 VARIANTS = {k: (v if k == "default" or "anchor_targets" in v else {"anchor_targets": False, **v})
             for k, v in VARIANTS.items()}
 

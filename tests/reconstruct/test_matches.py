@@ -126,7 +126,7 @@ def test_anchor_targets_holds_the_docking_rotation(scene, target):
     rec = reconstruct_from_alignment(net, al5, target.image, ReconstructionSettings(anchor_targets=True),
                                      descriptors=descs)
     assert rotation_angle_deg(rec.camera.R @ R5.T) < 1e-9
-    assert not ReconstructionSettings().anchor_targets  # off by default: fitted with the shape
+    assert ReconstructionSettings().anchor_targets  # the default since issue 13
     free = reconstruct_from_alignment(net, al5, target.image, ReconstructionSettings(anchor_targets=False),
                                       descriptors=descs)
     assert rotation_angle_deg(free.camera.R @ target.truth.camera.R.T) < 1.0  # fitted: back to the truth
