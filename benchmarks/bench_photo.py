@@ -2,7 +2,7 @@
 
 Target: ``vvn.photo.run_photo`` (SIFT grid features of the photo and its mirror, the 24-bin pose
 classifier, and for each of the top pose hypotheses docking + exact fast alignment of the photo and
-its mirror to every network object + the reconstruction, the lowest residual kept) <= 2 s median in
+its mirror to every network object + the reconstruction, the best-scoring one kept) <= 2 s median in
 one process once the network is loaded, with a 1,000-object network. Loading (opening the network,
 its geodesic table and pose classifier) and the first call (numba compilation, caches) are timed
 separately.
@@ -15,7 +15,8 @@ network (``nodes.npz``, ``descriptors.npy``, ``edges.npz``, ``settings.json`` wi
 feature record), its exact table precomputed and a pose classifier trained on it. It is built once
 into ``--work-dir`` (default: a temporary folder) and reused when the folder already holds it.
 Its matches are meaningless for a real photo: only the timing is measured. The photo is a real car
-photo of ``../shared/data/car_parts_photos`` segmented by GrabCut (timed apart too). Prints one
+photo of ``../shared/data/car_parts_photos`` segmented by GrabCut (timed apart too). The hypotheses' reconstructions run in threads (``run_photo(threads=...)``); every repeat is
+also timed with one thread, and the two results are checked to be the same. Prints one
 JSON object::
 
     .venv/bin/python benchmarks/bench_photo.py [--objects 1000 --points 300 --hypotheses 4 --repeats 5]
@@ -103,6 +104,7 @@ def main() -> None:
     ap.add_argument("--photo", type=Path, default=PHOTO)
     ap.add_argument("--work-dir", type=Path, default=None, help="Keep (and reuse) the network here.")
     ap.add_argument("--workers", type=int, default=2, help="Processes for the one-off precompute.")
+    ap.add_argument("--threads", type=int, default=None, help="Reconstruction threads (default: the CPU count).")
     args = ap.parse_args()
 
     from vvn.network.align import Aligner
@@ -128,13 +130,18 @@ def main() -> None:
     t_load = time.perf_counter() - t
 
     t = time.perf_counter()
-    first = run_photo(aligner, photo, hypotheses=args.hypotheses, classifier=clf)
+    first = run_photo(aligner, photo, hypotheses=args.hypotheses, classifier=clf, threads=args.threads)
     t_first = time.perf_counter() - t
-    times = []
-    for _ in range(args.repeats):
+    times, times_1 = [], []
+    for _ in range(args.repeats):  # alternate the default threads and one thread (the same result)
         t = time.perf_counter()
-        res = run_photo(aligner, photo, hypotheses=args.hypotheses, classifier=clf)
+        res = run_photo(aligner, photo, hypotheses=args.hypotheses, classifier=clf, threads=args.threads)
         times.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        one = run_photo(aligner, photo, hypotheses=args.hypotheses, classifier=clf, threads=1)
+        times_1.append(time.perf_counter() - t)
+    same = bool(np.array_equal(res.residuals, one.residuals, equal_nan=True) and res.chosen == one.chosen
+                and np.array_equal(res.reconstruction.points, one.reconstruction.points))
     med = float(np.median(times))
     out = {
         "benchmark": "photo",
@@ -143,7 +150,9 @@ def main() -> None:
         "hypotheses": len(res.hypotheses), "chosen": res.chosen, "reconstructed_points": len(res.reconstruction),
         "network_built_s": round(t_build, 2) if built else None,
         "grabcut_s": round(t_grabcut, 3), "load_s": round(t_load, 3), "first_call_s": round(t_first, 3),
-        "median_s": round(med, 3), "times_s": [round(x, 3) for x in times], "target_s": TARGET_S,
+        "threads": args.threads or os.cpu_count(), "median_s": round(med, 3), "times_s": [round(x, 3) for x in times],
+        "median_one_thread_s": round(float(np.median(times_1)), 3), "same_result_one_thread": same,
+        "target_s": TARGET_S,
         "meets_target": med <= TARGET_S,
         "machine": {"cpus": os.cpu_count(), "load_avg_1m": round(os.getloadavg()[0], 2)},
     }

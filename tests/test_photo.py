@@ -17,7 +17,7 @@ from vvn.collection import save_collection
 from vvn.errors import VvnError
 from vvn.network.align import Aligner
 from vvn.network.build import BuildSettings, build_network
-from vvn.photo import load_photo, parse_box, photo_from_arrays, run_photo
+from vvn.photo import CHOICE_RULES, DEFAULT_CHOICE, ChoiceRule, load_photo, parse_box, photo_from_arrays, run_photo
 from vvn.pose import POSE_FILE, load_network_pose
 from vvn.sources.cad import make_cad_collection
 
@@ -55,14 +55,46 @@ def test_run_photo_without_mask_or_viewpoint(tiny):
     inside = photo.mask[y:y + h, x:x + w]
     assert (inside & tiny["true_mask"]).sum() / (inside | tiny["true_mask"]).sum() > 0.8
     assert photo.mask.sum() - inside.sum() < 0.1 * photo.mask.sum()  # little of the background
-    res = run_photo(Aligner(tiny["net"]), photo, hypotheses=3)
+    aligner = Aligner(tiny["net"])
+    res = run_photo(aligner, photo, hypotheses=3, choice="lowest_residual")
     assert len(res.hypotheses) == 3 and all(h.source == "classifier" for h in res.hypotheses)
     assert res.chosen == int(np.nanargmin(res.residuals))
     rep = res.report()
-    assert rep["pose"]["rule"] == "lowest reconstruction residual"
+    assert rep["pose"]["rule_name"] == "lowest_residual" and rep["pose"]["rule"].startswith("lowest_residual: highest")
     assert rep["pose"]["hypotheses"][res.chosen]["residual_px"] == pytest.approx(res.reconstruction.residual)
+    assert all(h["docking_cost"] > 0 for h in rep["pose"]["hypotheses"])
+    # the default rule scores the same measures; its pick is the argmax of its own scores
+    comb = run_photo(aligner, photo, hypotheses=3)
+    assert comb.rule.name == DEFAULT_CHOICE
+    np.testing.assert_allclose(comb.residuals, res.residuals)
+    np.testing.assert_allclose(comb.docking_costs, res.docking_costs)
+    assert comb.chosen == int(np.argmax(CHOICE_RULES[DEFAULT_CHOICE].scores(
+        [h.probability for h in comb.hypotheses], comb.residuals, comb.docking_costs)))
+    one = run_photo(aligner, photo, hypotheses=3, threads=1)  # reconstructions in threads: the same result
+    assert one.chosen == comb.chosen and np.array_equal(one.residuals, comb.residuals)
+    np.testing.assert_array_equal(one.reconstruction.points, comb.reconstruction.points)
+    top = run_photo(aligner, photo, hypotheses=3, choice="classifier")
+    assert top.chosen == 0  # the classifier's most probable bin comes first
+    with pytest.raises(VvnError, match="choice rule"):
+        run_photo(aligner, photo, hypotheses=2, choice="nope")
     given = run_photo(Aligner(tiny["net"]), photo, viewpoint=(30.0, 10.0, 0.0))
     assert len(given.hypotheses) == 1 and given.hypotheses[0].source == "given"
+
+
+def test_choice_rule_scores():
+    p, r, c = np.array([0.5, 0.3, 0.2]), np.array([40.0, 20.0, np.nan]), np.array([1.0, 2.0, 1.0])
+    low = ChoiceRule("low", residual=1.0).scores(p, r, c)
+    np.testing.assert_allclose(low[:2], [-1.0, 0.0])
+    assert low[2] == -np.inf  # a failed reconstruction is never kept
+    top = ChoiceRule("top", prior=1.0).scores(p, r, c)
+    np.testing.assert_allclose(top, np.log(p))
+    mix = ChoiceRule("mix", prior=1.0, residual=0.5, docking=2.0).scores(p, r, c)
+    np.testing.assert_allclose(mix[:2], [np.log(0.5) - 0.5, np.log(0.3) - 2.0])
+    assert int(np.argmax(mix)) == 0 and int(np.argmax(low)) == 1
+    assert "log p" in ChoiceRule("mix", prior=1.0, residual=0.5).describe()
+    for bad in ((0.0, 0.0, 0.0), (-1.0, 1.0, 0.0), (np.nan, 1.0, 0.0)):
+        with pytest.raises(VvnError, match="weights"):
+            ChoiceRule("bad", *bad)
 
 
 def test_photo_inputs():
@@ -83,10 +115,11 @@ def test_photo_inputs():
 
 def test_cli_reconstruct_and_align_a_photo(tiny, tmp_path):
     r = CliRunner().invoke(main, ["reconstruct", str(tiny["net"]), "--image", str(tiny["photo"]), "--out",
-                                  str(tmp_path / "R"), "--hypotheses", "2", "--json"])
+                                  str(tmp_path / "R"), "--hypotheses", "2", "--choice", "classifier", "--json"])
     assert r.exit_code == 0, r.output
     s = json.loads(r.output)
     assert s["mask_source"] == "grabcut-border" and len(s["pose"]["hypotheses"]) == 2
+    assert s["pose"]["rule_name"] == "classifier" and s["pose"]["chosen"] == 0
     assert (tmp_path / "R" / "pose.json").exists() and (tmp_path / "R" / "reconstruction.ply").exists()
     box = ",".join(str(v) for v in tiny["box"])
     r = CliRunner().invoke(main, ["align", str(tiny["net"]), "--image", str(tiny["photo"]), "--box", box,

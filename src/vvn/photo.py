@@ -11,9 +11,18 @@
    ``vvn network build``: :func:`vvn.pose.train_network_pose`), each with its bin's mean training
    rotation.
 3. **Alignment** of the photo and its mirror for each hypothesis (grid features computed once), and
-   **reconstruction** from each; the hypothesis with the lowest reconstruction residual (RMS
-   reprojection error of the factorization, pixels of the 150-px frames) is kept
-   (:func:`run_photo`). The report says which was kept and lists every hypothesis's residual.
+   **reconstruction** from each; the hypothesis with the highest score of the :class:`ChoiceRule`
+   is kept (:func:`run_photo`). A rule weighs three measures of each hypothesis ``k``: the
+   classifier's probability ``p_k``, the reconstruction residual ``r_k`` (RMS reprojection error
+   of the factorization, pixels of the 150-px frames) and the docking cost ``c_k`` (mean cost of
+   the docking edges of the photo and its mirror: how much the docking objects of that pose look
+   like the photo)::
+
+       score_k = prior * log p_k - residual * (r_k / min r - 1) - docking * (c_k / min c - 1)
+
+   :data:`CHOICE_RULES` names the rules (``"lowest_residual"``, the default: the residual alone;
+   ``"classifier"``: the top bin). The report says which hypothesis was kept, by which rule, and
+   lists every hypothesis's measures and score.
 """
 
 from __future__ import annotations
@@ -29,8 +38,8 @@ from .collection import read_image
 from .errors import VvnError
 from .segment import GrabCutSettings, check_box, grabcut_in_box, grabcut_whole_image
 
-__all__ = ["Photo", "PoseHypothesis", "PhotoResult", "load_photo", "photo_from_arrays", "pose_hypotheses",
-           "run_photo", "parse_box"]
+__all__ = ["Photo", "PoseHypothesis", "PhotoResult", "ChoiceRule", "CHOICE_RULES", "DEFAULT_CHOICE", "load_photo",
+           "photo_from_arrays", "pose_hypotheses", "run_photo", "parse_box"]
 
 
 @dataclass(frozen=True)
@@ -77,6 +86,70 @@ class PoseHypothesis:
 
 
 @dataclass(frozen=True)
+class ChoiceRule:
+    """How the kept pose hypothesis is chosen: the highest ``score`` (module docstring).
+
+    Attributes
+    ----------
+    name : the rule's name (reports); prior : weight of ``log p_k``; residual : weight of the
+    relative residual excess ``r_k / min r - 1``; docking : weight of the relative docking-cost
+    excess ``c_k / min c - 1``. All >= 0, not all 0.
+    """
+
+    name: str
+    prior: float = 0.0
+    residual: float = 0.0
+    docking: float = 0.0
+
+    def __post_init__(self) -> None:
+        w = (self.prior, self.residual, self.docking)
+        if not all(np.isfinite(w)) or min(w) < 0 or max(w) == 0:
+            raise VvnError(f"pose choice rule {self.name!r}: weights must be >= 0 and not all 0, got {w}")
+
+    def scores(self, probability: np.ndarray, residual: np.ndarray, docking: np.ndarray) -> np.ndarray:
+        """(K,) score of each hypothesis (-inf where a used measure is not finite: a failed one).
+
+        Parameters
+        ----------
+        probability, residual, docking : (K,) the hypotheses' classifier probabilities, residuals
+            and docking costs (NaN where unknown).
+        """
+        p, r, c = (np.asarray(a, np.float64) for a in (probability, residual, docking))
+        out = np.zeros(len(p))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            for w, term in ((self.prior, np.log(p)), (self.residual, -_excess(r)), (self.docking, -_excess(c))):
+                if w:
+                    out = out + w * term
+        return np.where(np.isfinite(out), out, -np.inf)
+
+    def describe(self) -> str:
+        """One line: the rule's name and score, e.g. ``combined: highest 1 log p - 2 (r / min r - 1)``."""
+        terms = [(self.prior, "log p"), (-self.residual, "(r / min r - 1)"), (-self.docking, "(c / min c - 1)")]
+        text = ""
+        for w, t in terms:
+            if w:
+                sign = "-" if w < 0 else "+"
+                text += (f"{'-' if w < 0 else ''}" if not text else f" {sign} ") + f"{abs(w):g} {t}"
+        return f"{self.name}: highest {text}"
+
+
+def _excess(x: np.ndarray) -> np.ndarray:
+    """(K,) ``x / min(x) - 1`` over the finite entries (NaN elsewhere)."""
+    ok = np.isfinite(x)
+    if not ok.any():
+        return np.full(len(x), np.nan)
+    return x / max(float(x[ok].min()), 1e-12) - 1.0
+
+
+#: The named rules (``benchmarks/photo_pose_choice.py`` measures them on the car photos).
+CHOICE_RULES: dict[str, ChoiceRule] = {
+    "lowest_residual": ChoiceRule("lowest_residual", residual=1.0),
+    "classifier": ChoiceRule("classifier", prior=1.0),
+}
+DEFAULT_CHOICE = "lowest_residual"
+
+
+@dataclass(frozen=True)
 class PhotoResult:
     """What :func:`run_photo` returns.
 
@@ -85,6 +158,9 @@ class PhotoResult:
     photo : the input; hypotheses : the viewpoints tried, in order.
     residuals : (len(hypotheses),) reconstruction residual of each (NaN where it failed).
     chosen : index of the kept hypothesis.
+    docking_costs : (len(hypotheses),) mean docking-edge cost of each (photo and mirror).
+    scores : (len(hypotheses),) each one's score under ``rule`` (-inf where it failed).
+    rule : the :class:`ChoiceRule` that chose.
     alignment : the kept hypothesis's :class:`vvn.network.align.AlignmentResult`.
     reconstruction : its :class:`vvn.reconstruct.pipeline.Reconstruction`.
     """
@@ -96,6 +172,9 @@ class PhotoResult:
     alignment: Any
     reconstruction: Any
     failures: dict[int, str] = field(default_factory=dict)
+    docking_costs: np.ndarray | None = None
+    scores: np.ndarray | None = None
+    rule: ChoiceRule | None = None
 
     def report(self) -> dict[str, Any]:
         """JSON-able account: mask source, every hypothesis with its residual, which was kept."""
@@ -103,12 +182,18 @@ class PhotoResult:
         for k, h in enumerate(self.hypotheses):
             d = h.to_json()
             d["residual_px"] = None if not np.isfinite(self.residuals[k]) else float(self.residuals[k])
+            if self.docking_costs is not None:
+                d["docking_cost"] = None if not np.isfinite(self.docking_costs[k]) else float(self.docking_costs[k])
+            if self.scores is not None:
+                d["score"] = None if not np.isfinite(self.scores[k]) else float(self.scores[k])
             if k in self.failures:
                 d["failed"] = self.failures[k]
             hyp.append(d)
         return {"photo": self.photo.name, "mask_source": self.photo.mask_source,
                 "mask_pixels": int(self.photo.mask.sum()), "box": self.photo.box,
-                "pose": {"chosen": self.chosen, "rule": "lowest reconstruction residual" if len(hyp) > 1 else "only one",
+                "pose": {"chosen": self.chosen,
+                         "rule": (self.rule.describe() if self.rule is not None else "") if len(hyp) > 1 else "only one",
+                         "rule_name": (self.rule.name if self.rule is not None else None) if len(hyp) > 1 else None,
                          "hypotheses": hyp}}
 
 
@@ -191,13 +276,36 @@ def pose_hypotheses(net_dir: str | os.PathLike, positions: np.ndarray, descripto
 
 
 def run_photo(aligner, photo: Photo, *, viewpoint=None, hypotheses: int = 4, settings=None,
-              classifier=None, reconstruct: bool = True, class_name: str | None = None) -> PhotoResult:
+              classifier=None, reconstruct: bool = True, class_name: str | None = None,
+              choice: ChoiceRule | str = DEFAULT_CHOICE, threads: int | None = None) -> PhotoResult:
     """Align (and reconstruct) a photo with an open :class:`vvn.network.align.Aligner`.
 
     ``viewpoint`` (az, el, theta) degrees overrides the pose classifier; otherwise its top
-    ``hypotheses`` bins are tried and the lowest reconstruction residual wins (module docstring).
-    With ``reconstruct=False`` and one hypothesis only the alignment is made.
+    ``hypotheses`` bins are tried and the highest score of the ``choice`` rule (a
+    :class:`ChoiceRule` or a name in :data:`CHOICE_RULES`) wins (module docstring). With
+    ``reconstruct=False`` and one hypothesis only the alignment is made.
+
+    The hypotheses' reconstructions run in ``threads`` threads (default: the CPU count, at most
+    the number of hypotheses) while the next hypothesis is docked and aligned in this one; BLAS is
+    held to one thread meanwhile (every product is thin). Each reconstruction depends only on its
+    own alignment, so the result is the same for any number of threads.
     """
+    if isinstance(choice, str):
+        if choice not in CHOICE_RULES:
+            raise VvnError(f"pose choice rule must be one of {sorted(CHOICE_RULES)}, got {choice!r}")
+        choice = CHOICE_RULES[choice]
+    if threads is not None and threads < 1:
+        raise VvnError(f"threads must be >= 1, got {threads}")
+    from .reconstruct.recon import _single_thread_blas
+
+    with _single_thread_blas():
+        return _run_photo(aligner, photo, viewpoint, hypotheses, settings, classifier, reconstruct, class_name,
+                          choice, threads)
+
+
+def _run_photo(aligner, photo, viewpoint, hypotheses, settings, classifier, reconstruct, class_name, choice,
+               threads) -> PhotoResult:
+    from concurrent.futures import ThreadPoolExecutor
     from .collection import mirror_id
     from .geometry.rotations import check_rotation, mirror_rotation, viewpoint_to_rotation
     from .network.align import AlignmentResult, feature_box
@@ -216,29 +324,51 @@ def run_photo(aligner, photo: Photo, *, viewpoint=None, hypotheses: int = 4, set
         hyps = [PoseHypothesis(check_rotation(viewpoint_to_rotation(*viewpoint)), "given")]
     else:
         hyps = pose_hypotheses(aligner.path, f.positions, f.descriptors, f.size, k=hypotheses, classifier=classifier)
-    results, res, failures = [], np.full(len(hyps), np.nan), {}
-    for n, h in enumerate(hyps):
-        a0 = aligner.align_features(f.positions, f.descriptors, feature_box(f, mask), h.rotation, test_id=photo.name,
-                                    feature_scale=f.scale, feature_offset=f.offset, size=f.size)
-        a1 = None
-        if fm is not None:
-            a1 = aligner.align_features(fm.positions, fm.descriptors, feature_box(fm, mask[:, ::-1]),
-                                        mirror_rotation(h.rotation), test_id=mirror_id(photo.name), mirrored=True,
-                                        feature_scale=fm.scale, feature_offset=fm.offset, size=fm.size)
-        al = AlignmentResult(a0, a1, str(aligner.path))
-        rec = None
-        if reconstruct or len(hyps) > 1:
-            descs = [f.descriptors] + ([fm.descriptors] if fm is not None else [])
+    res, failures = np.full(len(hyps), np.nan), {}
+    dcost = np.full(len(hyps), np.nan)
+    als, jobs = [], []
+    descs = [f.descriptors] + ([fm.descriptors] if fm is not None else [])
+    nthreads = min(len(hyps), threads if threads is not None else (os.cpu_count() or 1))
+
+    def rebuild(al):
+        return reconstruct_from_alignment(aligner.network, al, img, st, descriptors=descs, class_name=class_name)
+
+    pool = ThreadPoolExecutor(nthreads) if nthreads > 1 and (reconstruct or len(hyps) > 1) else None
+    try:
+        for n, h in enumerate(hyps):
+            a0 = aligner.align_features(f.positions, f.descriptors, feature_box(f, mask), h.rotation, test_id=photo.name,
+                                        feature_scale=f.scale, feature_offset=f.offset, size=f.size)
+            a1 = None
+            if fm is not None:
+                a1 = aligner.align_features(fm.positions, fm.descriptors, feature_box(fm, mask[:, ::-1]),
+                                            mirror_rotation(h.rotation), test_id=mirror_id(photo.name), mirrored=True,
+                                            feature_scale=fm.scale, feature_offset=fm.offset, size=fm.size)
+            al = AlignmentResult(a0, a1, str(aligner.path))
+            dcost[n] = float(np.mean(np.concatenate([a.docking.cost for a in (a0, a1) if a is not None])))
+            als.append(al)
+            if reconstruct or len(hyps) > 1:
+                jobs.append(pool.submit(rebuild, al) if pool is not None else al)
+        recs: list = [None] * len(hyps)
+        for n, job in enumerate(jobs):
             try:
-                rec = reconstruct_from_alignment(aligner.network, al, img, st, descriptors=descs, class_name=class_name)
-                res[n] = rec.residual
+                recs[n] = job.result() if pool is not None else rebuild(job)
+                res[n] = recs[n].residual
             except VvnError as exc:
                 failures[n] = str(exc)
-        results.append((al, rec))
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
+    results = list(zip(als, recs))
     if len(hyps) > 1 and not np.isfinite(res).any():
         raise VvnError(f"{photo.name}: no pose hypothesis could be reconstructed ({failures.get(0, '')})")
-    chosen = int(np.nanargmin(res)) if np.isfinite(res).any() else 0
+    prob = np.array([np.nan if h.probability is None else h.probability for h in hyps])
+    scores = choice.scores(prob, res, dcost)
+    if len(hyps) > 1:
+        scores[~np.isfinite(res)] = -np.inf  # a hypothesis whose reconstruction failed is never kept
+    if len(hyps) > 1 and not np.isfinite(scores).any():
+        raise VvnError(f"{photo.name}: no pose hypothesis has a finite score under the {choice.name!r} rule")
+    chosen = int(np.argmax(scores)) if len(hyps) > 1 else 0  # ties: the classifier's higher bin (first)
     al, rec = results[chosen]
     if reconstruct and rec is None:
         raise VvnError(f"{photo.name}: reconstruction failed ({failures.get(chosen, '')})")
-    return PhotoResult(photo, hyps, res, chosen, al, rec, failures)
+    return PhotoResult(photo, hyps, res, chosen, al, rec, failures, dcost, scores, choice)

@@ -29,7 +29,9 @@ __all__ = ["register"]
 @click.option("--viewpoint", metavar="AZ,EL,THETA", default=None,
               help="Viewpoint of --image in degrees [default: the network's pose classifier].")
 @click.option("--hypotheses", type=click.IntRange(1, 24), default=4, show_default=True,
-              help="Pose-classifier bins tried without --viewpoint; the lowest reconstruction residual is kept.")
+              help="Pose-classifier bins tried without --viewpoint; the best by --choice is kept.")
+@click.option("--choice", type=LibraryChoice("vvn.photo", "CHOICE_RULES"), default="lowest_residual", show_default=True,
+              help="Rule keeping one pose hypothesis: the lowest reconstruction residual, or the classifier's top bin.")
 @click.option("--docking-objects", type=click.IntRange(min=1), default=5, show_default=True,
               help="Docking objects nearest in pose (the paper's 10 is a setting).")
 @click.option("--dock-rule", type=LibraryChoice("vvn.network.dock", "DOCK_RULES"), default="cheapest_incoming",
@@ -39,14 +41,14 @@ __all__ = ["register"]
 @click.option("--figure", type=click.Path(dir_okay=False), default=None, help="Also draw the alignment figure (PNG).")
 @overwrite_option("--out / --figure")
 @json_option
-def align_command(net, collection, instance, pose, image, mask, box, viewpoint, hypotheses, docking_objects, dock_rule,
-                  mirror, out, figure, overwrite, as_json):
+def align_command(net, collection, instance, pose, image, mask, box, viewpoint, hypotheses, choice, docking_objects,
+                  dock_rule, mirror, out, figure, overwrite, as_json):
     """Align a test object to every object of network NET by network geodesics.
 
     Either --collection DIR --instance I, or --image IMG [--mask MASK] [--box X,Y,W,H]
     [--viewpoint AZ,EL,THETA]: without a mask GrabCut segments the photo, without a viewpoint the
-    network's pose classifier proposes --hypotheses viewpoints and the one whose reconstruction has
-    the lowest residual is kept (said in the output).
+    network's pose classifier proposes --hypotheses viewpoints, each is reconstructed, and the best
+    by the --choice rule is kept (said in the output).
     """
     from ..io import atomic_files, check_output
     from ..network.align import Aligner, align_instance, save_alignment
@@ -80,7 +82,8 @@ def align_command(net, collection, instance, pose, image, mask, box, viewpoint, 
 
         photo = load_photo(image, mask, parse_box(box))
         pr = run_photo(aligner, photo, viewpoint=parse_viewpoint(viewpoint) if viewpoint is not None else None,
-                       hypotheses=hypotheses, settings=ReconstructionSettings(mirror=mirror), reconstruct=False)
+                       hypotheses=hypotheses, settings=ReconstructionSettings(mirror=mirror), reconstruct=False,
+                       choice=choice)
         res, img, photo_report = pr.alignment, photo.image, pr.report()
     with atomic_files(out, figure) as (tmp_out, tmp_figure):  # both files appear, or neither
         save_alignment(tmp_out, res)

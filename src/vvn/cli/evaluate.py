@@ -61,17 +61,20 @@ def _table(report: dict) -> list[str]:
               help="Separate test collection (the network is built on all of DIR; test cameras from their keypoints "
                    "in DIR's class frame).")
 @click.option("--keypoints", default=None, metavar="NAMES", help="Score only these comma-separated keypoint names.")
+@click.option("--rename", default=None, metavar="OLD=NEW,...",
+              help="Rename TEST's keypoints to DIR's names first (applied at once: a=b,b=a swaps two).")
 @overwrite_option("the report in --out (its training split and network are reused when they match)")
 @json_option
 @quiet_option
 def align_cmd(path, backend, weights, methods, out, test_fraction, seed, k, siftflow_pairs, workers, dock_rule,
-              docking_objects, test, keypoints, overwrite, as_json, quiet) -> None:
+              docking_objects, test, keypoints, rename, overwrite, as_json, quiet) -> None:
     """Keypoint-transfer error by viewpoint difference (paper eq. 5) for NN, SIFT flow and VVN.
 
     DIR is split by model, or, with --test TEST, is the training collection and TEST the test one.
     Without truth (real photos) the bins come from the keypoint-estimated cameras.
     """
     from ..evaluate.alignment import AlignEvalSettings, evaluate_alignment
+    from ..evaluate.crosscams import parse_rename
 
     from ..features import make_config
     from ..network.build import BuildSettings
@@ -80,7 +83,8 @@ def align_cmd(path, backend, weights, methods, out, test_fraction, seed, k, sift
     st = AlignEvalSettings(build=build, methods=tuple(m.strip() for m in methods.split(",") if m.strip()),
                            test_fraction=test_fraction, seed=seed, siftflow_pairs=siftflow_pairs, workers=workers,
                            dock_rule=dock_rule, dock_objects=docking_objects,
-                           keypoints=tuple(n.strip() for n in keypoints.split(",") if n.strip()) if keypoints else None)
+                           keypoints=tuple(n.strip() for n in keypoints.split(",") if n.strip()) if keypoints else None,
+                           rename=parse_rename(rename))
     out = out or f"{Path(path).resolve()}.eval-align-{backend}" + (f"-test-{Path(test).name}" if test else "")
     report = evaluate_alignment(path, out, st, test=test, progress=not quiet, overwrite=overwrite)
     emit(report, as_json, lambda r: [*_table(r), f"report, plot and example alignments in {out}"])

@@ -20,7 +20,9 @@ __all__ = ["register"]
 @click.option("--viewpoint", default=None,
               help="AZ,EL,THETA of the object in degrees (PASCAL3D+ convention) [default: the network's pose classifier].")
 @click.option("--hypotheses", type=click.IntRange(1, 24), default=4, show_default=True,
-              help="Pose-classifier bins tried without --viewpoint; the lowest reconstruction residual is kept.")
+              help="Pose-classifier bins tried without --viewpoint; the best by --choice is kept.")
+@click.option("--choice", type=LibraryChoice("vvn.photo", "CHOICE_RULES"), default="lowest_residual", show_default=True,
+              help="Rule keeping one pose hypothesis: the lowest reconstruction residual, or the classifier's top bin.")
 @click.option("--out", "out", type=click.Path(file_okay=False), required=True, help="Output directory.")
 @click.option("--mirror/--no-mirror", default=True, show_default=True, help="Use the mirrored image as a second view.")
 @click.option("--inliers/--no-inliers", default=True, show_default=True, help="Synthetic inlier extrapolation.")
@@ -33,13 +35,14 @@ __all__ = ["register"]
 @click.option("--ascii-ply", is_flag=True, help="Write the PLY as ASCII instead of binary.")
 @overwrite_option("--out")
 @json_option
-def reconstruct_cmd(net, image_path, mask_path, box, viewpoint, hypotheses, out, mirror, inliers, resampling, snapping,
+def reconstruct_cmd(net, image_path, mask_path, box, viewpoint, hypotheses, choice, out, mirror, inliers, resampling, snapping,
                     solver, class_name, ascii_ply, overwrite, as_json):
     """Reconstruct the object in IMAGE using the network NET.
 
     Without --mask the object is segmented by GrabCut (in --box, or in the whole image with a border
-    prior); without --viewpoint the network's pose classifier proposes --hypotheses viewpoints and the
-    one with the lowest reconstruction residual is kept (reported in pose.json and the summary).
+    prior); without --viewpoint the network's pose classifier proposes --hypotheses viewpoints, each
+    is aligned and reconstructed, and the best by the --choice rule is kept (reported in pose.json
+    and the summary, with every hypothesis's probability, residual and score).
 
     Writes DIR/reconstruction.ply (coloured points, target camera frame: x, y pixels, z depth),
     reconstruction.png and reconstruction_views.png (renders from several azimuths and elevations),
@@ -59,7 +62,8 @@ def reconstruct_cmd(net, image_path, mask_path, box, viewpoint, hypotheses, out,
     photo = load_photo(image_path, mask_path, parse_box(box))
     st = ReconstructionSettings(inliers=inliers, resampling=resampling, mirror=mirror, solver=solver,
                                 snapping=None if snapping == "auto" else snapping == "on")
-    res = run_photo(Aligner(net), photo, viewpoint=vp, hypotheses=hypotheses, settings=st, class_name=class_name)
+    res = run_photo(Aligner(net), photo, viewpoint=vp, hypotheses=hypotheses, settings=st, class_name=class_name,
+                    choice=choice)
     rec = res.reconstruction
     paths = save_reconstruction(rec, out, image=photo.image, binary_ply=not ascii_ply, overwrite=overwrite)
     report = res.report()
@@ -83,10 +87,11 @@ def _pose_line(report: dict) -> str:
     az, el, th = h["viewpoint"]
     if h["source"] == "given":
         return f"viewpoint given ({az:g}, {el:g}, {th:g})"
-    tried = ", ".join(f"bin {x['bin']} ({x['probability']:.2f}): "
-                      + ("failed" if x["residual_px"] is None else f"{x['residual_px']:.2f} px") for x in pose["hypotheses"])
+    tried = ", ".join(f"bin {x['bin']} (p {x['probability']:.2f}, "
+                      + ("failed" if x["residual_px"] is None else f"{x['residual_px']:.2f} px") + ")"
+                      for x in pose["hypotheses"])
     return (f"viewpoint from the pose classifier: kept hypothesis {pose['chosen'] + 1} of {len(pose['hypotheses'])} "
-            f"(bin {h['bin']}, azimuth {az:.0f}, lowest reconstruction residual); tried {tried}")
+            f"(bin {h['bin']}, azimuth {az:.0f}; rule {pose['rule']}); tried {tried}")
 
 
 def register(group: click.Group) -> None:

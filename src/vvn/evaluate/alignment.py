@@ -53,7 +53,7 @@ from ..viz.alignment import alignment_figure
 from ..viz.report import alignment_report
 from ..parallel import DEFAULT_WORKERS
 from .protocol import BINS_DEG, DEFAULT_SPLIT_SEED, DEFAULT_TEST_FRACTION, bin_index, bin_means, transfer_error
-from .crosscams import cameras_in_frame, remap_keypoints, training_shape
+from .crosscams import cameras_in_frame, remap_keypoints, rename_keypoints, training_shape
 from .setup import prepare_full_network, prepare_network
 
 __all__ = ["METHODS", "AlignEvalSettings", "evaluate_alignment", "plot_alignment_curves"]
@@ -77,6 +77,10 @@ class AlignEvalSettings:
     dock_objects : docking objects, nearest in pose (default 5 as :class:`vvn.network.dock.DockSettings`;
         the paper's 10 is a setting).
     keypoints : score only these keypoint names (e.g. those another collection also has); None: all.
+    rename : ``(old, new)`` pairs renaming the separate test collection's keypoints to the training
+        collection's names before they are shared (applied at once: ``a=b,b=a`` swaps). The car photos
+        name left/right as the car's own sides, the PASCAL3D+ CAD front lights and wheels as seen by
+        a viewer facing the car's front: ``--rename`` swaps those names (docs/real-photos.md).
     """
 
     build: BuildSettings = BuildSettings()
@@ -89,6 +93,7 @@ class AlignEvalSettings:
     dock_rule: str = "cheapest_incoming"
     dock_objects: int = 5
     keypoints: tuple[str, ...] | None = None
+    rename: tuple[tuple[str, str], ...] | None = None
 
     def __post_init__(self) -> None:
         bad = [m for m in self.methods if m not in METHODS]
@@ -171,7 +176,7 @@ def _evaluate_alignment(collection, out, settings: AlignEvalSettings, *, test=No
         prep = prepare_full_network(cpath, out, st.build, workers=st.workers, progress=progress)
         col, split, train_col, net_dir = prep.collection, prep.split, prep.train, prep.net_dir
         by_id = {i.id: i for i in col.instances}
-        tcol_raw = load_collection(test)
+        tcol_raw = rename_keypoints(load_collection(test), st.rename)
         shared_names = [n for n in col.keypoint_names if n in set(tcol_raw.keypoint_names)]
         if len(shared_names) < 3:
             raise VvnError(f"{test}: shares {len(shared_names)} keypoint name(s) with {cpath} ({shared_names}); "
@@ -182,6 +187,7 @@ def _evaluate_alignment(collection, out, settings: AlignEvalSettings, *, test=No
         bins_from = "truth" if (col.has_truth and tcol.has_truth) else "estimated cameras"
         rms = [v for v in tc["rms"].values() if np.isfinite(v)]
         test_info = {"test_collection": str(test), "shared_keypoints": shared_names,
+                     "renamed": [list(p) for p in st.rename] if st.rename else None,
                      "test_camera_rms_median": float(np.median(rms)) if rms else None,
                      "test_cameras": "resected against the training collection's mean shape (its frame)"}
     if bins_from == "truth":

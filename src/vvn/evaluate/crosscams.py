@@ -26,7 +26,7 @@ from ..collection import Camera, Collection
 from ..errors import VvnError
 from ..geometry.rotations import viewpoint_to_rotation
 
-__all__ = ["remap_keypoints", "training_shape", "cameras_in_frame"]
+__all__ = ["remap_keypoints", "rename_keypoints", "parse_rename", "training_shape", "cameras_in_frame"]
 
 
 def remap_keypoints(test: Collection, names: list[str]) -> Collection:
@@ -44,6 +44,42 @@ def remap_keypoints(test: Collection, names: list[str]) -> Collection:
     from ..sources.render import mirror_pairs
 
     return Collection(test.class_name, list(names), mirror_pairs(names), insts, dict(test.meta), test.path)
+
+
+def parse_rename(text: str | None) -> tuple[tuple[str, str], ...] | None:
+    """``"a=b,b=a"`` -> ``(("a", "b"), ("b", "a"))`` (None stays None); VvnError naming ``--rename``."""
+    if text is None:
+        return None
+    pairs = []
+    for part in (p.strip() for p in str(text).split(",")):
+        if not part:
+            continue
+        old, sep, new = (x.strip() for x in part.partition("="))
+        if not sep or not old or not new:
+            raise VvnError(f"--rename: expected OLD=NEW pairs separated by commas, got {part!r}")
+        pairs.append((old, new))
+    olds = [o for o, _ in pairs]
+    if len(set(olds)) != len(olds):
+        raise VvnError(f"--rename: a name is renamed twice ({text!r})")
+    return tuple(pairs)
+
+
+def rename_keypoints(col: Collection, rename: tuple[tuple[str, str], ...] | None) -> Collection:
+    """Copy of ``col`` whose keypoint names are renamed by the ``(old, new)`` pairs (applied at once,
+    so ``a=b,b=a`` swaps two names); the mirror pairs follow. VvnError when an old name is not in
+    ``col`` or two keypoints end with one name."""
+    if not rename:
+        return col
+    m = dict(rename)
+    unknown = [o for o in m if o not in col.keypoint_names]
+    if unknown:
+        raise VvnError(f"--rename: {unknown} not among the test collection's keypoints ({', '.join(col.keypoint_names)})")
+    names = [m.get(n, n) for n in col.keypoint_names]
+    if len(set(names)) != len(names):
+        raise VvnError(f"--rename: two keypoints would both be named {sorted({n for n in names if names.count(n) > 1})}")
+    from ..sources.render import mirror_pairs
+
+    return Collection(col.class_name, names, mirror_pairs(names), list(col.instances), dict(col.meta), col.path)
 
 
 def training_shape(train: Collection, seed: int = 0) -> np.ndarray:
