@@ -44,6 +44,15 @@ def _bin_distance(a, b, n: int = 24) -> int:
     return min(d, n - d)
 
 
+def _sample(ids: list[str], n: int | None, seed: int = 0) -> list[str]:
+    """``n`` of ``ids`` drawn without replacement (seeded), in their sorted order; all when n is None."""
+    ids = sorted(ids)
+    if n is None or n >= len(ids):
+        return ids
+    pick = np.random.default_rng(seed).permutation(len(ids))[:n]
+    return [ids[i] for i in sorted(pick)]
+
+
 def photo_rows(net_dir: Path, ids: list[str], true_bins: dict[str, int], images: Path, hypotheses: int,
                cache: Path) -> list[dict]:
     """One row per photo: its true bin and per hypothesis (bin, probability, residual, docking cost)."""
@@ -127,6 +136,8 @@ def main() -> None:
     ap.add_argument("--tune-fraction", type=float, default=0.2)
     ap.add_argument("--tune-seed", type=int, default=1)
     ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--max-photos", type=int, default=None,
+                    help="Use only this many tuning and test photos (a seeded sample; each costs ~4 reconstructions).")
     args = ap.parse_args()
 
     from vvn.collection import load_collection
@@ -144,14 +155,14 @@ def main() -> None:
     prep = prepare_network(args.train, args.work / "tune", build, test_fraction=args.tune_fraction,
                            seed=args.tune_seed, workers=args.workers, progress=False)
     by_id = {i.id: i for i in prep.collection.instances}
-    tune_ids = [i for i in prep.split.test if by_id[i].camera is not None]
+    tune_ids = _sample([i for i in prep.split.test if by_id[i].camera is not None], args.max_photos)
     tune_bins = {i: azimuth_bin(by_id[i].camera.R) for i in tune_ids}
     rows_tune = photo_rows(prep.net_dir, tune_ids, tune_bins, args.images, args.hypotheses, args.work / "rows_tune.json")
 
     train = prep.collection
     test = remap_keypoints(load_collection(args.test), train.keypoint_names)
     cams = cameras_in_frame(test, training_shape(train))["cameras"]
-    test_ids = [i.id for i in test.instances if cams[i.id] is not None]
+    test_ids = _sample([i.id for i in test.instances if cams[i.id] is not None], args.max_photos)
     test_bins = {i: azimuth_bin(cams[i].R) for i in test_ids}
     rows_test = photo_rows(args.net, test_ids, test_bins, args.images, args.hypotheses, args.work / "rows_test.json")
 
@@ -160,6 +171,7 @@ def main() -> None:
     out = {
         "benchmark": "photo_pose_choice",
         "train": str(args.train), "test": str(args.test), "net": str(args.net), "hypotheses": args.hypotheses,
+        "max_photos": args.max_photos,
         "tuning": {"photos": len(rows_tune), "network": str(prep.net_dir), "tune_fraction": args.tune_fraction,
                    "tune_seed": args.tune_seed, "failed": sum("bins" not in r for r in rows_tune)},
         "tuned_rule": {"prior": rule.prior, "residual": rule.residual, "docking": rule.docking,
