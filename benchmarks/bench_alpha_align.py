@@ -3,7 +3,7 @@ several warp weights ``alpha_scale`` on one collection (issue 13's alpha lever).
 ``OUT-a<alpha>`` (shared with bench_levers.py --alpha-scale).
 
 Usage: .venv/bin/python benchmarks/bench_alpha_align.py DIR --out OUT --alphas 4,1,0.25 [--dock-objects 10,5]
-    [--features sift]
+    [--dock-alpha 1,0.25] [--features sift]
 """
 
 from __future__ import annotations
@@ -25,18 +25,22 @@ def main() -> None:
     ap.add_argument("--features", default="sift")
     ap.add_argument("--weights", default=None)
     ap.add_argument("--dock-objects", default="10", help="comma-separated docking-object counts")
+    ap.add_argument("--dock-alpha", default="1", help="comma-separated docking box-prior weights (x the network's alpha)")
     ap.add_argument("--out-as-is", action="store_true", help="use --out itself (one alpha), not OUT-a<alpha>")
     a = ap.parse_args()
     res = {}
-    for al in a.alphas.split(","):
-        for nd in a.dock_objects.split(","):
-            st = AlignEvalSettings(build=BuildSettings(alpha_scale=float(al),
-                                                       features=make_config(a.features, weights=a.weights)),
-                                   methods=("vvn",), examples=0, dock_objects=int(nd))
-            rep = evaluate_alignment(a.collection, a.out if a.out_as_is else f"{a.out}-a{al}", st, progress=False)
-            res[f"alpha{al}_dock{nd}"] = {"bins_deg": rep["bins_deg"], "vvn": rep["methods"]["vvn"], "pairs": rep["pairs"]}
-            print(f"alpha_scale {al} dock objects {nd}: "
-                  + " ".join("-" if v is None else f"{v:.1f}" for v in rep["methods"]["vvn"]), file=sys.stderr, flush=True)
+    runs = [(al, nd, da) for al in a.alphas.split(",") for nd in a.dock_objects.split(",")
+            for da in a.dock_alpha.split(",")]
+    for al, nd, da in runs:
+        st = AlignEvalSettings(build=BuildSettings(alpha_scale=float(al),
+                                                   features=make_config(a.features, weights=a.weights)),
+                               methods=("vvn",), examples=0, dock_objects=int(nd), dock_alpha_scale=float(da))
+        rep = evaluate_alignment(a.collection, a.out if a.out_as_is else f"{a.out}-a{al}", st, progress=False,
+                                 overwrite=True)  # one report.json per network folder: each run rewrites it
+        key = f"alpha{al}_dock{nd}" + ("" if float(da) == 1.0 else f"_dockalpha{da}")
+        res[key] = {"bins_deg": rep["bins_deg"], "vvn": rep["methods"]["vvn"], "pairs": rep["pairs"]}
+        print(f"alpha_scale {al} dock objects {nd} dock alpha x{da}: "
+              + " ".join("-" if v is None else f"{v:.1f}" for v in rep["methods"]["vvn"]), file=sys.stderr, flush=True)
     print(json.dumps(res, indent=1))
 
 

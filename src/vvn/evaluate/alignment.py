@@ -76,6 +76,8 @@ class AlignEvalSettings:
     dock_rule : docking rule, "cheapest_incoming" (the paper's) or "all" (see vvn.network.dock).
     dock_objects : docking objects, nearest in pose (default 5 as :class:`vvn.network.dock.DockSettings`;
         the paper's 10 is a setting).
+    dock_alpha_scale : the docking box prior's weight relative to the network's alpha
+        (:class:`vvn.network.dock.DockSettings` ``alpha_scale``; 1 = the paper).
     keypoints : score only these keypoint names (e.g. those another collection also has); None: all.
     rename : ``(old, new)`` pairs renaming the separate test collection's keypoints to the training
         collection's names before they are shared (applied at once: ``a=b,b=a`` swaps). The car photos
@@ -92,6 +94,7 @@ class AlignEvalSettings:
     examples: int = 2
     dock_rule: str = "cheapest_incoming"
     dock_objects: int = 5
+    dock_alpha_scale: float = 1.0
     keypoints: tuple[str, ...] | None = None
     rename: tuple[tuple[str, str], ...] | None = None
 
@@ -196,7 +199,8 @@ def _evaluate_alignment(collection, out, settings: AlignEvalSettings, *, test=No
     else:
         def ref_R(inst):
             return inst.camera.R
-    aligner = Aligner(net_dir, DockSettings(objects=st.dock_objects, rule=st.dock_rule))
+    aligner = Aligner(net_dir, DockSettings(objects=st.dock_objects, rule=st.dock_rule,
+                                            alpha_scale=st.dock_alpha_scale))
     net = aligner.network
     train = _network_objects(net, by_id, ref_R)
     t_build = time.perf_counter() - t0
@@ -294,7 +298,8 @@ def _evaluate_alignment(collection, out, settings: AlignEvalSettings, *, test=No
         "split": {"train_models": split.train_sources, "test_models": split.test_sources,
                   "train_instances": len(train_col), "test_instances": len(tests), "test_skipped_no_camera": skipped},
         "network": {"objects": net.num_objects, "nodes": net.num_nodes, "k": int(net.settings["k"]),
-                    "dock_rule": st.dock_rule, "dock_objects": st.dock_objects},
+                    "dock_rule": st.dock_rule, "dock_objects": st.dock_objects,
+                    "dock_alpha_scale": st.dock_alpha_scale},
         "timings_s": {"cameras_network": round(t_build, 2), "methods": round(t_methods, 2)},
     }
     for m in st.methods:
