@@ -7,8 +7,12 @@ estimated from keypoints when absent; test models are only ever scored):
   descriptors' median distance as the build does) between every test object and every training
   object (and mirror), scored against the truth correspondence of
   :mod:`vvn.evaluate.correspondence` by viewpoint bin (``--prior box``: the docking cost instead,
-  one box-affine term and no test keypoints), for the base descriptor and for the learned
-  projection trained on the TRAINING split's truth (or loaded with ``--learned-from``). Minutes.
+  one box-affine term and no test keypoints; ``--concat``: also the base descriptor concatenated
+  with others at the same grid points, raw and projected), for the base descriptor and for the learned
+  projection trained on the TRAINING split's truth (or loaded with ``--learned-from``); with
+  ``--learned`` also the separation on held-out pairs among the TEST models: the share of
+  (matching, non-matching) pairs whose match is the closer one in descriptor space, for random and
+  for hard (nearest in base descriptor) negatives. Minutes.
 * default: the network of ``vvn eval`` built with the given feature settings (``--learned``: the
   projection trained at build time on the training split), then ``vvn eval dense`` (dense error
   by bin), ``vvn eval align`` (keypoint-transfer error by bin, method vvn) and ``vvn eval recon``
@@ -64,7 +68,7 @@ def quick(a) -> dict:
     from vvn.evaluate.protocol import split_by_source
     from vvn.evaluate.reconstruction import _surface_at
     from vvn.features import compute_collection_features, load_collection_features
-    from vvn.features.learned import learn_projection, load_projection
+    from vvn.features.learned import LearnedProjection, learn_projection, load_projection
     from vvn.geometry.warps import box_affine, mask_box
     from vvn.network.edges import default_alpha, median_descriptor_distance, pair_costs
     from vvn.network.model import NetworkObject
@@ -79,15 +83,51 @@ def quick(a) -> dict:
     feats = load_collection_features(a.collection, config.backend, config.stride)
     by_id = {i.id: i for i in col.instances}
     train = [by_id[i] for i in split.train]
-    tests = [by_id[i] for i in split.test][: a.max_instances]
+    tests = [by_id[i] for i in split.test]
+    if a.max_instances:  # evenly spread over the test instances (models and views)
+        tests = tests[:: max(1, len(tests) // a.max_instances)][: a.max_instances]
     train_objs = train + [col.mirrored(i) for i in train]
     variants = {"base": None}
+    if a.concat:  # extra descriptors at the same grid points, concatenated (each block unit norm)
+        from vvn.features import make_config as mk
+
+        specs = {"sift6": ("sift", {"size": 6.0}), "sift18": ("sift", {"size": 18.0}),
+                 "sift24": ("sift", {"size": 24.0}), "mnet16": ("mobilenet", {"layers": "s16+s16"}),
+                 "mnet8": ("mobilenet", {"layers": "s8+s16"})}
+        extra = [mk(specs[n][0], config.stride, a.weights if specs[n][0] == "mobilenet" else None, **specs[n][1])
+                 for n in a.concat.split(",")]
+        objs_all = {o.id: o for o in col.instances} | {m.id: m for m in (col.mirrored(i) for i in col.instances)}
+        base_feats = feats
+        feats = {}
+        for iid, f in base_feats.items():
+            o = objs_all[iid]
+            blocks = [f.descriptors] + [c.extract(o.image, o.mask).descriptors for c in extra]
+            feats[iid] = replace(f, descriptors=np.concatenate(blocks, 1) / np.sqrt(len(blocks)))
+        D0 = base_feats[next(iter(base_feats))].dim
+        first = type("First", (), {"apply": staticmethod(lambda d: d[:, :D0] * np.sqrt(len(extra) + 1))})
+        variants = {"base": first, "concat": None}
     if a.learned:
         tcol = replace(col, instances=train)
         variants["learned"] = learn_projection(tcol, feats, config.record(), _learned(a))
     if a.learned_from:
         variants["learned_from"] = load_projection(a.learned_from)
     surfaces = {o.id: VisibleSurface(o) for o in train_objs}
+    separation = {}
+    if a.learned:  # held-out separation: pairs among the TEST models (scored only, never trained on)
+        from vvn.features.learned import training_pairs
+
+        tst = replace(col, instances=[by_id[i] for i in split.test])
+        for mining in ("random", "hard"):
+            s = training_pairs(tst, feats, replace(_learned(a), mining=mining, pairs_per_object=20))
+            row = {}
+            for name, proj in variants.items():
+                f = (lambda d: d) if proj is None else proj.apply
+                p = np.linalg.norm(f(s.pos_a) - f(s.pos_b), axis=1)
+                q = np.linalg.norm(f(s.neg_a) - f(s.neg_b), axis=1)
+                row[name] = float((p[:, None] < q[None, :: max(1, len(q) // 4000)]).mean())
+            separation[mining] = dict(row, positives=len(s.pos_a))
+            print(f"separation ({mining} negatives, {len(s.pos_a)} held-out matches): "
+                  + ", ".join(f"{k} {v:.3f}" for k, v in row.items()), file=sys.stderr, flush=True)
 
     def nobj(inst, f, desc):
         return NetworkObject(inst.id, inst.id, bool(inst.mirrored), f.positions, desc, f.to_resized(inst.keypoints),
@@ -95,7 +135,7 @@ def quick(a) -> dict:
                              feature_scale=f.scale, feature_offset=f.offset, size=np.array(f.size))
 
     out = {"collection": a.collection, "features": config.record(), "tests": len(tests),
-           "train_objects": len(train_objs), "variants": {}}
+           "train_objects": len(train_objs), "separation": separation, "variants": {}}
     for name, proj in variants.items():
         t0 = time.perf_counter()
         tf = (lambda d: d) if proj is None else proj.apply
@@ -127,7 +167,7 @@ def quick(a) -> dict:
                                                       "warp_coefficient", "pairs")}
         out["variants"][name]["overall_median_error"] = rep["overall"]["median_error"]
         out["variants"][name]["alpha"] = alpha
-        if proj is not None:
+        if isinstance(proj, LearnedProjection):
             out["variants"][name]["projection"] = {"dim": proj.dim, "info": proj.info,
                                                    "top_eigenvalues": proj.eigenvalues[:5].tolist()}
         print(f"{name:12s} edge error by bin {_fmt(rep['median_error'])} (visible {_fmt(rep['median_error_visible'])};"
@@ -144,7 +184,8 @@ def full(a) -> dict:
     from vvn.network.build import BuildSettings
     from vvn.network.dock import DockSettings
 
-    build = BuildSettings(k=a.k, features=_config(a), learned=_learned(a), learned_from=a.learned_from)
+    build = BuildSettings(k=a.k, alpha_scale=a.alpha_scale, features=_config(a), learned=_learned(a),
+                          learned_from=a.learned_from)
     t0 = time.perf_counter()
     prep = prepare_network(a.collection, a.out, build, workers=1, progress=False)
     out = {"collection": a.collection, "out": a.out, "seconds": {"network": round(time.perf_counter() - t0, 1)}}
@@ -187,7 +228,7 @@ def main() -> None:
     ap.add_argument("--layers", default=None, help="mobilenet layers preset")
     ap.add_argument("--sift-size", type=float, default=None)
     ap.add_argument("--k", type=int, default=30)
-    ap.add_argument("--alpha-scale", type=float, default=4.0, help="(--quick) the warp weight's constant")
+    ap.add_argument("--alpha-scale", type=float, default=4.0, help="the warp weight's constant (network build; --quick: the edges')")
     ap.add_argument("--learned", action="store_true")
     ap.add_argument("--learned-from", default=None)
     ap.add_argument("--dim", type=int, default=64)
@@ -199,6 +240,8 @@ def main() -> None:
     ap.add_argument("--mining", default="random")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--concat", default=None, help="(--quick) extra descriptors concatenated to the base one: "
+                    "comma-separated from sift6, sift18, sift24, mnet16, mnet8")
     ap.add_argument("--prior", choices=("tps", "box"), default="tps",
                     help="(--quick) the 2D prior: the network edges' keypoint TPS, or docking's box map")
     ap.add_argument("--skip-recon", action="store_true")
