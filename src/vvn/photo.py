@@ -20,9 +20,10 @@
 
        score_k = prior * log p_k - residual * (r_k / min r - 1) - docking * (c_k / min c - 1)
 
-   :data:`CHOICE_RULES` names the rules (``"lowest_residual"``, the default: the residual alone;
-   ``"classifier"``: the top bin). The report says which hypothesis was kept, by which rule, and
-   lists every hypothesis's measures and score.
+   :data:`CHOICE_RULES` names the rules (``"classifier"``, the default: the classifier's most
+   probable bin, chosen on training photos; ``"lowest_residual"``: the residual alone, the issue's
+   first rule). Every hypothesis is still aligned and reconstructed, and the report says which was
+   kept, by which rule, and lists every hypothesis's measures and score.
 """
 
 from __future__ import annotations
@@ -141,12 +142,16 @@ def _excess(x: np.ndarray) -> np.ndarray:
     return x / max(float(x[ok].min()), 1e-12) - 1.0
 
 
-#: The named rules (``benchmarks/photo_pose_choice.py`` measures them on the car photos).
+#: The named rules (``benchmarks/photo_pose_choice.py`` measures them on the car photos). The
+#: default, ``"classifier"``, is the rule that grid search chose on TRAINING photos only (the car
+#: photos' training side split again by image): no weight on the residual or the docking cost
+#: beat the classifier's probability alone there, and the lowest residual alone was worse
+#: (docs/real-photos.md, "Choosing among the pose hypotheses").
 CHOICE_RULES: dict[str, ChoiceRule] = {
-    "lowest_residual": ChoiceRule("lowest_residual", residual=1.0),
     "classifier": ChoiceRule("classifier", prior=1.0),
+    "lowest_residual": ChoiceRule("lowest_residual", residual=1.0),
 }
-DEFAULT_CHOICE = "lowest_residual"
+DEFAULT_CHOICE = "classifier"
 
 
 @dataclass(frozen=True)
