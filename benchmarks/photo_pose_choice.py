@@ -54,14 +54,18 @@ def _sample(ids: list[str], n: int | None, seed: int = 0) -> list[str]:
 
 
 def photo_rows(net_dir: Path, ids: list[str], true_bins: dict[str, int], images: Path, hypotheses: int,
-               cache: Path) -> list[dict]:
-    """One row per photo: its true bin and per hypothesis (bin, probability, residual, docking cost)."""
+               cache: Path, cached_only: bool = False) -> list[dict]:
+    """One row per photo: its true bin and per hypothesis (bin, probability, residual, docking cost).
+
+    ``cached_only``: only the photos already in ``cache`` (a run cut short), nothing computed."""
     from vvn.errors import VvnError
     from vvn.network.align import Aligner
     from vvn.photo import load_photo, run_photo
     from vvn.pose import load_network_pose
 
     rows = {r["id"]: r for r in json.loads(cache.read_text())} if cache.exists() else {}
+    if cached_only:
+        return [rows[i] for i in ids if i in rows]
     aligner, clf = None, None
     for n, iid in enumerate(ids):
         if iid in rows:
@@ -136,6 +140,8 @@ def main() -> None:
     ap.add_argument("--tune-fraction", type=float, default=0.2)
     ap.add_argument("--tune-seed", type=int, default=1)
     ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--cached-only", action="store_true",
+                    help="Fit and report on the photos already cached in --work (a run cut short); compute none.")
     ap.add_argument("--max-photos", type=int, default=None,
                     help="Use only this many tuning and test photos (a seeded sample; each costs ~4 reconstructions).")
     args = ap.parse_args()
@@ -157,21 +163,23 @@ def main() -> None:
     by_id = {i.id: i for i in prep.collection.instances}
     tune_ids = _sample([i for i in prep.split.test if by_id[i].camera is not None], args.max_photos)
     tune_bins = {i: azimuth_bin(by_id[i].camera.R) for i in tune_ids}
-    rows_tune = photo_rows(prep.net_dir, tune_ids, tune_bins, args.images, args.hypotheses, args.work / "rows_tune.json")
+    rows_tune = photo_rows(prep.net_dir, tune_ids, tune_bins, args.images, args.hypotheses, args.work / "rows_tune.json",
+                           args.cached_only)
 
     train = prep.collection
     test = remap_keypoints(load_collection(args.test), train.keypoint_names)
     cams = cameras_in_frame(test, training_shape(train))["cameras"]
     test_ids = _sample([i.id for i in test.instances if cams[i.id] is not None], args.max_photos)
     test_bins = {i: azimuth_bin(cams[i].R) for i in test_ids}
-    rows_test = photo_rows(args.net, test_ids, test_bins, args.images, args.hypotheses, args.work / "rows_test.json")
+    rows_test = photo_rows(args.net, test_ids, test_bins, args.images, args.hypotheses, args.work / "rows_test.json",
+                           args.cached_only)
 
     rule = tune(rows_tune)
     named = {k: v for k, v in CHOICE_RULES.items()}
     out = {
         "benchmark": "photo_pose_choice",
         "train": str(args.train), "test": str(args.test), "net": str(args.net), "hypotheses": args.hypotheses,
-        "max_photos": args.max_photos,
+        "max_photos": args.max_photos, "cached_only": args.cached_only,
         "tuning": {"photos": len(rows_tune), "network": str(prep.net_dir), "tune_fraction": args.tune_fraction,
                    "tune_seed": args.tune_seed, "failed": sum("bins" not in r for r in rows_tune)},
         "tuned_rule": {"prior": rule.prior, "residual": rule.residual, "docking": rule.docking,

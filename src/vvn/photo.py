@@ -20,10 +20,10 @@
 
        score_k = prior * log p_k - residual * (r_k / min r - 1) - docking * (c_k / min c - 1)
 
-   :data:`CHOICE_RULES` names the rules (``"classifier"``, the default: the classifier's most
-   probable bin, chosen on training photos; ``"lowest_residual"``: the residual alone, the issue's
-   first rule). Every hypothesis is still aligned and reconstructed, and the report says which was
-   kept, by which rule, and lists every hypothesis's measures and score.
+   :data:`CHOICE_RULES` names the rules (``"combined"``, the default, chosen on training photos:
+   the classifier's log probability minus 8 times the relative residual excess; ``"classifier"``:
+   the top bin; ``"lowest_residual"``: the residual alone, the issue's first rule). The report says
+   which hypothesis was kept, by which rule, and lists every hypothesis's measures and score.
 """
 
 from __future__ import annotations
@@ -143,15 +143,16 @@ def _excess(x: np.ndarray) -> np.ndarray:
 
 
 #: The named rules (``benchmarks/photo_pose_choice.py`` measures them on the car photos). The
-#: default, ``"classifier"``, is the rule that grid search chose on TRAINING photos only (the car
-#: photos' training side split again by image): no weight on the residual or the docking cost
-#: beat the classifier's probability alone there, and the lowest residual alone was worse
-#: (docs/real-photos.md, "Choosing among the pose hypotheses").
+#: default, ``"combined"`` (``log p - 8 (r / min r - 1)``), is the rule the grid search chose on
+#: TRAINING photos only (the car photos' training side split again by image, 19 photos): it kept the
+#: right bin in 9 of them, the classifier's top bin in 8 and the lowest residual alone in 7; the
+#: docking cost got no weight (docs/real-photos.md, "Choosing among the pose hypotheses").
 CHOICE_RULES: dict[str, ChoiceRule] = {
+    "combined": ChoiceRule("combined", prior=1.0, residual=8.0),
     "classifier": ChoiceRule("classifier", prior=1.0),
     "lowest_residual": ChoiceRule("lowest_residual", residual=1.0),
 }
-DEFAULT_CHOICE = "classifier"
+DEFAULT_CHOICE = "combined"
 
 
 @dataclass(frozen=True)
