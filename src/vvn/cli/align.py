@@ -7,7 +7,7 @@ import time
 import click
 import numpy as np
 
-from .common import LibraryChoice, emit, json_option, overwrite_option
+from .common import LibraryChoice, emit, json_option, overwrite_option, pose_choice_options
 
 from ..geometry.rotations import parse_viewpoint
 
@@ -28,11 +28,7 @@ __all__ = ["register"]
 @click.option("--box", default=None, metavar="X,Y,W,H", help="Object box in --image (GrabCut inside it when no --mask).")
 @click.option("--viewpoint", metavar="AZ,EL,THETA", default=None,
               help="Viewpoint of --image in degrees [default: the network's pose classifier].")
-@click.option("--hypotheses", type=click.IntRange(1, 24), default=4, show_default=True,
-              help="Pose-classifier bins tried without --viewpoint; the best by --choice is kept.")
-@click.option("--choice", type=LibraryChoice("vvn.photo", "CHOICE_RULES"), default="combined", show_default=True,
-              help="Rule keeping one pose hypothesis: classifier log probability minus 8 x the relative residual excess "
-                   "(combined, chosen on training photos), the classifier's top bin, or the lowest residual.")
+@pose_choice_options
 @click.option("--docking-objects", type=click.IntRange(min=1), default=5, show_default=True,
               help="Docking objects nearest in pose (the paper's 10 is a setting).")
 @click.option("--dock-rule", type=LibraryChoice("vvn.network.dock", "DOCK_RULES"), default="cheapest_incoming",

@@ -79,6 +79,17 @@ def backend_option(f: Callable) -> Callable:
                         show_default=True, help="Grid features.")(f)
 
 
+def pose_choice_options(f: Callable) -> Callable:
+    """``--hypotheses`` and ``--choice`` of the photo-only commands (``vvn align --image``, ``vvn reconstruct``)."""
+    f = click.option("--choice", type=LibraryChoice("vvn.photo", "CHOICE_RULES"), default="combined",
+                     show_default=True,
+                     help="Rule keeping one pose hypothesis: classifier log probability minus 8 x the relative "
+                          "residual excess (combined, chosen on training photos), the classifier's top bin, or the "
+                          "lowest residual.")(f)
+    return click.option("--hypotheses", type=click.IntRange(1, 24), default=4, show_default=True,
+                        help="Pose-classifier bins tried without --viewpoint; the best by --choice is kept.")(f)
+
+
 def learned_options(f: Callable) -> Callable:
     for opt in reversed((
         click.option("--learned/--no-learned", default=False, show_default=True,

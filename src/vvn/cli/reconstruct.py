@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from .common import LibraryChoice, emit, json_option, overwrite_option
+from .common import LibraryChoice, emit, json_option, overwrite_option, pose_choice_options
 
 from ..geometry.rotations import parse_viewpoint
 
@@ -19,11 +19,7 @@ __all__ = ["register"]
 @click.option("--box", default=None, metavar="X,Y,W,H", help="Object box in pixels (GrabCut inside it when no --mask).")
 @click.option("--viewpoint", default=None,
               help="AZ,EL,THETA of the object in degrees (PASCAL3D+ convention) [default: the network's pose classifier].")
-@click.option("--hypotheses", type=click.IntRange(1, 24), default=4, show_default=True,
-              help="Pose-classifier bins tried without --viewpoint; the best by --choice is kept.")
-@click.option("--choice", type=LibraryChoice("vvn.photo", "CHOICE_RULES"), default="combined", show_default=True,
-              help="Rule keeping one pose hypothesis: classifier log probability minus 8 x the relative residual excess "
-                   "(combined, chosen on training photos), the classifier's top bin, or the lowest residual.")
+@pose_choice_options
 @click.option("--out", "out", type=click.Path(file_okay=False), required=True, help="Output directory.")
 @click.option("--mirror/--no-mirror", default=True, show_default=True, help="Use the mirrored image as a second view.")
 @click.option("--inliers/--no-inliers", default=True, show_default=True, help="Synthetic inlier extrapolation.")
