@@ -26,14 +26,16 @@ def main() -> None:
     ap.add_argument("--weights", default=None)
     ap.add_argument("--dock-objects", default="10", help="comma-separated docking-object counts")
     ap.add_argument("--dock-alpha", default="1", help="comma-separated docking box-prior weights (x the network's alpha)")
+    ap.add_argument("--prior", default=None, help="network build: the edges' warp prior (tps or depth)")
     ap.add_argument("--out-as-is", action="store_true", help="use --out itself (one alpha), not OUT-a<alpha>")
     a = ap.parse_args()
     res = {}
     runs = [(al, nd, da) for al in a.alphas.split(",") for nd in a.dock_objects.split(",")
             for da in a.dock_alpha.split(",")]
     for al, nd, da in runs:
+        pkw = {} if a.prior is None else {"prior": a.prior}
         st = AlignEvalSettings(build=BuildSettings(alpha_scale=float(al),
-                                                   features=make_config(a.features, weights=a.weights)),
+                                                   features=make_config(a.features, weights=a.weights), **pkw),
                                methods=("vvn",), examples=0, dock_objects=int(nd), dock_alpha_scale=float(da))
         rep = evaluate_alignment(a.collection, a.out if a.out_as_is else f"{a.out}-a{al}", st, progress=False,
                                  overwrite=True)  # one report.json per network folder: each run rewrites it

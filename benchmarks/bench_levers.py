@@ -99,6 +99,7 @@ def main() -> None:
     ap.add_argument("--weights", default=None)
     ap.add_argument("--k", type=int, default=30)
     ap.add_argument("--alpha-scale", type=float, default=None, help="network build: the warp weight's constant")
+    ap.add_argument("--prior", default=None, help="network build: the edges' warp prior (tps or depth)")
     ap.add_argument("--variants", default=",".join(VARIANTS))
     ap.add_argument("--max-instances", type=int, default=None)
     ap.add_argument("--dense", action="store_true", help="also the dense correspondence error of each variant's matches")
@@ -109,10 +110,12 @@ def main() -> None:
         raise SystemExit(f"unknown variants {bad} (choose from {', '.join(VARIANTS)})")
     t0 = time.perf_counter()
     bkw = {} if a.alpha_scale is None else {"alpha_scale": a.alpha_scale}
+    if a.prior is not None:
+        bkw["prior"] = a.prior
     prep = prepare_network(a.collection, a.out,
                            BuildSettings(k=a.k, features=make_config(a.features, weights=a.weights), **bkw),
                            progress=False)
-    out = {"collection": a.collection, "features": a.features, "k": a.k, "alpha_scale": a.alpha_scale,
+    out = {"collection": a.collection, "features": a.features, "k": a.k, "alpha_scale": a.alpha_scale, "prior": a.prior,
            "variants": {}}
     dense_done: dict[str, dict] = {}
     for v in names:

@@ -35,6 +35,7 @@ from ..geometry.rotations import rotation_to_viewpoint
 from ..geometry.warps import COLLINEAR_TOL, DUPLICATE_TOL, mask_box
 from ..pose import POSE_FILE, train_network_pose
 from ..progress import bar as progress_bar
+from .depth_prior import PRIORS, DepthPriorSettings, build_depth_prior
 from .edges import (
     DEFAULT_ALPHA_SCALE,
     DEFAULT_K,
@@ -84,6 +85,10 @@ class BuildSettings:
         match with it; None (default): the paper's descriptors.
     learned_from : instead, use the projection trained with another network (its NET directory or
         its ``descriptor.npz``), e.g. on another class; its base features must be these.
+    prior : the edges' warp prior: ``"tps"``, the paper's 2D thin-plate spline on the shared
+        keypoints, or ``"depth"``, grid points lifted to 3D through the keypoint shape and the
+        estimated cameras (:mod:`vvn.network.depth_prior`, beyond the paper).
+    depth_prior : settings of the ``"depth"`` prior.
     """
 
     k: int = DEFAULT_K
@@ -96,8 +101,14 @@ class BuildSettings:
     collinear_tol: float = COLLINEAR_TOL
     learned: LearnedSettings | None = None
     learned_from: str | None = None
+    prior: str = "tps"
+    depth_prior: DepthPriorSettings = DepthPriorSettings()
 
     def __post_init__(self) -> None:
+        if self.prior not in PRIORS:
+            raise VvnError(f"prior must be one of {', '.join(PRIORS)}, got {self.prior!r}")
+        if not isinstance(self.depth_prior, DepthPriorSettings):
+            raise VvnError(f"depth_prior must be a DepthPriorSettings, got {self.depth_prior!r}")
         if int(self.k) != self.k or self.k < 1:
             raise VvnError(f"k must be a positive integer, got {self.k!r}")
         if self.alpha is not None and not (np.isfinite(self.alpha) and self.alpha >= 0):
@@ -170,9 +181,13 @@ def build_graph(objects: Sequence[NetworkObject], settings: BuildSettings = Buil
     pairs = pose_neighbours(rotations, settings.k)
     if threads is None:
         threads = min(os.cpu_count() or 1, 8)
+    prior = None
+    if settings.prior == "depth":
+        prior = build_depth_prior(objects, settings.depth_prior, duplicate_tol=settings.duplicate_tol,
+                                  collinear_tol=settings.collinear_tol)
     src, dst, cost, stats = build_edges(
         objects, pairs, alpha, duplicate_tol=settings.duplicate_tol, collinear_tol=settings.collinear_tol,
-        threads=threads, progress=progress,
+        threads=threads, progress=progress, prior=prior,
     )
     st: dict[str, Any] = {
         "format": NETWORK_FORMAT,
@@ -194,6 +209,7 @@ def build_graph(objects: Sequence[NetworkObject], settings: BuildSettings = Buil
         "pairs": int(len(pairs)),
         "edges": int(len(src)),
         "warps": stats,
+        "prior": _prior_record(settings),
     }
     if extra_settings:
         st.update(extra_settings)
@@ -310,7 +326,14 @@ def collection_objects(
 
 
 _KEY_FIELDS = ("k", "alpha_given", "alpha_scale", "backend", "stride", "collection", "collection_sha256",
-               "cameras_sha256", "mirrors", "median_samples", "seed", "features", "weights", "learned")
+               "cameras_sha256", "mirrors", "median_samples", "seed", "features", "weights", "learned", "prior")
+
+
+def _prior_record(settings: BuildSettings) -> dict[str, Any] | None:
+    """None for the paper's TPS prior (networks built before the depth prior have no record)."""
+    if settings.prior == "tps":
+        return None
+    return {"kind": settings.prior, **settings.depth_prior.to_json()}
 
 
 def _settings_key(st: dict[str, Any]) -> dict[str, Any]:
@@ -420,6 +443,7 @@ def build_network(
         "features": record,
         "weights": None if config.weights is None else str(Path(config.weights).resolve()),
         "learned": _learned_key(settings),
+        "prior": _prior_record(settings),
     }
     reuse = False
     if out.exists() and not overwrite and (out / "settings.json").exists():

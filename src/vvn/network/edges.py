@@ -157,16 +157,25 @@ def pair_costs(
     duplicate_tol: float = DUPLICATE_TOL,
     collinear_tol: float = COLLINEAR_TOL,
     exact: bool = True,
+    prior=None,
+    ij: tuple[int, int] | None = None,
 ) -> np.ndarray:
     """The full matching-cost matrix E (M_a, M_b) of paper eq. 1 between two objects.
 
     ``exact=True`` computes it in float64 (reference for tests); the build uses the float32 path.
+    ``prior`` (a :class:`vvn.network.depth_prior.DepthPrior`) with ``ij`` (the two objects' indices
+    in it) replaces the keypoint TPS by the keypoint-depth prior.
     """
-    gab = fit_keypoint_warp(a.keypoints, b.keypoints, a.box, b.box, duplicate_tol=duplicate_tol, collinear_tol=collinear_tol)
-    gba = fit_keypoint_warp(b.keypoints, a.keypoints, b.box, a.box, duplicate_tol=duplicate_tol, collinear_tol=collinear_tol)
     xa = np.asarray(a.positions, np.float64)
     xb = np.asarray(b.positions, np.float64)
-    ga, gb = gab(xa), gba(xb)
+    if prior is None:
+        gab = fit_keypoint_warp(a.keypoints, b.keypoints, a.box, b.box, duplicate_tol=duplicate_tol, collinear_tol=collinear_tol)
+        gba = fit_keypoint_warp(b.keypoints, a.keypoints, b.box, a.box, duplicate_tol=duplicate_tol, collinear_tol=collinear_tol)
+        ga, gb = gab(xa), gba(xb)
+    else:
+        if ij is None:
+            raise VvnError("pair_costs with a prior needs the objects' indices ij")
+        ga, gb = prior.predict(ij[0], ij[1])[0], prior.predict(ij[1], ij[0])[0]
     dt = np.float64 if exact else np.float32
     da = np.asarray(a.descriptors, dt)
     db = np.asarray(b.descriptors, dt)
@@ -234,6 +243,7 @@ def build_edges(
     collinear_tol: float = COLLINEAR_TOL,
     threads: int = 2,
     progress: bool = True,
+    prior=None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, int]]:
     """Directed argmin edges for every linked pair.
 
@@ -242,13 +252,16 @@ def build_edges(
     objects : the N network objects.
     pairs : (P, 2) linked pairs ``i < j``.
     alpha : warp weight.
+    prior : None for the paper's keypoint TPS ``g_ij``; a :class:`vvn.network.depth_prior.DepthPrior`
+        of these objects for the keypoint-depth prior (beyond the paper).
     threads : worker threads over the pairs (the GEMM and the fused argmin kernel release the GIL;
         BLAS is held to one thread per worker, which is much faster than BLAS's own threading on
         these small products). The result does not depend on it.
 
     Returns
     -------
-    src, dst : (E,) int64 node indices; cost : (E,) float64 > 0; stats : counts of warps by kind.
+    src, dst : (E,) int64 node indices; cost : (E,) float64 > 0; stats : counts of warps by kind
+        (``tps``/``box_affine``, or ``depth``/``depth_tps`` with the depth prior).
     Edges are grouped by pair, in pair order: first i -> j (by u), then j -> i (by v).
     """
     sizes = np.array([len(o.positions) for o in objects], dtype=np.int64)
@@ -270,11 +283,16 @@ def build_edges(
     def one(p: int) -> None:
         i, j = int(pairs[p, 0]), int(pairs[p, 1])
         a, b = objects[i], objects[j]
-        gab = fit_keypoint_warp(a.keypoints, b.keypoints, a.box, b.box, duplicate_tol=duplicate_tol, collinear_tol=collinear_tol)
-        gba = fit_keypoint_warp(b.keypoints, a.keypoints, b.box, a.box, duplicate_tol=duplicate_tol, collinear_tol=collinear_tol)
-        kinds[p] = (gab.kind == "tps", gba.kind == "tps")
-        ga = gab(x64[i])  # (Mi, 2) g_ij(x_u)
-        gb = gba(x64[j])  # (Mj, 2) g_ji(x_v)
+        if prior is None:
+            gab = fit_keypoint_warp(a.keypoints, b.keypoints, a.box, b.box, duplicate_tol=duplicate_tol, collinear_tol=collinear_tol)
+            gba = fit_keypoint_warp(b.keypoints, a.keypoints, b.box, a.box, duplicate_tol=duplicate_tol, collinear_tol=collinear_tol)
+            kinds[p] = (gab.kind == "tps", gba.kind == "tps")
+            ga = gab(x64[i])  # (Mi, 2) g_ij(x_u)
+            gb = gba(x64[j])  # (Mj, 2) g_ji(x_v)
+        else:
+            ga, ka = prior.predict(i, j)
+            gb, kb = prior.predict(j, i)
+            kinds[p] = (ka == "depth_tps", kb == "depth_tps")
         G = d32[i] @ d32[j].T
         vstar, ustar = _pair_argmins(G, n32[i], n32[j], ga.astype(np.float32), x32[j], x32[i],
                                      gb.astype(np.float32), alpha32)
@@ -300,5 +318,7 @@ def build_edges(
                 for _ in ex.map(one, range(len(pairs))):
                     bar.update(1)
     tps = int(kinds.sum())
+    if prior is not None:
+        return src, dst, cost, {"depth_tps": tps, "depth": int(2 * len(pairs) - tps)}
     return src, dst, cost, {"tps": tps, "box_affine": int(2 * len(pairs) - tps)}
 

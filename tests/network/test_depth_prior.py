@@ -1,0 +1,190 @@
+"""Tests of vvn.network.depth_prior: the keypoint-depth warp prior of the network's edges."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vvn.errors import VvnError
+from vvn.geometry.rotations import random_rotations
+from vvn.network.build import BuildSettings, build_graph
+from vvn.network.depth_prior import (
+    DepthPriorSettings,
+    build_depth_prior,
+    fit_aspect,
+    lift_points,
+    resized_camera,
+    triangulate_keypoint_shape,
+)
+from vvn.network.edges import build_edges, pair_costs
+from vvn.network.model import NetworkObject
+
+S, T = 80.0, np.array([60.0, 55.0])
+
+
+def _objects(shape, rotations, *, aspects=None, positions=None, hide=None, seed=0, fs=1.0, off=(0.0, 0.0)):
+    """Network objects that see ``diag(aspect) shape`` exactly through their cameras.
+
+    Cameras are in original pixels (scale S, translation T); the resized frame is
+    ``(original - off) * fs``.
+    """
+    rng = np.random.default_rng(seed)
+    objs = []
+    for n, R in enumerate(rotations):
+        a = np.ones(3) if aspects is None else aspects[n]
+        kp = (S * (shape * a) @ R[:2].T + T - np.asarray(off)) * fs
+        if hide is not None:
+            kp[hide[n]] = np.nan
+        pos = rng.uniform(20, 100, size=(30, 2)) if positions is None else positions
+        objs.append(NetworkObject(f"o{n}", f"o{n}", False, pos, rng.normal(size=(len(pos), 8)).astype(np.float32),
+                                  kp, np.array([0.0, 0.0, 120.0, 120.0]), R, camera_scale=S, camera_t=T,
+                                  feature_scale=fs, feature_offset=np.asarray(off, float), size=np.array([150, 150])))
+    return objs
+
+
+def test_resized_camera_maps_original_pixels_to_the_feature_frame():
+    R = random_rotations(1, 3)[0]
+    o = _objects(np.eye(3), [R], fs=0.5, off=(10.0, 4.0))[0]
+    R2, s, t = resized_camera(o)
+    X = np.array([[0.1, -0.2, 0.3]])
+    orig = S * X @ R[:2].T + T
+    np.testing.assert_allclose(s * X @ R2[:2].T + t, (orig - [10.0, 4.0]) * 0.5)
+
+
+def test_triangulation_recovers_the_keypoint_shape():
+    rng = np.random.default_rng(0)
+    shape = rng.uniform(-0.5, 0.5, size=(8, 3))
+    hide = [rng.random(8) < 0.25 for _ in range(12)]
+    objs = _objects(shape, random_rotations(12, 1), hide=hide, fs=0.7, off=(5.0, 3.0))
+    X = triangulate_keypoint_shape(objs)
+    seen = np.array([sum(~h[z] for h in hide) >= 2 for z in range(8)])
+    np.testing.assert_allclose(X[seen], shape[seen], atol=1e-9)
+    # a keypoint nobody sees has no position
+    hide = [np.r_[True, np.zeros(7, bool)] for _ in range(4)]
+    assert np.isnan(triangulate_keypoint_shape(_objects(shape, random_rotations(4, 2), hide=hide))[0]).all()
+
+
+def test_aspect_fit_recovers_the_proportions_the_view_shows():
+    rng = np.random.default_rng(1)
+    shape = rng.uniform(-0.5, 0.5, size=(10, 3))
+    a_true = np.array([1.2, 0.9, 1.1])
+    R = random_rotations(1, 5)[0]
+    o = _objects(shape, [R], aspects=[a_true])[0]
+    # a weak prior: the two axes seen in the image are recovered; the line of sight is held by the prior
+    a = fit_aspect(o, shape, DepthPriorSettings(aspect_sd=100.0))
+    seen = R[:2] @ np.diag(a) - R[:2] @ np.diag(a_true)
+    assert np.abs(seen).max() < 1e-6
+    np.testing.assert_array_equal(fit_aspect(o, shape, DepthPriorSettings(aspect_sd=0.0)), np.ones(3))
+
+
+def test_lifting_a_planar_object_is_exact():
+    # a thin-plate spline reproduces affine functions: on a planar keypoint shape the interpolated
+    # depth is the plane's, so lifted points lie on the plane and project back where they came from
+    rng = np.random.default_rng(2)
+    uv = rng.uniform(-0.5, 0.5, size=(7, 2))
+    shape = np.c_[uv, 0.3 * uv[:, 0] - 0.2 * uv[:, 1] + 0.1]  # z = 0.3 x - 0.2 y + 0.1
+    R = random_rotations(1, 7)[0]
+    o = _objects(shape, [R])[0]
+    inside = (S * shape[:4] @ R[:2].T + T)  # points within the keypoints' span
+    P = lift_points(o, shape, inside)
+    np.testing.assert_allclose(P, shape[:4], atol=1e-9)
+    centre = S * shape.mean(0) @ R[:2].T + T
+    P = lift_points(o, shape, centre[None])
+    np.testing.assert_allclose(P[0, 2], 0.3 * P[0, 0] - 0.2 * P[0, 1] + 0.1, atol=1e-9)
+
+
+def test_lifting_clamps_depth_and_handles_few_keypoints():
+    rng = np.random.default_rng(3)
+    shape = rng.uniform(-0.5, 0.5, size=(6, 3))
+    R = random_rotations(1, 8)[0]
+    o = _objects(shape, [R])[0]
+    far = np.array([[1e4, 1e4], [-1e4, 3.0]])
+    d = lift_points(o, shape, far) @ R[2]
+    z = shape @ R[2]
+    assert np.all(d >= z.min() - 1e-9) and np.all(d <= z.max() + 1e-9)
+    # two visible keypoints: their mean depth everywhere
+    o2 = _objects(shape, [R], hide=[np.r_[False, False, True, True, True, True]])[0]
+    d2 = lift_points(o2, shape, rng.uniform(0, 100, size=(5, 2))) @ R[2]
+    np.testing.assert_allclose(d2, (shape[:2] @ R[2]).mean())
+    with pytest.raises(VvnError, match="no 3D keypoint"):
+        lift_points(o, np.full((6, 3), np.nan), far)
+
+
+def test_prior_is_the_true_transfer_between_views_of_a_planar_shape():
+    # a planar shape seen from two very different views: the prior predicts every point exactly,
+    # where the paper's 2D TPS on the same keypoints cannot (it is not a homography)
+    rng = np.random.default_rng(4)
+    uv = rng.uniform(-0.5, 0.5, size=(8, 2))
+    shape = np.c_[uv[:, 0], 0.4 * uv[:, 0] + 0.1 * uv[:, 1], uv[:, 1]]
+    Rs = random_rotations(6, 11)
+    w = rng.dirichlet(np.ones(8), size=20)
+    pts3 = w @ shape  # points of the plane inside the keypoints' span (the depth is not clamped)
+    objs = _objects(shape, Rs, positions=S * pts3 @ Rs[0][:2].T + T)
+    prior = build_depth_prior(objs, DepthPriorSettings(aspect_sd=0.0))
+    np.testing.assert_allclose(prior.shape, shape, atol=1e-9)
+    for j in range(1, 6):
+        g, kind = prior.predict(0, j)
+        assert kind == "depth"
+        np.testing.assert_allclose(g, S * pts3 @ Rs[j][:2].T + T, atol=1e-6)
+
+
+def test_correction_makes_the_prior_exact_at_shared_keypoints():
+    rng = np.random.default_rng(5)
+    shape = rng.uniform(-0.5, 0.5, size=(9, 3))
+    objs = _objects(shape, random_rotations(5, 12))
+    # annotation noise: the keypoints no longer lie exactly on the projected shape
+    objs = [NetworkObject(o.object_id, o.instance_id, o.mirrored, o.positions, o.descriptors,
+                          o.keypoints + rng.normal(scale=2.0, size=o.keypoints.shape), o.box, o.rotation,
+                          o.camera_scale, o.camera_t, o.feature_scale, o.feature_offset, o.size) for o in objs]
+    prior = build_depth_prior(objs, DepthPriorSettings(correct=True))
+    g, kind = prior.predict(1, 3, objs[1].keypoints)
+    assert kind == "depth_tps"
+    np.testing.assert_allclose(g, objs[3].keypoints, atol=1e-6)
+    g0, kind0 = build_depth_prior(objs).predict(1, 3, objs[1].keypoints)
+    assert kind0 == "depth" and np.abs(g0 - objs[3].keypoints).max() > 0.1
+
+
+def test_edges_with_the_depth_prior_are_argmins_of_its_cost():
+    rng = np.random.default_rng(6)
+    shape = rng.uniform(-0.5, 0.5, size=(8, 3))
+    objs = _objects(shape, random_rotations(5, 13), aspects=rng.uniform(0.9, 1.1, (5, 3)))
+    prior = build_depth_prior(objs)
+    pairs = np.array([[0, 1], [1, 4], [2, 3]])
+    alpha = 0.03
+    src, dst, cost, stats = build_edges(objs, pairs, alpha, progress=False, prior=prior)
+    assert stats == {"depth_tps": 0, "depth": 6}
+    sizes = np.array([len(o.positions) for o in objs])
+    offsets = np.concatenate([[0], np.cumsum(sizes)])
+    edges = {(int(u), int(v)): c for u, v, c in zip(src, dst, cost)}
+    for i, j in pairs:
+        E = pair_costs(objs[i], objs[j], alpha, exact=True, prior=prior, ij=(i, j))
+        for u in range(sizes[i]):
+            v = int(np.argmin(E[u]))
+            assert edges[(offsets[i] + u, offsets[j] + v)] == pytest.approx(E[u, v], rel=1e-9)
+        for v in range(sizes[j]):
+            u = int(np.argmin(E[:, v]))
+            assert edges[(offsets[j] + v, offsets[i] + u)] == pytest.approx(E[u, v], rel=1e-9)
+    # the prior changes the edges: the paper's TPS gives other argmins on this non-planar shape
+    src0, dst0, _, _ = build_edges(objs, pairs, alpha, progress=False)
+    assert not np.array_equal(dst0, dst)
+
+
+def test_build_settings_name_the_prior():
+    with pytest.raises(VvnError, match="prior must be one of"):
+        BuildSettings(prior="homography")
+    with pytest.raises(VvnError, match="noise_px"):
+        DepthPriorSettings(noise_px=0)
+    rng = np.random.default_rng(7)
+    objs = _objects(rng.uniform(-0.5, 0.5, size=(8, 3)), random_rotations(4, 14))
+    net = build_graph(objs, BuildSettings(k=2, prior="depth"), progress=False, threads=1)
+    assert net.settings["prior"] == {"kind": "depth", **DepthPriorSettings().to_json()}
+    assert set(net.settings["warps"]) == {"depth", "depth_tps"}
+    assert build_graph(objs, BuildSettings(k=2), progress=False, threads=1).settings["prior"] is None
+
+
+def test_depth_prior_needs_three_triangulated_keypoints():
+    rng = np.random.default_rng(8)
+    shape = rng.uniform(-0.5, 0.5, size=(4, 3))
+    hide = [np.r_[False, False, True, True], np.r_[False, False, True, True]]
+    with pytest.raises(VvnError, match="at least 3 keypoints"):
+        build_depth_prior(_objects(shape, random_rotations(2, 15), hide=hide))
