@@ -13,6 +13,22 @@ import json
 import sys
 
 
+def depth_prior_settings(text: str):
+    """DepthPriorSettings from ``key=value,...`` (numbers as floats or ints, booleans as 0/1, else strings)."""
+    from dataclasses import fields
+
+    from vvn.network.depth_prior import DepthPriorSettings
+
+    types = {f.name: f.type for f in fields(DepthPriorSettings)}
+    kw = {}
+    for item in filter(None, text.split(",")):
+        k, v = item.split("=", 1)
+        t = types[k]
+        kw[k] = bool(int(v)) if t in (bool, "bool") else int(v) if t in (int, "int") else float(v) \
+            if t in (float, "float") else v
+    return DepthPriorSettings(**kw)
+
+
 def main() -> None:
     from vvn.evaluate.alignment import AlignEvalSettings, evaluate_alignment
     from vvn.features import make_config
@@ -25,8 +41,12 @@ def main() -> None:
     ap.add_argument("--features", default="sift")
     ap.add_argument("--weights", default=None)
     ap.add_argument("--dock-objects", default="10", help="comma-separated docking-object counts")
-    ap.add_argument("--dock-alpha", default="1", help="comma-separated docking box-prior weights (x the network's alpha)")
+    ap.add_argument("--dock-alpha", default="default",
+                    help="comma-separated docking prior weights (x the network's alpha); 'default': DockSettings'")
     ap.add_argument("--prior", default=None, help="network build: the edges' warp prior (tps or depth)")
+    ap.add_argument("--depth-prior", default="", metavar="KEY=VALUE,...",
+                    help="network build: DepthPriorSettings fields, e.g. correct=1,hull_vote=0.7")
+    ap.add_argument("--dock-prior", default=None, help="docking prior (box or depth; default DockSettings')")
     ap.add_argument("--out-as-is", action="store_true", help="use --out itself (one alpha), not OUT-a<alpha>")
     a = ap.parse_args()
     res = {}
@@ -34,12 +54,16 @@ def main() -> None:
             for da in a.dock_alpha.split(",")]
     for al, nd, da in runs:
         pkw = {} if a.prior is None else {"prior": a.prior}
+        if a.depth_prior:
+            pkw["depth_prior"] = depth_prior_settings(a.depth_prior)
         st = AlignEvalSettings(build=BuildSettings(alpha_scale=float(al),
                                                    features=make_config(a.features, weights=a.weights), **pkw),
-                               methods=("vvn",), examples=0, dock_objects=int(nd), dock_alpha_scale=float(da))
+                               methods=("vvn",), examples=0, dock_objects=int(nd),
+                               dock_alpha_scale=None if da == "default" else float(da),
+                               **({} if a.dock_prior is None else {"dock_prior": a.dock_prior}))
         rep = evaluate_alignment(a.collection, a.out if a.out_as_is else f"{a.out}-a{al}", st, progress=False,
                                  overwrite=True)  # one report.json per network folder: each run rewrites it
-        key = f"alpha{al}_dock{nd}" + ("" if float(da) == 1.0 else f"_dockalpha{da}")
+        key = f"alpha{al}_dock{nd}" + ("" if da == "default" else f"_dockalpha{da}")
         res[key] = {"bins_deg": rep["bins_deg"], "vvn": rep["methods"]["vvn"], "pairs": rep["pairs"]}
         print(f"alpha_scale {al} dock objects {nd} dock alpha x{da}: "
               + " ".join("-" if v is None else f"{v:.1f}" for v in rep["methods"]["vvn"]), file=sys.stderr, flush=True)

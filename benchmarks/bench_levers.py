@@ -76,11 +76,40 @@ VARIANTS = {
     "anchor_dock_alpha0.25": {"anchor_targets": True, "_alpha_scale": 0.25},
     "anchor_dock_alpha2": {"anchor_targets": True, "_alpha_scale": 2.0},
     "dock5_cheap75": {"_objects": 5, "match_quantile": 0.75},
+    # the keypoint-depth docking prior (vvn.network.depth_prior.lift_test_view) instead of the box map
+    "dock_depth": {"anchor_targets": True, "_prior": "depth"},
+    "dock_depth_alpha0.5": {"anchor_targets": True, "_prior": "depth", "_alpha_scale": 0.5},
+    "dock_depth_alpha1": {"anchor_targets": True, "_prior": "depth", "_alpha_scale": 1.0},
+    "dock_depth_alpha2": {"anchor_targets": True, "_prior": "depth", "_alpha_scale": 2.0},
+    "dock_depth_objects3": {"anchor_targets": True, "_prior": "depth", "_objects": 3},
+    "dock_depth_objects10": {"anchor_targets": True, "_prior": "depth", "_objects": 10},
+    "dock_depth_fitted": {"anchor_targets": False, "_prior": "depth"},
 }
+# Variants from before the depth priors (docs/fidelity.md sections 2-2c) dock with the paper's box prior
+# (at its weight 1 unless they set one); their networks were built with --prior tps.
+_DEPTH_ERA = {"default"} | {k for k in VARIANTS if k.startswith("dock_depth")}
+VARIANTS = {k: (v if k in _DEPTH_ERA or "_prior" in v else {"_prior": "box", **v}) for k, v in VARIANTS.items()}
+VARIANTS["box_dock"] = {"anchor_targets": True, "_prior": "box"}  # the docking of the default before section 2d
 # Every variant but "default" keeps the target rotations fitted (the default before docs/fidelity.md
 # section 2b, which its rows were measured with) unless it says otherwise.
 VARIANTS = {k: (v if k == "default" or "anchor_targets" in v else {"anchor_targets": False, **v})
             for k, v in VARIANTS.items()}
+
+
+def depth_prior_settings(text: str):
+    """DepthPriorSettings from ``key=value,...`` (numbers as floats or ints, booleans as 0/1, else strings)."""
+    from dataclasses import fields
+
+    from vvn.network.depth_prior import DepthPriorSettings
+
+    types = {f.name: f.type for f in fields(DepthPriorSettings)}
+    kw = {}
+    for item in filter(None, text.split(",")):
+        k, v = item.split("=", 1)
+        t = types[k]
+        kw[k] = bool(int(v)) if t in (bool, "bool") else int(v) if t in (int, "int") else float(v) \
+            if t in (float, "float") else v
+    return DepthPriorSettings(**kw)
 
 
 def main() -> None:
@@ -100,6 +129,8 @@ def main() -> None:
     ap.add_argument("--k", type=int, default=30)
     ap.add_argument("--alpha-scale", type=float, default=None, help="network build: the warp weight's constant")
     ap.add_argument("--prior", default=None, help="network build: the edges' warp prior (tps or depth)")
+    ap.add_argument("--depth-prior", default="", metavar="KEY=VALUE,...",
+                    help="network build: DepthPriorSettings fields, e.g. correct=1,hull_vote=0.7")
     ap.add_argument("--variants", default=",".join(VARIANTS))
     ap.add_argument("--max-instances", type=int, default=None)
     ap.add_argument("--dense", action="store_true", help="also the dense correspondence error of each variant's matches")
@@ -112,6 +143,8 @@ def main() -> None:
     bkw = {} if a.alpha_scale is None else {"alpha_scale": a.alpha_scale}
     if a.prior is not None:
         bkw["prior"] = a.prior
+    if a.depth_prior:
+        bkw["depth_prior"] = depth_prior_settings(a.depth_prior)
     prep = prepare_network(a.collection, a.out,
                            BuildSettings(k=a.k, features=make_config(a.features, weights=a.weights), **bkw),
                            progress=False)

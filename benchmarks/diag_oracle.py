@@ -21,7 +21,7 @@ match; ``oracle_docking_nearest``: to the nearest docking object only).
 
 Usage::
 
-    .venv/bin/python benchmarks/diag_oracle.py DIR --out OUT [--anchor-targets] [--max-instances N]
+    .venv/bin/python benchmarks/diag_oracle.py DIR --out OUT [--anchor-targets] [--max-instances N] [--prior depth]
 """
 
 from __future__ import annotations
@@ -125,8 +125,10 @@ def main() -> None:
     ap.add_argument("--k", type=int, default=30)
     ap.add_argument("--anchor-targets", action="store_true")
     ap.add_argument("--max-instances", type=int, default=None)
+    ap.add_argument("--prior", default="tps", help="network build: the edges' warp prior (tps or depth)")
     a = ap.parse_args()
-    prep = prepare_network(a.collection, a.out, BuildSettings(k=a.k, features=make_config("sift")), progress=False)
+    prep = prepare_network(a.collection, a.out, BuildSettings(k=a.k, features=make_config("sift"), prior=a.prior),
+                           progress=False)
     aligner = Aligner(prep.net_dir)
     net = aligner.network
     col = prep.collection

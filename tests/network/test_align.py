@@ -79,8 +79,9 @@ def test_fast_alignment_equals_dijkstra(cad, rule):
 
 
 def test_network_instance_aligns_to_itself(cad):
-    """A network image used as the test image docks onto itself at ~zero cost: identity matches."""
-    al = Aligner(cad["net"], DockSettings(rule="all"))
+    """A network image used as the test image docks onto itself at ~zero cost: identity matches
+    (with the paper's box prior, which maps a box onto itself exactly)."""
+    al = Aligner(cad["net"], DockSettings(rule="all", prior="box"))
     inst = cad["train_col"].instances[2]
     from vvn.collection import load_collection
 
@@ -92,6 +93,20 @@ def test_network_instance_aligns_to_itself(cad):
         assert a.num_points == M
         np.testing.assert_array_equal(a.index[j], np.arange(M))
         assert a.cost[j].max() < 1e-6
+
+
+def test_depth_docking_of_a_network_instance_finds_itself(cad):
+    """With the depth prior (the default) a network image docked onto itself matches mostly itself:
+    its lifted grid, in the mean proportions, is reprojected into its own view."""
+    al = Aligner(cad["net"], DockSettings(rule="all"))
+    inst = cad["train_col"].instances[2]
+    from vvn.collection import load_collection
+
+    stored = load_collection(cad["train"])[inst.id]
+    res = al.align_image(stored.image, stored.mask, stored.camera.R, test_id=inst.id)
+    j = al.network.object_index(inst.id)
+    M = al.network.offsets[j + 1] - al.network.offsets[j]
+    assert (res.original.index[j] == np.arange(M)).mean() > 0.9
 
 
 def test_default_pose_is_the_estimated_camera(cad):

@@ -9,10 +9,14 @@ from vvn.errors import VvnError
 from vvn.geometry.rotations import random_rotations
 from vvn.network.build import BuildSettings, build_graph
 from vvn.network.depth_prior import (
+    HULL_FILE,
     DepthPriorSettings,
+    VoteHull,
+    carve_hull,
     build_depth_prior,
     fit_aspect,
     lift_points,
+    Views,
     resized_camera,
     triangulate_keypoint_shape,
 )
@@ -38,7 +42,8 @@ def _objects(shape, rotations, *, aspects=None, positions=None, hide=None, seed=
         pos = rng.uniform(20, 100, size=(30, 2)) if positions is None else positions
         objs.append(NetworkObject(f"o{n}", f"o{n}", False, pos, rng.normal(size=(len(pos), 8)).astype(np.float32),
                                   kp, np.array([0.0, 0.0, 120.0, 120.0]), R, camera_scale=S, camera_t=T,
-                                  feature_scale=fs, feature_offset=np.asarray(off, float), size=np.array([150, 150])))
+                                  feature_scale=fs, feature_offset=np.asarray(off, float), size=np.array([150, 150]),
+                                  mask=np.ones((150, 150), bool)))
     return objs
 
 
@@ -56,12 +61,12 @@ def test_triangulation_recovers_the_keypoint_shape():
     shape = rng.uniform(-0.5, 0.5, size=(8, 3))
     hide = [rng.random(8) < 0.25 for _ in range(12)]
     objs = _objects(shape, random_rotations(12, 1), hide=hide, fs=0.7, off=(5.0, 3.0))
-    X = triangulate_keypoint_shape(objs)
+    X = triangulate_keypoint_shape(Views.of_objects(objs))
     seen = np.array([sum(~h[z] for h in hide) >= 2 for z in range(8)])
     np.testing.assert_allclose(X[seen], shape[seen], atol=1e-9)
     # a keypoint nobody sees has no position
     hide = [np.r_[True, np.zeros(7, bool)] for _ in range(4)]
-    assert np.isnan(triangulate_keypoint_shape(_objects(shape, random_rotations(4, 2), hide=hide))[0]).all()
+    assert np.isnan(triangulate_keypoint_shape(Views.of_objects(_objects(shape, random_rotations(4, 2), hide=hide)))[0]).all()
 
 
 def test_aspect_fit_recovers_the_proportions_the_view_shows():
@@ -71,10 +76,11 @@ def test_aspect_fit_recovers_the_proportions_the_view_shows():
     R = random_rotations(1, 5)[0]
     o = _objects(shape, [R], aspects=[a_true])[0]
     # a weak prior: the two axes seen in the image are recovered; the line of sight is held by the prior
-    a = fit_aspect(o, shape, DepthPriorSettings(aspect_sd=100.0))
+    a = fit_aspect(*resized_camera(o), o.keypoints, shape, DepthPriorSettings(aspect_sd=100.0))
     seen = R[:2] @ np.diag(a) - R[:2] @ np.diag(a_true)
     assert np.abs(seen).max() < 1e-6
-    np.testing.assert_array_equal(fit_aspect(o, shape, DepthPriorSettings(aspect_sd=0.0)), np.ones(3))
+    np.testing.assert_array_equal(fit_aspect(*resized_camera(o), o.keypoints, shape, DepthPriorSettings(aspect_sd=0.0)),
+                                  np.ones(3))
 
 
 def test_lifting_a_planar_object_is_exact():
@@ -86,10 +92,10 @@ def test_lifting_a_planar_object_is_exact():
     R = random_rotations(1, 7)[0]
     o = _objects(shape, [R])[0]
     inside = (S * shape[:4] @ R[:2].T + T)  # points within the keypoints' span
-    P = lift_points(o, shape, inside)
+    P = lift_points(*resized_camera(o), o.keypoints, shape, inside)
     np.testing.assert_allclose(P, shape[:4], atol=1e-9)
     centre = S * shape.mean(0) @ R[:2].T + T
-    P = lift_points(o, shape, centre[None])
+    P = lift_points(*resized_camera(o), o.keypoints, shape, centre[None])
     np.testing.assert_allclose(P[0, 2], 0.3 * P[0, 0] - 0.2 * P[0, 1] + 0.1, atol=1e-9)
 
 
@@ -99,15 +105,15 @@ def test_lifting_clamps_depth_and_handles_few_keypoints():
     R = random_rotations(1, 8)[0]
     o = _objects(shape, [R])[0]
     far = np.array([[1e4, 1e4], [-1e4, 3.0]])
-    d = lift_points(o, shape, far) @ R[2]
+    d = lift_points(*resized_camera(o), o.keypoints, shape, far) @ R[2]
     z = shape @ R[2]
     assert np.all(d >= z.min() - 1e-9) and np.all(d <= z.max() + 1e-9)
     # two visible keypoints: their mean depth everywhere
     o2 = _objects(shape, [R], hide=[np.r_[False, False, True, True, True, True]])[0]
-    d2 = lift_points(o2, shape, rng.uniform(0, 100, size=(5, 2))) @ R[2]
+    d2 = lift_points(*resized_camera(o2), o2.keypoints, shape, rng.uniform(0, 100, size=(5, 2))) @ R[2]
     np.testing.assert_allclose(d2, (shape[:2] @ R[2]).mean())
     with pytest.raises(VvnError, match="no 3D keypoint"):
-        lift_points(o, np.full((6, 3), np.nan), far)
+        lift_points(*resized_camera(o), o.keypoints, np.full((6, 3), np.nan), far)
 
 
 def test_prior_is_the_true_transfer_between_views_of_a_planar_shape():
@@ -120,7 +126,7 @@ def test_prior_is_the_true_transfer_between_views_of_a_planar_shape():
     w = rng.dirichlet(np.ones(8), size=20)
     pts3 = w @ shape  # points of the plane inside the keypoints' span (the depth is not clamped)
     objs = _objects(shape, Rs, positions=S * pts3 @ Rs[0][:2].T + T)
-    prior = build_depth_prior(objs, DepthPriorSettings(aspect_sd=0.0))
+    prior = build_depth_prior(objs, DepthPriorSettings(aspect_sd=0.0, surface="keypoints"))
     np.testing.assert_allclose(prior.shape, shape, atol=1e-9)
     for j in range(1, 6):
         g, kind = prior.predict(0, j)
@@ -136,11 +142,11 @@ def test_correction_makes_the_prior_exact_at_shared_keypoints():
     objs = [NetworkObject(o.object_id, o.instance_id, o.mirrored, o.positions, o.descriptors,
                           o.keypoints + rng.normal(scale=2.0, size=o.keypoints.shape), o.box, o.rotation,
                           o.camera_scale, o.camera_t, o.feature_scale, o.feature_offset, o.size) for o in objs]
-    prior = build_depth_prior(objs, DepthPriorSettings(correct=True))
+    prior = build_depth_prior(objs, DepthPriorSettings(correct=True, surface="keypoints"))
     g, kind = prior.predict(1, 3, objs[1].keypoints)
     assert kind == "depth_tps"
     np.testing.assert_allclose(g, objs[3].keypoints, atol=1e-6)
-    g0, kind0 = build_depth_prior(objs).predict(1, 3, objs[1].keypoints)
+    g0, kind0 = build_depth_prior(objs, DepthPriorSettings(surface="keypoints")).predict(1, 3, objs[1].keypoints)
     assert kind0 == "depth" and np.abs(g0 - objs[3].keypoints).max() > 0.1
 
 
@@ -148,7 +154,7 @@ def test_edges_with_the_depth_prior_are_argmins_of_its_cost():
     rng = np.random.default_rng(6)
     shape = rng.uniform(-0.5, 0.5, size=(8, 3))
     objs = _objects(shape, random_rotations(5, 13), aspects=rng.uniform(0.9, 1.1, (5, 3)))
-    prior = build_depth_prior(objs)
+    prior = build_depth_prior(objs, DepthPriorSettings(surface="keypoints"))
     pairs = np.array([[0, 1], [1, 4], [2, 3]])
     alpha = 0.03
     src, dst, cost, stats = build_edges(objs, pairs, alpha, progress=False, prior=prior)
@@ -179,7 +185,8 @@ def test_build_settings_name_the_prior():
     net = build_graph(objs, BuildSettings(k=2, prior="depth"), progress=False, threads=1)
     assert net.settings["prior"] == {"kind": "depth", **DepthPriorSettings().to_json()}
     assert set(net.settings["warps"]) == {"depth", "depth_tps"}
-    assert build_graph(objs, BuildSettings(k=2), progress=False, threads=1).settings["prior"] is None
+    assert build_graph(objs, BuildSettings(k=2, prior="tps"), progress=False, threads=1).settings["prior"] is None
+    assert BuildSettings().prior == "depth"
 
 
 def test_depth_prior_needs_three_triangulated_keypoints():
@@ -188,3 +195,64 @@ def test_depth_prior_needs_three_triangulated_keypoints():
     hide = [np.r_[False, False, True, True], np.r_[False, False, True, True]]
     with pytest.raises(VvnError, match="at least 3 keypoints"):
         build_depth_prior(_objects(shape, random_rotations(2, 15), hide=hide))
+
+
+HALF = np.array([0.3, 0.2, 0.15])  # a cuboid's half extents
+CORNERS = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]) * HALF
+
+
+def _cuboid_mask(R, size=150):
+    """(size, size) bool: the pixels whose line of sight (camera S, T) meets the cuboid."""
+    ys, xs = np.mgrid[0:size, 0:size]
+    xy = (np.stack([xs.ravel(), ys.ravel()], 1) - T) / S
+    o = np.c_[xy, np.zeros(len(xy))] @ R  # ray origins, object frame
+    d = R[2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1, t2 = (-HALF - o) / d, (HALF - o) / d
+    lo, hi = np.minimum(t1, t2).max(1), np.maximum(t1, t2).min(1)
+    return (lo <= hi).reshape(size, size)
+
+
+def _cuboid_views(n, seed):
+    Rs = random_rotations(n, seed)
+    objs = _objects(CORNERS, Rs)
+    return [NetworkObject(o.object_id, o.instance_id, o.mirrored, o.positions, o.descriptors, o.keypoints, o.box,
+                          o.rotation, o.camera_scale, o.camera_t, o.feature_scale, o.feature_offset, o.size,
+                          _cuboid_mask(o.rotation)) for o in objs]
+
+
+def test_vote_hull_of_a_cuboid_is_the_cuboid(tmp_path):
+    objs = _cuboid_views(24, 21)
+    hull = carve_hull(objs, CORNERS, np.ones((len(objs), 3)), DepthPriorSettings(hull_size=48, hull_vote=1.0))
+    rng = np.random.default_rng(0)
+    inner = rng.uniform(-0.85, 0.85, size=(500, 3)) * HALF
+    outer = rng.uniform(-1, 1, size=(2000, 3)) * 0.8
+    outer = outer[(np.abs(outer) > HALF * 1.25).any(1)]
+    assert hull.inside(inner).all()
+    assert hull.inside(outer).mean() < 0.02  # 24 views carve away what lies outside
+    # the first inside point along a line of sight is on the cuboid's near face (to a voxel)
+    R = objs[0].rotation
+    centre = S * np.zeros((1, 3)) @ R[:2].T + T
+    P = hull.first_hit(R, S, T, centre, np.ones(3))
+    d = np.min(HALF / np.abs(R[2]))  # where the line of sight through the centre enters the cuboid
+    assert abs(P[0] @ R[2] + d) < 2 * hull.step
+    assert np.isnan(hull.first_hit(R, S, T, np.array([[-500.0, -500.0]]), np.ones(3))).all()
+    hull.save(tmp_path / HULL_FILE)
+    back = VoteHull.load(tmp_path / HULL_FILE)
+    np.testing.assert_array_equal(back.votes, hull.votes)
+    assert back.step == hull.step and back.threshold == hull.threshold
+    with pytest.raises(VvnError, match="missing"):
+        VoteHull.load(tmp_path / "nothing.npz")
+
+
+def test_hull_lifting_puts_points_on_the_cuboid():
+    # the keypoints alone (a cuboid's 8 corners) interpolate depth smoothly; the hull puts every
+    # lifted point on the visible faces
+    objs = _cuboid_views(24, 22)
+    prior = build_depth_prior(objs, DepthPriorSettings(hull_size=64, hull_vote=1.0, aspect_sd=0.0))
+    for j in (0, 5):
+        P = prior.lifted(j)
+        on_face = np.abs(np.abs(P) / HALF - 1.0).min(1) * HALF.min()  # distance to the nearest face plane
+        inside = (np.abs(P) <= HALF + 2 * prior.hull.step).all(1)
+        seen = objs[j].mask[np.rint(objs[j].positions[:, 1]).astype(int), np.rint(objs[j].positions[:, 0]).astype(int)]
+        assert (on_face[seen] < 2.5 * prior.hull.step).mean() > 0.95 and inside[seen].all()

@@ -1,4 +1,4 @@
-"""Tests of vvn.network.dock: docking objects, box-affine matching cost, docking rules, mirroring."""
+"""Tests of vvn.network.dock: docking objects, box-affine and depth matching costs, docking rules, mirroring."""
 
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ def _network(n=14, m=30, dim=8, seed=0):
         kp = rng.uniform(0, 100, size=(5, 2))
         objs.append(NetworkObject(f"o{i}", f"o{i}", False, pos, rng.normal(size=(m, dim)).astype(np.float32), kp,
                                   box, R[i], size=np.array([100, 100])))
-    return build_graph(objs, BuildSettings(k=3, alpha=0.02), progress=False)
+    return build_graph(objs, BuildSettings(k=3, alpha=0.02, prior="tps"), progress=False)
 
 
 def _test_object(T=25, dim=8, seed=1):
@@ -54,7 +54,7 @@ def test_rule_all_gives_argmin_edges_into_every_docking_object():
     net = _network()
     x, d, box = _test_object()
     R = random_rotations(1, 5)[0]
-    dk = dock(net, x, d, box, R, DockSettings(objects=4, rule="all"))
+    dk = dock(net, x, d, box, R, DockSettings(objects=4, rule="all", prior="box"))
     assert dk.rule == "all" and len(dk.objects) == 4
     assert len(dk.src) == 4 * len(x)
     assert not dk.unmatched().any()
@@ -72,8 +72,8 @@ def test_cheapest_incoming_keeps_one_edge_per_docking_node():
     net = _network()
     x, d, box = _test_object(T=60)
     R = random_rotations(1, 6)[0]
-    every = dock(net, x, d, box, R, DockSettings(objects=3, rule="all"))
-    kept = dock(net, x, d, box, R, DockSettings(objects=3))
+    every = dock(net, x, d, box, R, DockSettings(objects=3, rule="all", prior="box"))
+    kept = dock(net, x, d, box, R, DockSettings(objects=3, prior="box"))
     assert kept.rule == "cheapest_incoming"
     assert len(np.unique(kept.dst)) == len(kept.dst)  # at most one incoming edge per docking node
     assert set(kept.dst.tolist()) == set(every.dst.tolist())
@@ -92,9 +92,9 @@ def test_single_docking_node_leaves_points_unmatched():
     d0 = np.zeros((1, 4), np.float32)
     objs = [NetworkObject(f"o{i}", f"o{i}", False, np.array([[5.0, 5.0]]), d0, np.zeros((3, 2)),
                           np.array([0, 0, 10.0, 10.0]), rot) for i in range(2)]
-    net = build_graph(objs, BuildSettings(k=1, alpha=1.0), progress=False)
+    net = build_graph(objs, BuildSettings(k=1, alpha=1.0, prior="tps"), progress=False)
     x = np.array([[5.0, 5.0], [6.0, 5.0], [9.0, 9.0]])
-    dk = dock(net, x, np.zeros((3, 4)), np.array([0, 0, 10.0, 10.0]), rot, DockSettings(objects=1))
+    dk = dock(net, x, np.zeros((3, 4)), np.array([0, 0, 10.0, 10.0]), rot, DockSettings(objects=1, prior="box"))
     assert dk.src.tolist() == [0] and dk.unmatched().tolist() == [False, True, True]
 
 
@@ -118,18 +118,18 @@ def test_dock_errors():
     with pytest.raises(VvnError, match="rule"):
         DockSettings(rule="best")
     with pytest.raises(VvnError, match="docking objects"):
-        DockSettings(objects=0)
+        DockSettings(objects=0, prior="box")
 
 
 def test_alpha_scale_reweights_the_box_prior():
     net = _network()
     x, d, box = _test_object()
     R = random_rotations(1, 5)[0]
-    base = dock(net, x, d, box, R, DockSettings(objects=3, rule="all"))
-    same = dock(net, x, d, box, R, DockSettings(objects=3, rule="all", alpha_scale=1.0))
+    base = dock(net, x, d, box, R, DockSettings(objects=3, rule="all", prior="box"))
+    same = dock(net, x, d, box, R, DockSettings(objects=3, rule="all", alpha_scale=1.0, prior="box"))
     assert np.array_equal(base.dst, same.dst) and np.array_equal(base.cost, same.cost)
     for scale in (0.0, 3.0):
-        dk = dock(net, x, d, box, R, DockSettings(objects=3, rule="all", alpha_scale=scale))
+        dk = dock(net, x, d, box, R, DockSettings(objects=3, rule="all", alpha_scale=scale, prior="box"))
         for k, j in enumerate(dk.objects):
             a, b = net.offsets[j], net.offsets[j + 1]
             hx = box_affine(box, net.boxes[j])(x)
@@ -139,3 +139,31 @@ def test_alpha_scale_reweights_the_box_prior():
             assert np.array_equal(dk.dst[k * len(x):(k + 1) * len(x)] - a, want)
     with pytest.raises(VvnError, match="alpha_scale"):
         DockSettings(alpha_scale=-1.0)
+
+
+def test_depth_prior_docking_is_the_argmin_of_its_cost():
+    from net_objects import synthetic_objects
+
+    from vvn.network.depth_prior import build_depth_prior, lift_test_view
+
+    objs = synthetic_objects(10, seed=3, missing=0.0)
+    net = build_graph(objs, BuildSettings(k=3), progress=False)
+    prior = build_depth_prior(objs)
+    x, d, box = _test_object(dim=16)
+    R = random_rotations(1, 8)[0]
+    dk = dock(net, x, d, box, R, DockSettings(objects=3, rule="all"), prior=prior)
+    assert DockSettings().prior == "depth" and DockSettings().weight == 0.5
+    P = lift_test_view(prior, R, x, int(dk.objects[0]))
+    for k, j in enumerate(dk.objects):
+        a, b = net.offsets[j], net.offsets[j + 1]
+        hx = prior.project(int(j), P)
+        desc = np.linalg.norm(d[:, None] - np.asarray(net.descriptors[a:b], np.float64)[None], axis=-1)
+        warp = np.linalg.norm(hx[:, None] - net.positions[a:b][None], axis=-1)
+        E = desc + 0.5 * net.alpha * warp
+        np.testing.assert_array_equal(dk.dst[k * len(x):(k + 1) * len(x)] - a, np.argmin(E, axis=1))
+        np.testing.assert_allclose(dk.cost[k * len(x):(k + 1) * len(x)], E.min(axis=1), rtol=1e-12)
+    # the depth prior differs from the box map
+    box_dk = dock(net, x, d, box, R, DockSettings(objects=3, rule="all", prior="box"))
+    assert not np.array_equal(box_dk.dst, dk.dst)
+    with pytest.raises(VvnError, match="docking prior"):
+        DockSettings(prior="tps")

@@ -132,3 +132,19 @@ def _plain(obj: Any) -> Any:
         return obj.item()  # numpy scalars
     except AttributeError:
         return str(obj)
+
+
+def prior_option(f: Callable) -> Callable:
+    """``--prior``: the network edges' warp prior (:class:`vvn.network.build.BuildSettings` ``prior``)."""
+    return click.option("--prior", type=LibraryChoice("vvn.network.depth_prior", "PRIORS"), default="depth",
+                        show_default=True,
+                        help="Warp prior of the network's edges: keypoint depth and vote hull (beyond the paper), "
+                             "or tps, the paper's 2D keypoint warp.")(f)
+
+
+def dock_prior_option(f: Callable) -> Callable:
+    """``--dock-prior``: the docking prior (:class:`vvn.network.dock.DockSettings` ``prior``)."""
+    return click.option("--dock-prior", type=LibraryChoice("vvn.network.dock", "DOCK_PRIORS"), default="depth",
+                        show_default=True,
+                        help="Docking prior: the test grid lifted through the class's keypoint shape and vote hull "
+                             "(beyond the paper), or box, the paper's bounding-box map.")(f)

@@ -6,7 +6,8 @@ from pathlib import Path
 
 import click
 
-from .common import LibraryChoice, backend_option, emit, json_option, overwrite_option, quiet_option
+from .common import (LibraryChoice, backend_option, dock_prior_option, emit, json_option, overwrite_option, prior_option,
+                     quiet_option)
 
 __all__ = ["register"]
 
@@ -23,6 +24,8 @@ def experiment_options(f):
         click.option("--workers", type=click.IntRange(min=1), default=2, show_default=True),
         click.option("--docking-objects", type=click.IntRange(min=1), default=5, show_default=True,
                      help="Docking objects nearest in pose (the paper's 10 is a setting)."),
+        prior_option,
+        dock_prior_option,
     )):
         f = opt(f)
     return f
@@ -67,7 +70,7 @@ def _table(report: dict) -> list[str]:
 @json_option
 @quiet_option
 def align_cmd(path, backend, weights, methods, out, test_fraction, seed, k, siftflow_pairs, workers, dock_rule,
-              docking_objects, test, keypoints, rename, overwrite, as_json, quiet) -> None:
+              docking_objects, prior, dock_prior, test, keypoints, rename, overwrite, as_json, quiet) -> None:
     """Keypoint-transfer error by viewpoint difference (paper eq. 5) for NN, SIFT flow and VVN.
 
     DIR is split by model, or, with --test TEST, is the training collection and TEST the test one.
@@ -79,10 +82,10 @@ def align_cmd(path, backend, weights, methods, out, test_fraction, seed, k, sift
     from ..features import make_config
     from ..network.build import BuildSettings
 
-    build = BuildSettings(k=k, features=make_config(backend, weights=weights))
+    build = BuildSettings(k=k, features=make_config(backend, weights=weights), prior=prior)
     st = AlignEvalSettings(build=build, methods=tuple(m.strip() for m in methods.split(",") if m.strip()),
                            test_fraction=test_fraction, seed=seed, siftflow_pairs=siftflow_pairs, workers=workers,
-                           dock_rule=dock_rule, dock_objects=docking_objects,
+                           dock_rule=dock_rule, dock_objects=docking_objects, dock_prior=dock_prior,
                            keypoints=tuple(n.strip() for n in keypoints.split(",") if n.strip()) if keypoints else None,
                            rename=parse_rename(rename))
     out = out or f"{Path(path).resolve()}.eval-align-{backend}" + (f"-test-{Path(test).name}" if test else "")
@@ -107,7 +110,7 @@ def register(group: click.Group) -> None:
 @json_option
 @quiet_option
 def recon_cmd(path, backend, weights, out, methods, test_fraction, seed, k, max_instances, workers, docking_objects,
-              test, overwrite, as_json, quiet) -> None:
+              prior, dock_prior, test, overwrite, as_json, quiet) -> None:
     """Shape error of single-image reconstructions against the true surface, with the ablations.
 
     With --test TEST the network is built on all of DIR and TEST's objects are reconstructed; test
@@ -118,10 +121,11 @@ def recon_cmd(path, backend, weights, out, methods, test_fraction, seed, k, max_
     from ..network.build import BuildSettings
 
     out = out or f"{Path(path).resolve()}.eval-recon-{backend}" + (f"-test-{Path(test).name}" if test else "")
-    build = BuildSettings(k=k, features=make_config(backend, weights=weights))
+    build = BuildSettings(k=k, features=make_config(backend, weights=weights), prior=prior)
     rep = run_reconstruction_experiment(path, out, build, test_fraction=test_fraction, seed=seed, workers=workers, max_instances=max_instances,
                                         methods=[m.strip() for m in methods.split(",") if m.strip()], test=test,
-                                        progress=not quiet, dock_objects=docking_objects, overwrite=overwrite)
+                                        progress=not quiet, dock_objects=docking_objects, dock_prior=dock_prior,
+                                        overwrite=overwrite)
     emit({k: v for k, v in rep.items() if k != "per_instance"}, as_json, lambda r: [*_recon_table(r), f"report in {out}"])
 
 
@@ -151,9 +155,8 @@ def _recon_table(rep: dict) -> list[str]:
 @overwrite_option("dense.json in --out (its training split and network are reused when they match)")
 @json_option
 @quiet_option
-def dense_cmd(path, backend, weights, out, test_fraction, seed, k, max_instances, workers, docking_objects, overwrite,
-              as_json,
-              quiet) -> None:
+def dense_cmd(path, backend, weights, out, test_fraction, seed, k, max_instances, workers, docking_objects, prior,
+              dock_prior, overwrite, as_json, quiet) -> None:
     """Dense correspondence error of the network's matches against truth, by viewpoint difference.
 
     Every grid point of every test object, against a truth correspondence in each network object
@@ -167,9 +170,10 @@ def dense_cmd(path, backend, weights, out, test_fraction, seed, k, max_instances
 
     out = out or f"{Path(path).resolve()}.eval-recon-{backend}"
     check_output(Path(out) / "dense.json", overwrite)
-    build = BuildSettings(k=k, features=make_config(backend, weights=weights))
+    build = BuildSettings(k=k, features=make_config(backend, weights=weights), prior=prior)
     rep = run_correspondence_experiment(path, out, build, test_fraction=test_fraction, seed=seed, workers=workers,
-                                        max_instances=max_instances, progress=not quiet, dock_objects=docking_objects)
+                                        max_instances=max_instances, progress=not quiet, dock_objects=docking_objects,
+                                        dock_prior=dock_prior)
     emit(rep, as_json, lambda r: [*_dense_table(r), f"report in {Path(out) / 'dense.json'}"])
 
 

@@ -6,7 +6,7 @@ import time
 
 import click
 
-from .common import backend_option, emit, json_option, learned_options, learned_settings, quiet_option
+from .common import backend_option, emit, json_option, learned_options, learned_settings, prior_option, quiet_option
 
 __all__ = ["register"]
 
@@ -28,6 +28,7 @@ def network_group() -> None:
 @click.option("--stride", type=click.IntRange(1, 64), default=8, show_default=True, help="Grid step (px of the 150-px frame).")
 @click.option("--weights", type=click.Path(dir_okay=False), default=None, help="MobileNetV2 .tflite file.")
 @learned_options
+@prior_option
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
               help="Local worker processes (features and precompute).")
 @click.option("--scheduler", metavar="ADDR", default=None, help="Dask scheduler address for the precompute.")
@@ -38,7 +39,7 @@ def network_group() -> None:
 @json_option
 @quiet_option
 def build_command(collection, out, k, alpha, alpha_scale, backend, stride, weights, learned, learned_dim, learned_from,
-                  workers, scheduler, mirrors, precompute, overwrite, as_json, quiet):
+                  prior, workers, scheduler, mirrors, precompute, overwrite, as_json, quiet):
     """Build the network of collection DIR into NET and precompute its point-to-point geodesics.
 
     Running it again with the same settings resumes an interrupted precompute.
@@ -53,7 +54,7 @@ def build_command(collection, out, k, alpha, alpha_scale, backend, stride, weigh
         raise click.UsageError("--weights applies to --backend mobilenet only")
     t0 = time.perf_counter()
     features = cached_config(collection, backend, stride, weights)
-    settings = BuildSettings(k=k, alpha=alpha, alpha_scale=alpha_scale, features=features,
+    settings = BuildSettings(k=k, alpha=alpha, alpha_scale=alpha_scale, features=features, prior=prior,
                              **learned_settings(learned, learned_dim, learned_from))
     path = build_network(collection, out, settings, mirrors=mirrors, workers=workers,
                          scheduler=scheduler, precompute=precompute, overwrite=overwrite, progress=not quiet)

@@ -76,8 +76,9 @@ class AlignEvalSettings:
     dock_rule : docking rule, "cheapest_incoming" (the paper's) or "all" (see vvn.network.dock).
     dock_objects : docking objects, nearest in pose (default 5 as :class:`vvn.network.dock.DockSettings`;
         the paper's 10 is a setting).
-    dock_alpha_scale : the docking box prior's weight relative to the network's alpha
-        (:class:`vvn.network.dock.DockSettings` ``alpha_scale``; 1 = the paper).
+    dock_alpha_scale : the docking prior's weight relative to the network's alpha
+        (:class:`vvn.network.dock.DockSettings` ``alpha_scale``; 1 = the paper; None = its default).
+    dock_prior : the docking prior, "box" (the paper) or "depth" (``DockSettings.prior``).
     keypoints : score only these keypoint names (e.g. those another collection also has); None: all.
     rename : ``(old, new)`` pairs renaming the separate test collection's keypoints to the training
         collection's names before they are shared (applied at once: ``a=b,b=a`` swaps). The car photos
@@ -92,9 +93,10 @@ class AlignEvalSettings:
     siftflow_pairs: int = 20
     workers: int = DEFAULT_WORKERS
     examples: int = 2
-    dock_rule: str = "cheapest_incoming"
-    dock_objects: int = 5
-    dock_alpha_scale: float = 1.0
+    dock_rule: str = DockSettings.rule
+    dock_objects: int = DockSettings.objects
+    dock_alpha_scale: float | None = DockSettings.alpha_scale
+    dock_prior: str = DockSettings.prior
     keypoints: tuple[str, ...] | None = None
     rename: tuple[tuple[str, str], ...] | None = None
 
@@ -200,7 +202,7 @@ def _evaluate_alignment(collection, out, settings: AlignEvalSettings, *, test=No
         def ref_R(inst):
             return inst.camera.R
     aligner = Aligner(net_dir, DockSettings(objects=st.dock_objects, rule=st.dock_rule,
-                                            alpha_scale=st.dock_alpha_scale))
+                                            alpha_scale=st.dock_alpha_scale, prior=st.dock_prior))
     net = aligner.network
     train = _network_objects(net, by_id, ref_R)
     t_build = time.perf_counter() - t0
@@ -299,7 +301,7 @@ def _evaluate_alignment(collection, out, settings: AlignEvalSettings, *, test=No
                   "train_instances": len(train_col), "test_instances": len(tests), "test_skipped_no_camera": skipped},
         "network": {"objects": net.num_objects, "nodes": net.num_nodes, "k": int(net.settings["k"]),
                     "dock_rule": st.dock_rule, "dock_objects": st.dock_objects,
-                    "dock_alpha_scale": st.dock_alpha_scale},
+                    "dock_alpha_scale": st.dock_alpha_scale, "dock_prior": st.dock_prior},
         "timings_s": {"cameras_network": round(t_build, 2), "methods": round(t_methods, 2)},
     }
     for m in st.methods:

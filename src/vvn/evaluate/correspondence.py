@@ -365,6 +365,7 @@ def run_correspondence_experiment(
     max_instances: int | None = None,
     progress: bool = True,
     dock_objects: int | None = None,
+    dock_prior: str | None = None,
 ) -> dict:
     """``vvn eval dense``: cameras, split by model and training network as in ``vvn eval recon``
     (:func:`vvn.evaluate.setup.prepare_network`, ``build`` a :class:`vvn.network.build.BuildSettings`,
@@ -379,12 +380,13 @@ def run_correspondence_experiment(
     prep = prepare_network(collection, out, build if build is not None else BuildSettings(),
                            test_fraction=test_fraction, seed=seed, workers=workers, progress=progress)
     from ..network.align import Aligner
-    from ..network.dock import DockSettings
+    from ..network.dock import dock_settings
 
-    dock = DockSettings() if dock_objects is None else DockSettings(objects=dock_objects)
+    dock = dock_settings(dock_objects, dock_prior)
     rep = evaluate_correspondence(prep.collection, Aligner(prep.net_dir, dock), prep.split, pose="estimated",
                                   max_instances=max_instances, progress=progress)
     rep["dock_objects"] = dock.objects
+    rep["dock_prior"] = dock.prior
     rep["class"] = prep.collection.class_name
     rep["backend"] = read_network_settings(prep.net_dir)["backend"]
     rep["split"] = {"train_models": prep.split.train_sources, "test_models": prep.split.test_sources}

@@ -69,6 +69,7 @@ from ..geometry.rotations import MIRROR, project_to_so3, rotation_angle_deg, rot
 from ..network.align import Aligner
 from ..network.build import BuildSettings
 from ..network.model import read_network_settings
+from ..network.dock import dock_settings
 from ..parallel import DEFAULT_WORKERS
 from .protocol import DEFAULT_SPLIT_SEED, DEFAULT_TEST_FRACTION
 from ..reconstruct import (
@@ -469,6 +470,7 @@ def run_reconstruction_experiment(
     progress: bool = True,
     dock_objects: int | None = None,
     overwrite: bool = False,
+    dock_prior: str | None = None,
 ) -> dict:
     """``vvn eval recon``: the paper's section 5.2 protocol on a collection with truth.
 
@@ -484,16 +486,17 @@ def run_reconstruction_experiment(
     with the first ``examples`` reconstructions (``out/examples/<id>/``), to ``out/report.html``; an
     existing report is refused unless ``overwrite`` (the training split and network in ``out`` are
     reused when their settings match). A folder ``out`` made by a failing run is removed again.
-    ``dock_objects``: docking objects (default :class:`vvn.network.dock.DockSettings`'s; the paper's 10).
+    ``dock_objects``, ``dock_prior``: docking objects and prior (default :class:`vvn.network.dock.DockSettings`'s;
+    the paper's are 10 and "box").
     """
     vio.check_output(Path(out) / "report.json", overwrite)
     with vio.work_dir(out):
         return _run_experiment(collection, out, prepare_network, build, test_fraction, seed, workers, methods,
-                               max_instances, examples, progress, dock_objects, test)
+                               max_instances, examples, progress, dock_settings(dock_objects, dock_prior), test)
 
 
 def _run_experiment(collection, out, prepare_network, build, test_fraction, seed, workers, methods, max_instances,
-                    examples, progress, dock_objects, test=None) -> dict:
+                    examples, progress, dock, test=None) -> dict:
     if test is None:
         prep = prepare_network(collection, out, build, test_fraction=test_fraction, seed=seed, workers=workers,
                                progress=progress)
@@ -515,13 +518,12 @@ def _run_experiment(collection, out, prepare_network, build, test_fraction, seed
             clouds[inst.id] = (rec.points, rec.colours, rec.mirror)
 
     from ..network.align import Aligner
-    from ..network.dock import DockSettings
 
-    dock = DockSettings() if dock_objects is None else DockSettings(objects=dock_objects)
     rep = evaluate_reconstruction(tcol, Aligner(prep.net_dir, dock), split=split, methods=methods,
                                   pose="estimated", max_instances=max_instances, progress=progress,
                                   on_reconstruction=keep)
     rep["dock_objects"] = dock.objects
+    rep["dock_prior"] = dock.prior
     rep["split"] = ({"train_models": prep.split.train_sources, "test_models": prep.split.test_sources} if test is None
                     else {"train_collection": str(collection), "test_collection": str(test),
                           "test_cameras": "resected against the training collection's mean shape (its frame)"})

@@ -186,6 +186,16 @@ class Aligner:
                            f"{self.path / 'settings.json'}); rebuild the network with --overwrite")
         self._graph = None
         self._features: FeatureConfig | None = None
+        self._depth_prior = None
+
+    @property
+    def depth_prior(self):
+        """The network's keypoint-depth prior (:mod:`vvn.network.depth_prior`), made once when first used."""
+        if self._depth_prior is None:
+            from .depth_prior import network_depth_prior
+
+            self._depth_prior = network_depth_prior(self.network)
+        return self._depth_prior
 
     # ------------------------------------------------------------------ features
     @property
@@ -234,7 +244,8 @@ class Aligner:
         rotation : (3, 3) test rotation (object -> camera).
         """
         net = self.network
-        d = dock(net, positions, descriptors, box, rotation, self.dock_settings)
+        prior = self.depth_prior if self.dock_settings.prior == "depth" else None
+        d = dock(net, positions, descriptors, box, rotation, self.dock_settings, prior=prior)
         edges = DockingEdges.from_arrays(d.src, d.dst, d.cost, d.num_points)
         res = align(self.table, edges, positions=net.positions)
         return ImageAlignment(

@@ -35,7 +35,7 @@ from ..geometry.rotations import rotation_to_viewpoint
 from ..geometry.warps import COLLINEAR_TOL, DUPLICATE_TOL, mask_box
 from ..pose import POSE_FILE, train_network_pose
 from ..progress import bar as progress_bar
-from .depth_prior import PRIORS, DepthPriorSettings, build_depth_prior
+from .depth_prior import HULL_FILE, PRIORS, DepthPriorSettings, build_depth_prior, resized_mask
 from .edges import (
     DEFAULT_ALPHA_SCALE,
     DEFAULT_K,
@@ -85,9 +85,10 @@ class BuildSettings:
         match with it; None (default): the paper's descriptors.
     learned_from : instead, use the projection trained with another network (its NET directory or
         its ``descriptor.npz``), e.g. on another class; its base features must be these.
-    prior : the edges' warp prior: ``"tps"``, the paper's 2D thin-plate spline on the shared
-        keypoints, or ``"depth"``, grid points lifted to 3D through the keypoint shape and the
-        estimated cameras (:mod:`vvn.network.depth_prior`, beyond the paper).
+    prior : the edges' warp prior: ``"depth"`` (default, beyond the paper), grid points lifted to 3D
+        through the keypoint shape, the class's vote hull and the estimated cameras
+        (:mod:`vvn.network.depth_prior`), or ``"tps"``, the paper's 2D thin-plate spline on the
+        shared keypoints. Chosen on the two tuning collections (docs/fidelity.md section 2d).
     depth_prior : settings of the ``"depth"`` prior.
     """
 
@@ -101,7 +102,7 @@ class BuildSettings:
     collinear_tol: float = COLLINEAR_TOL
     learned: LearnedSettings | None = None
     learned_from: str | None = None
-    prior: str = "tps"
+    prior: str = "depth"
     depth_prior: DepthPriorSettings = DepthPriorSettings()
 
     def __post_init__(self) -> None:
@@ -154,7 +155,7 @@ def _check_objects(objects: Sequence[NetworkObject]) -> None:
 
 
 def build_graph(objects: Sequence[NetworkObject], settings: BuildSettings = BuildSettings(), *, progress: bool = True,
-                threads: int | None = None, extra_settings: dict[str, Any] | None = None) -> Network:
+                threads: int | None = None, extra_settings: dict[str, Any] | None = None, prior=None) -> Network:
     """Build a network in memory from its objects (pose links, alpha, argmin edges).
 
     Parameters
@@ -164,6 +165,8 @@ def build_graph(objects: Sequence[NetworkObject], settings: BuildSettings = Buil
     threads : worker threads of :func:`build_edges` (default: the CPU count, at most 8; the result
         does not depend on it).
     extra_settings : merged into ``Network.settings`` (e.g. the collection path).
+    prior : the :class:`vvn.network.depth_prior.DepthPrior` of these objects when ``settings.prior``
+        is ``"depth"`` (made from the objects when None; its vote hull needs their masks).
     """
     _check_objects(objects)
     sizes = np.array([len(o.positions) for o in objects], dtype=np.int64)
@@ -181,8 +184,9 @@ def build_graph(objects: Sequence[NetworkObject], settings: BuildSettings = Buil
     pairs = pose_neighbours(rotations, settings.k)
     if threads is None:
         threads = min(os.cpu_count() or 1, 8)
-    prior = None
-    if settings.prior == "depth":
+    if settings.prior != "depth":
+        prior = None
+    elif prior is None:
         prior = build_depth_prior(objects, settings.depth_prior, duplicate_tol=settings.duplicate_tol,
                                   collinear_tol=settings.collinear_tol)
     src, dst, cost, stats = build_edges(
@@ -316,6 +320,7 @@ def collection_objects(
                 feature_scale=float(f.scale),
                 feature_offset=np.asarray(f.offset, np.float64),
                 size=np.asarray(f.size, np.int64),
+                mask=resized_mask(inst.mask, float(f.scale), np.asarray(f.offset, np.float64), f.size),
             )
         )
     return objects, skipped
@@ -454,6 +459,8 @@ def build_network(
         reuse = True
         if key["learned"] is not None and not (out / LEARNED_FILE).is_file():
             raise VvnError(f"{out}: the learned descriptor {LEARNED_FILE} is missing (use --overwrite to rebuild)")
+        if (key["prior"] or {}).get("surface", "keypoints") != "keypoints" and not (out / HULL_FILE).is_file():
+            raise VvnError(f"{out}: the depth prior's vote hull {HULL_FILE} is missing (use --overwrite to rebuild)")
     if not reuse:
         col = load_collection(cpath, with_truth=False)
         compute_collection_features(cpath, config, mirrors=mirrors, workers=workers, progress=progress)
@@ -485,10 +492,16 @@ def build_network(
             objects = [replace(o, descriptors=projection.apply(o.descriptors)) for o in objects]
             extra["features"] = lconfig.record()
             extra["learned_info"] = projection.info
-        net = build_graph(objects, settings, progress=progress, extra_settings=extra)
+        prior = None
+        if settings.prior == "depth":
+            prior = build_depth_prior(objects, settings.depth_prior, duplicate_tol=settings.duplicate_tol,
+                                      collinear_tol=settings.collinear_tol)
+        net = build_graph(objects, settings, progress=progress, extra_settings=extra, prior=prior)
         save_network(net, out, overwrite=overwrite)
         if projection is not None:
             projection.save(out / LEARNED_FILE)
+        if prior is not None and prior.hull is not None:
+            prior.hull.save(out / HULL_FILE)
     if not (out / POSE_FILE).exists():  # the 24-bin pose classifier of photo-only test time
         train_network_pose(out, seed=settings.seed)
     if precompute:

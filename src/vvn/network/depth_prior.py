@@ -1,10 +1,12 @@
-"""A warp prior that carries depth: grid points lifted to 3D through the keypoints (beyond the paper).
+"""Warp priors that carry depth: grid points lifted to 3D through the class's keypoint shape and vote hull.
 
-The paper's matching cost (eq. 1) pulls a match towards ``g_ij(x_u)``, a thin-plate spline on the
-keypoints the two images share. A 2D warp has no depth: between views far apart in viewpoint it
+Beyond the paper. The paper's matching cost (eq. 1) pulls a match towards ``g_ij(x_u)``, a thin-plate
+spline on the keypoints the two images share, and docking pulls a test point towards the affine map
+between the two bounding boxes. A 2D warp has no depth: between views far apart in viewpoint it
 predicts where a point would be if the object were flat, and the network's edges follow that
 prediction wherever the descriptors cannot beat it by a wide margin (docs/fidelity.md). This module
-gives the edges a prior that knows the class's 3D keypoint shape and the estimated cameras:
+gives the edges (:func:`vvn.network.edges.build_edges`) and docking (:func:`vvn.network.dock.dock`)
+a prior that knows the class's 3D shape and the estimated cameras:
 
 1. **Keypoint shape.** The class's mean 3D keypoint shape ``X`` (Z, 3) is triangulated by linear
    least squares from every network object's annotated keypoints and its *estimated* camera
@@ -15,20 +17,30 @@ gives the edges a prior that knows the class's 3D keypoint shape and the estimat
    fitted to its own keypoints by ridge least squares (noise ``noise_px``, prior standard deviation
    ``aspect_sd`` on ``a - 1``), as ``vvn cameras`` models proportions: the axis along the line of
    sight is not seen and stays at the mean.
-3. **Lifting.** A grid point ``u`` of object i gets a depth from the depths of i's *visible*
-   keypoints (their positions in the image, the depths of ``diag(a_i) X`` in camera i): a
-   thin-plate spline of depth over the image plane, clamped to the depth range of the whole
-   keypoint shape (1 or 2 visible keypoints: their mean depth; none: the shape's centre). Back
-   through camera i this gives ``P_u`` (3,) in i's object frame.
-4. **Transfer.** ``g3_ij(u)`` projects ``diag(a_j / a_i) P_u`` with camera j. Then, as the paper's
-   warp, the prior is made exact at the keypoints both images see: a thin-plate spline
-   ``c_ij`` maps ``g3_ij(L_i)`` onto ``L_j`` on those keypoints (when at least three usable ones are
-   shared, see :func:`vvn.geometry.warps.usable_control_points`; else ``c_ij`` is the identity) and
-   ``g_ij = c_ij o g3_ij``.
+3. **Vote hull** (``surface="hull"``, default). The class's visual hull by votes: a cube of
+   ``hull_size``^3 voxels around the keypoint shape; a voxel X votes in object j when
+   ``diag(a_j) X`` projects into j's mask; it is inside when at least ``hull_vote`` of (up to
+   ``hull_views``) objects agree (:func:`carve_hull`). Stored with the network (``NET/hull.npz``).
+   The idea is that of the "imprinted" class hulls of Vicente et al. (CVPR 2014): silhouettes and
+   keypoint cameras of many instances of a class.
+4. **Lifting** (:func:`lift_points`). A grid point ``u`` of object i is lifted to the hull's first
+   inside point on its line of sight (a line that misses takes the depth of the nearest point whose
+   line hits). Without a hull (``surface="keypoints"``), and where nothing hits, the depth is the
+   thin-plate spline of the depths of i's *visible* keypoints over the image plane, clamped to the
+   depth range of the whole keypoint shape. Back through camera i this gives ``P_u`` (3,) in i's
+   object frame.
+5. **Transfer** (:meth:`DepthPrior.predict`). ``g_ij(u)`` projects ``diag(a_j / a_i) P_u`` with
+   camera j. With ``correct=True`` the prior is also made exact at the keypoints both images see, as
+   the paper's warp is: a thin-plate spline maps ``g_ij(L_i)`` onto ``L_j`` on those keypoints and is
+   composed after it.
+6. **Docking** (:func:`lift_test_view`). A test image has a rotation but no keypoints. It takes the
+   class's mean proportions; its scale and translation put the lifted grid of the docking object
+   nearest in pose (in the mean proportions), seen with the test rotation, onto the test grid's
+   bounding box; its grid is then lifted as in 4 and projected into every docking object.
 
-Everything it uses is the collection's annotation (keypoints) and the cameras estimated from it,
-the same inputs the paper's TPS prior and pose links use; no truth, and nothing of a test image
-(docking keeps the box prior). Frames: points are in each object's resized feature frame
+Everything it uses is what the paper's priors use: the collection's annotation (keypoints, masks)
+and the cameras estimated from the keypoints; no truth. At test time it uses the test image's mask
+and rotation only, as the box prior does. Frames: points are in each object's resized feature frame
 (``resized = (original - offset) * scale``); a camera ``x = s R[:2] X + t`` in original pixels is
 ``s * scale`` and ``(t - offset) * scale`` there.
 """
@@ -48,16 +60,27 @@ from .model import NetworkObject
 __all__ = [
     "DepthPriorSettings",
     "DepthPrior",
+    "Views",
     "PRIORS",
     "resized_camera",
+    "resized_mask",
+    "VoteHull",
+    "carve_hull",
+    "HULL_FILE",
     "triangulate_keypoint_shape",
     "fit_aspect",
     "lift_points",
     "build_depth_prior",
+    "network_depth_prior",
+    "lift_test_view",
 ]
 
 #: The warp priors of the network build: the paper's 2D keypoint TPS, or this module's.
 PRIORS = ("tps", "depth")
+#: Where lifted points get their depth: the class's vote hull (default), or the keypoints alone.
+SURFACES = ("hull", "keypoints", "hull_keypoints")
+#: The vote hull of a network built with the hull depth prior.
+HULL_FILE = "hull.npz"
 
 
 @dataclass(frozen=True)
@@ -74,15 +97,31 @@ class DepthPriorSettings:
     noise_px: float = 3.0
     aspect_sd: float = 0.15
     correct: bool = False
+    surface: str = "hull"
+    hull_size: int = 96
+    hull_vote: float = 0.85
+    hull_views: int = 400
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.noise_px) and self.noise_px > 0):
             raise VvnError(f"noise_px must be > 0, got {self.noise_px!r}")
         if not (np.isfinite(self.aspect_sd) and self.aspect_sd >= 0):
             raise VvnError(f"aspect_sd must be >= 0, got {self.aspect_sd!r}")
+        if self.surface not in SURFACES:
+            raise VvnError(f"depth prior surface must be one of {', '.join(SURFACES)}, got {self.surface!r}")
+        if int(self.hull_size) != self.hull_size or not 8 <= self.hull_size <= 256:
+            raise VvnError(f"hull_size must be an integer in [8, 256], got {self.hull_size!r}")
+        if not (0 < self.hull_vote <= 1):
+            raise VvnError(f"hull_vote must be in (0, 1], got {self.hull_vote!r}")
+        if int(self.hull_views) != self.hull_views or self.hull_views < 2:
+            raise VvnError(f"hull_views must be an integer >= 2, got {self.hull_views!r}")
 
     def to_json(self) -> dict:
-        return {"noise_px": float(self.noise_px), "aspect_sd": float(self.aspect_sd), "correct": bool(self.correct)}
+        d = {"noise_px": float(self.noise_px), "aspect_sd": float(self.aspect_sd), "correct": bool(self.correct),
+             "surface": self.surface}
+        if self.surface != "keypoints":
+            d.update(hull_size=int(self.hull_size), hull_vote=float(self.hull_vote), hull_views=int(self.hull_views))
+        return d
 
 
 def resized_camera(obj: NetworkObject) -> tuple[np.ndarray, float, np.ndarray]:
@@ -92,22 +131,168 @@ def resized_camera(obj: NetworkObject) -> tuple[np.ndarray, float, np.ndarray]:
     return np.asarray(obj.rotation, np.float64), float(obj.camera_scale) * fs, t
 
 
-def triangulate_keypoint_shape(objects: Sequence[NetworkObject]) -> np.ndarray:
-    """(Z, 3) mean keypoint shape by linear least squares over the objects that see each keypoint.
+def resized_mask(mask: np.ndarray, scale: float, offset: np.ndarray, size) -> np.ndarray:
+    """(H', W') bool: an original-frame mask sampled (nearest pixel) on the resized frame's pixels."""
+    m = np.asarray(mask, bool)
+    H, W = int(size[0]), int(size[1])
+    xs = np.clip(np.rint(np.arange(W) / scale + offset[0]).astype(np.int64), 0, m.shape[1] - 1)
+    ys = np.clip(np.rint(np.arange(H) / scale + offset[1]).astype(np.int64), 0, m.shape[0] - 1)
+    return m[np.ix_(ys, xs)]
 
-    NaN rows for keypoints seen by no object, or only from views too close to fix their depth (the
+
+@dataclass(frozen=True, eq=False)
+class VoteHull:
+    """The class's visual hull by votes, in the mean keypoint shape's frame.
+
+    Attributes
+    ----------
+    votes : (G, G, G) float32, the share of the carving views whose silhouette holds each voxel's
+        projection (index order x, y, z of the class frame).
+    origin : (3,) centre of voxel (0, 0, 0); step : voxel edge (object units).
+    threshold : a voxel is inside when its vote is at least this.
+    """
+
+    votes: np.ndarray
+    origin: np.ndarray
+    step: float
+    threshold: float
+
+    def inside(self, P: np.ndarray) -> np.ndarray:
+        """(...,) bool for points P (..., 3) of the mean shape's frame (outside the grid: False)."""
+        idx = np.rint((np.asarray(P, np.float64) - self.origin) / self.step).astype(np.int64)
+        G = self.votes.shape[0]
+        ok = ((idx >= 0) & (idx < G)).all(-1)
+        out = np.zeros(idx.shape[:-1], bool)
+        i = idx[ok]
+        out[ok] = self.votes[i[:, 0], i[:, 1], i[:, 2]] >= self.threshold
+        return out
+
+    def first_hit(self, R: np.ndarray, s: float, t: np.ndarray, points: np.ndarray, aspect: np.ndarray) -> np.ndarray:
+        """(K, 3) the nearest inside point along each pixel's line of sight, in the view's shape frame
+        (``diag(aspect)`` of the mean shape's), NaN where the line misses the hull.
+
+        Parameters
+        ----------
+        R, s, t : the view's camera (resized frame); points : (K, 2) pixels; aspect : (3,) its axis scales.
+        """
+        pts = np.asarray(points, np.float64).reshape(-1, 2)
+        G = self.votes.shape[0]
+        centre = self.origin + self.step * (G - 1) / 2.0
+        half = self.step * G * np.sqrt(3.0) / 2.0 * float(np.max(aspect))
+        zc = float((centre * aspect) @ R[2])
+        zs = zc + np.arange(-half, half + 1e-12, self.step * 0.5 * float(np.min(aspect)))  # (S,) nearest first
+        xy = (pts - t) / s  # (K, 2) camera frame, object units
+        cam = np.concatenate([np.repeat(xy[:, None, :], len(zs), 1),
+                              np.broadcast_to(zs[None, :, None], (len(pts), len(zs), 1))], axis=2)
+        P = cam @ R  # (K, S, 3) view shape frame
+        hit = self.inside(P / aspect)
+        first = hit.argmax(1)
+        out = P[np.arange(len(pts)), first]
+        out[~hit.any(1)] = np.nan
+        return out
+
+    def save(self, path) -> None:
+        from .. import io as vio
+
+        vio.write_npz(path, compressed=True, votes=self.votes, origin=self.origin, step=np.float64(self.step),
+                      threshold=np.float64(self.threshold))
+
+    @classmethod
+    def load(cls, path) -> "VoteHull":
+        try:
+            with np.load(path) as z:
+                return cls(z["votes"].astype(np.float32), z["origin"].astype(np.float64), float(z["step"]),
+                           float(z["threshold"]))
+        except FileNotFoundError:
+            raise VvnError(f"{path}: missing (the network was built with the hull depth prior; rebuild it)") from None
+        except (OSError, KeyError, ValueError) as exc:
+            raise VvnError(f"{path}: not a vote hull ({exc}); rebuild the network") from None
+
+
+def carve_hull(objects: Sequence[NetworkObject], shape: np.ndarray, aspects: np.ndarray,
+               settings: DepthPriorSettings = DepthPriorSettings()) -> VoteHull:
+    """The vote hull of the class (:class:`VoteHull`) from the objects' masks and estimated cameras.
+
+    The grid is a cube of ``hull_size`` voxels a side centred on the keypoint shape, 1.6 times its
+    largest extent; at most ``hull_views`` objects (evenly spaced in the given order) vote, each
+    with its own proportions (a voxel X of the mean shape is ``diag(a_j) X`` in object j).
+    """
+    known = np.isfinite(shape).all(1)
+    lo, hi = shape[known].min(0), shape[known].max(0)
+    G = int(settings.hull_size)
+    size = 1.6 * float((hi - lo).max())
+    step = size / G
+    centre = 0.5 * (lo + hi)
+    origin = centre - step * (G - 1) / 2.0
+    ax = origin[None, :] + step * np.arange(G)[:, None]  # (G, 3)
+    X = np.stack(np.meshgrid(ax[:, 0], ax[:, 1], ax[:, 2], indexing="ij"), -1).reshape(-1, 3)
+    pick = np.unique(np.linspace(0, len(objects) - 1, min(len(objects), int(settings.hull_views))).round().astype(int))
+    votes = np.zeros(len(X), np.float32)
+    n = 0
+    for j in pick:
+        o = objects[j]
+        if o.mask is None:
+            raise VvnError(f"object {o.object_id}: no mask for the vote hull")
+        R, s, t = resized_camera(o)
+        x = s * (X * aspects[j]) @ R[:2].T + t
+        ix, iy = np.rint(x[:, 0]).astype(np.int64), np.rint(x[:, 1]).astype(np.int64)
+        H, W = o.mask.shape
+        ok = (ix >= 0) & (ix < W) & (iy >= 0) & (iy < H)
+        inside = np.zeros(len(X), bool)
+        inside[ok] = o.mask[iy[ok], ix[ok]]
+        votes += inside
+        n += 1
+    return VoteHull((votes / n).reshape(G, G, G), origin, step, float(settings.hull_vote))
+
+
+@dataclass(frozen=True, eq=False)
+class Views:
+    """The cameras and keypoints of N views, in their resized frames (arrays of the network's layout).
+
+    Attributes
+    ----------
+    R : (N, 3, 3) rotations; s : (N,) scales; t : (N, 2) translations (resized px).
+    keypoints : (N, Z, 2) annotated keypoints, NaN where missing.
+    positions : per view, (M_j, 2) grid points (or None where not needed).
+    """
+
+    R: np.ndarray
+    s: np.ndarray
+    t: np.ndarray
+    keypoints: np.ndarray
+    positions: tuple
+
+    @classmethod
+    def of_objects(cls, objects: Sequence[NetworkObject]) -> "Views":
+        cams = [resized_camera(o) for o in objects]
+        return cls(np.stack([c[0] for c in cams]), np.array([c[1] for c in cams]), np.stack([c[2] for c in cams]),
+                   np.stack([np.asarray(o.keypoints, np.float64) for o in objects]),
+                   tuple(np.asarray(o.positions, np.float64) for o in objects))
+
+    @classmethod
+    def of_network(cls, net) -> "Views":
+        """The views of a :class:`vvn.network.model.Network` (positions are read lazily by callers)."""
+        fs = np.asarray(net.feature_scales, np.float64)
+        t = (np.asarray(net.camera_t, np.float64) - np.asarray(net.feature_offsets, np.float64)) * fs[:, None]
+        pos = np.asarray(net.positions, np.float64)
+        off = np.asarray(net.offsets, np.int64)
+        return cls(np.asarray(net.rotations, np.float64), np.asarray(net.camera_scales, np.float64) * fs, t,
+                   np.asarray(net.keypoints, np.float64), tuple(pos[off[j]:off[j + 1]] for j in range(len(fs))))
+
+
+def triangulate_keypoint_shape(views: Views) -> np.ndarray:
+    """(Z, 3) mean keypoint shape by linear least squares over the views that see each keypoint.
+
+    NaN rows for keypoints seen by no view, or only from views too close to fix their depth (the
     3x3 normal matrix is ill-conditioned).
     """
-    Z = np.shape(objects[0].keypoints)[0]
-    H = np.zeros((Z, 3, 3))
-    g = np.zeros((Z, 3))
-    for o in objects:
-        R, s, t = resized_camera(o)
-        A = s * R[:2]  # (2, 3)
-        kp = np.asarray(o.keypoints, np.float64)
-        vis = np.isfinite(kp).all(1)
-        H[vis] += A.T @ A
-        g[vis] += (kp[vis] - t) @ A
+    A = views.s[:, None, None] * views.R[:, :2]  # (N, 2, 3)
+    vis = np.isfinite(views.keypoints).all(2)  # (N, Z)
+    AtA = np.einsum("nki,nkj->nij", A, A)  # (N, 3, 3)
+    H = np.einsum("nz,nij->zij", vis.astype(np.float64), AtA)
+    r = np.where(vis[..., None], views.keypoints - views.t[:, None, :], 0.0)  # (N, Z, 2)
+    g = np.einsum("nzk,nki->zi", r, A)
+    Z = views.keypoints.shape[1]
     X = np.full((Z, 3), np.nan)
     for z in range(Z):
         ev = np.linalg.eigvalsh(H[z])
@@ -116,10 +301,10 @@ def triangulate_keypoint_shape(objects: Sequence[NetworkObject]) -> np.ndarray:
     return X
 
 
-def fit_aspect(obj: NetworkObject, shape: np.ndarray, settings: DepthPriorSettings = DepthPriorSettings()) -> np.ndarray:
-    """(3,) axis scales ``a`` of the object's shape ``diag(a) X``: ridge least squares on its keypoints."""
-    R, s, t = resized_camera(obj)
-    kp = np.asarray(obj.keypoints, np.float64)
+def fit_aspect(R: np.ndarray, s: float, t: np.ndarray, keypoints: np.ndarray, shape: np.ndarray,
+               settings: DepthPriorSettings = DepthPriorSettings()) -> np.ndarray:
+    """(3,) axis scales ``a`` of one view's shape ``diag(a) X``: ridge least squares on its keypoints."""
+    kp = np.asarray(keypoints, np.float64)
     ok = np.isfinite(kp).all(1) & np.isfinite(shape).all(1)
     if settings.aspect_sd == 0 or not ok.any():
         return np.ones(3)
@@ -132,87 +317,127 @@ def fit_aspect(obj: NetworkObject, shape: np.ndarray, settings: DepthPriorSettin
     return np.clip(a, 0.5, 2.0)
 
 
-def lift_points(obj: NetworkObject, shape3: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """(K, 3) object-frame points seen at ``points`` (K, 2, resized frame) of ``obj``.
+def lift_points(R: np.ndarray, s: float, t: np.ndarray, keypoints: np.ndarray, shape3: np.ndarray,
+                points: np.ndarray, *, where: str = "view", hull: VoteHull | None = None,
+                aspect: np.ndarray | None = None, behind: bool = False) -> np.ndarray:
+    """(K, 3) object-frame points seen at ``points`` (K, 2) of one view.
 
     Parameters
     ----------
-    obj : the network object (keypoints and camera).
-    shape3 : (Z, 3) the object's own keypoint shape ``diag(a) X`` (NaN rows where unknown).
-    points : (K, 2) image points.
+    R, s, t : the view's camera in its resized frame.
+    keypoints : (Z, 2) the view's keypoints (NaN where not visible): their depths shape the surface.
+    shape3 : (Z, 3) the view's own keypoint shape ``diag(a) X`` (NaN rows where unknown).
+    points : (K, 2) image points, resized frame.
+    where : names the view in errors.
+    hull, aspect : with a vote hull, a point's depth is that of the hull's nearest inside point on
+        its line of sight (the view's shape is ``diag(aspect)`` of the mean); a line that misses the
+        hull takes the depth of the nearest given point whose line hits it; without a hull, or when
+        no line hits, the keypoints' depth.
+    behind : with a hull, the keypoints' depth instead, moved back to the hull's first inside point
+        where it lies in front of it (surface ``"hull_keypoints"``).
 
-    The depth is the thin-plate spline of the visible keypoints' depths over the image plane,
-    clamped to the depth range of the whole shape (see the module docstring).
+    The keypoints' depth is the thin-plate spline of the visible keypoints' depths over the image
+    plane, clamped to the depth range of the whole shape (see the module docstring).
     """
-    R, s, t = resized_camera(obj)
     pts = np.asarray(points, np.float64).reshape(-1, 2)
     known = np.isfinite(shape3).all(1)
     if not known.any():
-        raise VvnError(f"object {obj.object_id}: no 3D keypoint is known (no keypoint seen by two views)")
+        raise VvnError(f"{where}: no 3D keypoint is known (no keypoint seen by two views)")
     depth_all = shape3[known] @ R[2]  # (Zk,) object units, larger is farther
-    kp = np.asarray(obj.keypoints, np.float64)
+    kp = np.asarray(keypoints, np.float64)
     vis = np.isfinite(kp).all(1) & known
-    zc = float(np.mean(shape3[known], axis=0) @ R[2])
     if vis.sum() >= 3:
         src, z = kp[vis], shape3[vis] @ R[2]
         mean = src.mean(0)
         scale = float(np.sqrt(((src - mean) ** 2).sum(1).mean())) or 1.0
         try:
             depth = RBFInterpolator((src - mean) / scale, z, kernel="thin_plate_spline", smoothing=0.0)((pts - mean) / scale)
-        except np.linalg.LinAlgError:  # collinear visible keypoints: their depths' least-squares line/mean
+        except np.linalg.LinAlgError:  # collinear visible keypoints: their mean depth
             depth = np.full(len(pts), float(z.mean()))
     elif vis.any():
         depth = np.full(len(pts), float((shape3[vis] @ R[2]).mean()))
     else:
-        depth = np.full(len(pts), zc)
+        depth = np.full(len(pts), float(np.mean(shape3[known], axis=0) @ R[2]))
     depth = np.clip(depth, depth_all.min(), depth_all.max())
     cam = np.concatenate([(pts - t) / s, depth[:, None]], axis=1)  # camera frame, object units
-    return cam @ R  # R^T applied to each row
+    P = cam @ R  # R^T applied to each row
+    if hull is not None:
+        H = hull.first_hit(R, s, t, pts, np.ones(3) if aspect is None else aspect)
+        hit = np.isfinite(H).all(1)
+        if behind:  # the keypoints' depth, but never in front of the hull's first inside point
+            hit &= (H @ R[2]) > depth
+        elif hit.any() and not hit.all():  # a line that misses takes the depth of the nearest line that hits
+            from scipy.spatial import cKDTree
+
+            near = cKDTree(pts[hit]).query(pts[~hit])[1]
+            zh = (H[hit] @ R[2])[near]
+            miss = np.concatenate([(pts[~hit] - t) / s, zh[:, None]], axis=1) @ R
+            P[~hit] = miss
+        P[hit] = H[hit]
+    return P
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(eq=False)
 class DepthPrior:
-    """The keypoint-depth warp prior of one set of network objects.
+    """The keypoint-depth warp prior of a set of views (the network's objects).
 
     Attributes
     ----------
-    objects : the N network objects.
-    shape : (Z, 3) mean keypoint shape; aspects : (N, 3) axis scales of each object.
-    lifted : per object, (M_j, 3) its grid points lifted to its object frame.
+    views : their cameras, keypoints and grid points.
+    shape : (Z, 3) mean keypoint shape; aspects : (N, 3) axis scales of each view's shape.
     settings : the settings it was made with.
+    hull : the class's vote hull (``settings.surface == "hull"``), or None.
+
+    ``lifted(j)`` (M_j, 3) are view j's grid points lifted to its object frame (computed once).
     """
 
-    objects: tuple[NetworkObject, ...]
+    views: Views
     shape: np.ndarray
     aspects: np.ndarray
-    lifted: tuple[np.ndarray, ...]
-    settings: DepthPriorSettings
+    settings: DepthPriorSettings = DepthPriorSettings()
     duplicate_tol: float = DUPLICATE_TOL
     collinear_tol: float = COLLINEAR_TOL
+    hull: VoteHull | None = None
 
-    def _transfer(self, i: int, j: int, P: np.ndarray) -> np.ndarray:
-        R, s, t = resized_camera(self.objects[j])
-        Q = P * (self.aspects[j] / self.aspects[i])
-        return s * Q @ R[:2].T + t
+    def __post_init__(self) -> None:
+        self._lifted: dict[int, np.ndarray] = {}
+
+    def lift(self, j: int, points: np.ndarray) -> np.ndarray:
+        """(K, 3) points (K, 2) of view j lifted to its object frame."""
+        v = self.views
+        return lift_points(v.R[j], float(v.s[j]), v.t[j], v.keypoints[j], self.shape * self.aspects[j], points,
+                           where=f"network object {j}", hull=self.hull, aspect=self.aspects[j],
+                           behind=self.settings.surface == "hull_keypoints")
+
+    def lifted(self, j: int) -> np.ndarray:
+        if j not in self._lifted:
+            pos = self.views.positions[j]
+            if pos is None:
+                raise VvnError(f"network object {j}: grid points not given to the depth prior")
+            self._lifted[j] = self.lift(j, pos)
+        return self._lifted[j]
+
+    def project(self, j: int, P: np.ndarray, aspect: np.ndarray | None = None) -> np.ndarray:
+        """(K, 2) view j's image of points P (K, 3) of a shape with axis scales ``aspect`` (default 1)."""
+        a = np.ones(3) if aspect is None else np.asarray(aspect, np.float64)
+        v = self.views
+        return v.s[j] * (P * (self.aspects[j] / a)) @ v.R[j][:2].T + v.t[j]
 
     def predict(self, i: int, j: int, points: np.ndarray | None = None) -> tuple[np.ndarray, str]:
         """``(g_ij(x) (K, 2), kind)`` for i's grid points (``points`` None) or given points of i.
 
         ``kind`` is ``"depth_tps"`` when the keypoint correction was fitted, ``"depth"`` otherwise.
         """
-        oi, oj = self.objects[i], self.objects[j]
-        own = self.shape * self.aspects[i]
-        P = self.lifted[i] if points is None else lift_points(oi, own, points)
-        g = self._transfer(i, j, P)
+        P = self.lifted(i) if points is None else self.lift(i, points)
+        g = self.project(j, P, self.aspects[i])
         if not self.settings.correct:
             return g, "depth"
-        kpi = np.asarray(oi.keypoints, np.float64)
-        kpj = np.asarray(oj.keypoints, np.float64)
+        kpi, kpj = self.views.keypoints[i], self.views.keypoints[j]
         both = np.isfinite(kpi).all(1) & np.isfinite(kpj).all(1)
         if both.sum() < 3:
             return g, "depth"
         gk = np.full_like(kpi, np.nan)
-        gk[both] = self._transfer(i, j, lift_points(oi, own, kpi[both]))
+        gk[both] = self.project(j, self.lift(i, kpi[both]), self.aspects[i])
         idx = usable_control_points(gk, kpj, duplicate_tol=self.duplicate_tol, collinear_tol=self.collinear_tol)
         if idx is None:
             return g, "depth"
@@ -220,20 +445,84 @@ class DepthPrior:
 
 
 def build_depth_prior(
-    objects: Sequence[NetworkObject],
+    objects: Sequence[NetworkObject] | Views,
     settings: DepthPriorSettings = DepthPriorSettings(),
     *,
     duplicate_tol: float = DUPLICATE_TOL,
     collinear_tol: float = COLLINEAR_TOL,
+    hull: VoteHull | None = None,
 ) -> DepthPrior:
-    """The keypoint-depth prior of the network objects (steps 1-3 of the module docstring)."""
-    objects = tuple(objects)
-    if len(objects) < 2:
-        raise VvnError(f"the depth prior needs at least 2 network objects, got {len(objects)}")
-    shape = triangulate_keypoint_shape(objects)
+    """The keypoint-depth prior of the network objects, or of a network's :class:`Views` (steps 1-2
+    of the module docstring; the lifting of step 3 is done per object when first asked).
+
+    With ``settings.surface == "hull"`` the vote hull is carved from the objects' masks
+    (:func:`carve_hull`), or given as ``hull`` (a stored network's: :class:`Views` have no masks).
+    """
+    views = objects if isinstance(objects, Views) else Views.of_objects(objects)
+    lift_now = not isinstance(objects, Views)
+    if len(views.s) < 2:
+        raise VvnError(f"the depth prior needs at least 2 network objects, got {len(views.s)}")
+    shape = triangulate_keypoint_shape(views)
     if np.isfinite(shape).all(1).sum() < 3:
         raise VvnError("the depth prior needs at least 3 keypoints seen from two different views; "
                        "use the paper's prior (--prior tps)")
-    aspects = np.stack([fit_aspect(o, shape, settings) for o in objects])
-    lifted = tuple(lift_points(o, shape * a, np.asarray(o.positions, np.float64)) for o, a in zip(objects, aspects))
-    return DepthPrior(objects, shape, aspects, lifted, settings, duplicate_tol, collinear_tol)
+    aspects = np.stack([fit_aspect(views.R[j], float(views.s[j]), views.t[j], views.keypoints[j], shape, settings)
+                        for j in range(len(views.s))])
+    if settings.surface != "keypoints" and hull is None:
+        if isinstance(objects, Views):
+            raise VvnError("the hull depth prior of a stored network needs its vote hull")
+        hull = carve_hull(objects, shape, aspects, settings)
+    elif settings.surface == "keypoints":
+        hull = None
+    prior = DepthPrior(views, shape, aspects, settings, duplicate_tol, collinear_tol, hull)
+    if lift_now:  # lift every object's grid now (the edges read them from threads)
+        for j in range(len(views.s)):
+            prior.lifted(j)
+    return prior
+
+
+def network_depth_prior(net) -> DepthPrior:
+    """The depth prior of a stored network: its own (settings and vote hull) when it was built with
+    the depth prior, else the keypoint-surface prior with default settings."""
+    rec = net.settings.get("prior") or {"surface": "keypoints"}
+    keys = ("noise_px", "aspect_sd", "correct", "surface", "hull_size", "hull_vote", "hull_views")
+    st = DepthPriorSettings(**{k: rec[k] for k in keys if k in rec})
+    hull = None
+    if st.surface != "keypoints":
+        if net.path is None:
+            raise VvnError("the hull depth prior needs a network stored on disk (its vote hull)")
+        hull = VoteHull.load(net.path / HULL_FILE)
+    return build_depth_prior(Views.of_network(net), st, duplicate_tol=float(net.settings.get("duplicate_tol", DUPLICATE_TOL)),
+                             collinear_tol=float(net.settings.get("collinear_tol", COLLINEAR_TOL)), hull=hull)
+
+
+def lift_test_view(prior: DepthPrior, rotation: np.ndarray, positions: np.ndarray, nearest: int) -> np.ndarray:
+    """(T, 3) a test object's grid points lifted with no keypoints (docking), in the mean shape's
+    proportions (project them with :meth:`DepthPrior.project` and no aspect).
+
+    A test image has a rotation but no keypoints, and its proportions are unknown: it is taken to
+    have the class's mean proportions. Its scale and translation put the ``nearest`` docking
+    object's lifted grid, brought to the mean proportions and seen with ``rotation``, onto the test
+    grid's bounding box (one scale: the geometric mean of the width and height ratios). Its visible
+    keypoints are those the nearest docking object sees, placed by projecting the mean keypoint
+    shape. Then :func:`lift_points` as for a network object.
+
+    Parameters
+    ----------
+    prior : the network's depth prior.
+    rotation : (3, 3) the test rotation (object -> camera).
+    positions : (T, 2) the test grid points, resized frame.
+    nearest : index of the docking object nearest in pose.
+    """
+    R = np.asarray(rotation, np.float64)
+    x = np.asarray(positions, np.float64)
+    proxy = prior.lifted(nearest) / prior.aspects[nearest]  # (M, 3) in the mean shape's proportions
+    q = proxy @ R[:2].T
+    qs = np.maximum(q.max(0) - q.min(0), 1e-9)
+    xs = np.maximum(x.max(0) - x.min(0), 1e-9)
+    s = float(np.sqrt(np.prod(xs / qs)))
+    t = 0.5 * (x.max(0) + x.min(0)) - s * 0.5 * (q.max(0) + q.min(0))
+    kp = s * prior.shape @ R[:2].T + t
+    kp[~np.isfinite(prior.views.keypoints[nearest]).all(1)] = np.nan
+    return lift_points(R, s, t, kp, prior.shape, x, where="test object", hull=prior.hull,
+                       behind=prior.settings.surface == "hull_keypoints")

@@ -20,6 +20,11 @@ docking object, to ``argmin_v E(t, v)`` (ties to the lowest index). Then the doc
 * ``"all"``: every candidate is kept (each test point has one edge into each docking object).
 
 All costs are computed in float64 and floored at :data:`vvn.network.edges.MIN_COST`.
+
+By default (``DockSettings.prior = "depth"``, beyond the paper) ``h(x_t)`` is not the box map but
+the test grid lifted to 3D through the class's keypoint shape and vote hull, seen with the test
+rotation, and projected into the docking object (:func:`vvn.network.depth_prior.lift_test_view`),
+with weight ``0.5 alpha`` (:data:`DEPTH_DOCK_ALPHA_SCALE`). ``DockSettings(prior="box")`` is the paper's.
 """
 
 from __future__ import annotations
@@ -36,9 +41,12 @@ from ..geometry.warps import box_affine
 from .edges import MIN_COST
 from .model import Network
 
-__all__ = ["DOCK_RULES", "DockSettings", "Docking", "docking_objects", "dock"]
+__all__ = ["DOCK_RULES", "DOCK_PRIORS", "DockSettings", "dock_settings", "Docking", "docking_objects", "dock"]
 
 DOCK_RULES = ("cheapest_incoming", "all")
+DOCK_PRIORS = ("box", "depth")
+#: The depth docking prior's default weight (x the network's alpha), chosen on the tuning collections.
+DEPTH_DOCK_ALPHA_SCALE = 0.5
 
 
 @dataclass(frozen=True)
@@ -53,21 +61,44 @@ class DockSettings:
         lowered the keypoint-transfer error in every viewpoint bin (by 18-33%) and the dense
         correspondence error in every bin (docs/fidelity.md).
     rule : "cheapest_incoming" (paper) or "all" (see the module docstring).
-    alpha_scale : beyond the paper: the box prior's weight is ``alpha_scale`` times the network's
-        alpha (1 = the paper: the network's alpha). Lower trusts the descriptors more at docking.
+    alpha_scale : beyond the paper: the docking prior's weight is ``alpha_scale`` times the
+        network's alpha (1 = the paper: the network's alpha); lower trusts the descriptors more at
+        docking. None (default): 1 with the box prior, :data:`DEPTH_DOCK_ALPHA_SCALE` with the
+        depth prior.
+    prior : ``"depth"`` (default, beyond the paper: the test grid lifted through the class's
+        keypoint shape and vote hull seen with the test rotation and projected into each docking
+        object, :func:`vvn.network.depth_prior.lift_test_view`) or ``"box"`` (the paper: the affine
+        map between the bounding boxes). Chosen with ``alpha_scale`` on the two tuning collections
+        (procedural car and chair, seed 7; docs/fidelity.md section 2d).
     """
 
     objects: int = 5
     rule: str = "cheapest_incoming"
-    alpha_scale: float = 1.0
+    alpha_scale: float | None = None
+    prior: str = "depth"
+
+    @property
+    def weight(self) -> float:
+        """The docking prior's weight relative to the network's alpha (``alpha_scale`` resolved)."""
+        if self.alpha_scale is not None:
+            return float(self.alpha_scale)
+        return DEPTH_DOCK_ALPHA_SCALE if self.prior == "depth" else 1.0
 
     def __post_init__(self) -> None:
         if int(self.objects) != self.objects or self.objects < 1:
             raise VvnError(f"docking objects setting must be a positive integer, got {self.objects!r}")
-        if not (np.isfinite(self.alpha_scale) and self.alpha_scale >= 0):
+        if self.alpha_scale is not None and not (np.isfinite(self.alpha_scale) and self.alpha_scale >= 0):
             raise VvnError(f"docking alpha_scale setting must be >= 0, got {self.alpha_scale!r}")
         if self.rule not in DOCK_RULES:
             raise VvnError(f"dock rule setting must be one of {DOCK_RULES}, got {self.rule!r}")
+        if self.prior not in DOCK_PRIORS:
+            raise VvnError(f"docking prior setting must be one of {DOCK_PRIORS}, got {self.prior!r}")
+
+
+def dock_settings(objects: int | None = None, prior: str | None = None) -> DockSettings:
+    """:class:`DockSettings` with the given number of objects and prior, the defaults for None."""
+    kw = {k: v for k, v in (("objects", objects), ("prior", prior)) if v is not None}
+    return DockSettings(**kw)
 
 
 @dataclass(frozen=True, eq=False)
@@ -139,6 +170,7 @@ def dock(
     box: np.ndarray,
     rotation: np.ndarray,
     settings: DockSettings = DockSettings(),
+    prior=None,
 ) -> Docking:
     """Docking edges from a test object's grid points into the network.
 
@@ -150,6 +182,8 @@ def dock(
     box : (4,) test mask bounding box ``(x0, y0, x1, y1)`` in the resized frame.
     rotation : (3, 3) test rotation (object -> camera).
     settings : docking settings.
+    prior : the network's :class:`vvn.network.depth_prior.DepthPrior` (``settings.prior == "depth"``;
+        made from the network when None).
     """
     x = np.asarray(positions, dtype=np.float64)
     d = np.asarray(descriptors, dtype=np.float64)
@@ -163,16 +197,24 @@ def dock(
             f"test descriptors have {d.shape[1]} dimensions, the network's {net.descriptors.shape[1]}"
             f" (backend {net.settings.get('backend')!r})"
         )
-    alpha = net.alpha if settings.alpha_scale == 1.0 else net.alpha * float(settings.alpha_scale)
+    alpha = net.alpha if settings.weight == 1.0 else net.alpha * settings.weight
     objs = docking_objects(net, rotation, settings.objects)
     src_l, dst_l, cost_l = [], [], []
     d2 = (d * d).sum(1)
+    lifted = None
+    if settings.prior == "depth":
+        from .depth_prior import lift_test_view, network_depth_prior
+
+        prior = network_depth_prior(net) if prior is None else prior
+        lifted = lift_test_view(prior, rotation, x, int(objs[0]))
     for j in objs:
         a, b = int(net.offsets[j]), int(net.offsets[j + 1])
         xv = np.ascontiguousarray(net.positions[a:b], dtype=np.float64)
         dv = np.asarray(net.descriptors[a:b], dtype=np.float64)
-        h = box_affine(box, net.boxes[j])
-        hx = np.ascontiguousarray(h(x))  # (T, 2)
+        if lifted is None:
+            hx = np.ascontiguousarray(box_affine(box, net.boxes[j])(x))  # (T, 2)
+        else:
+            hx = np.ascontiguousarray(prior.project(int(j), lifted))
         with threadpool_limits(limits=1, user_api="blas"):  # BLAS threading only slows these small products
             G = d @ dv.T
         vstar = _row_argmin(G, d2, (dv * dv).sum(1), hx, xv, float(alpha))

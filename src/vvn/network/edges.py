@@ -15,7 +15,9 @@ For a linked pair (i, j) and points u of i, v of j, the matching cost (paper eq.
 
 with ``g_ij`` the thin-plate spline mapping i's keypoints onto j's (fit on the keypoints visible in
 both; the affine map between the two bounding boxes when fewer than three distinct non-collinear
-keypoints are shared, see :mod:`vvn.geometry.warps`). E is the same matrix seen from either side, so
+keypoints are shared, see :mod:`vvn.geometry.warps`) in the paper; by default (``BuildSettings.prior =
+"depth"``, beyond the paper) ``g_ij`` is the keypoint-depth prior of :mod:`vvn.network.depth_prior`,
+which lifts i's grid points to 3D and projects them into j. E is the same matrix seen from either side, so
 one (M_i, M_j) matrix gives both edge sets: a directed edge from every u of i to ``argmin_v E(u, v)``
 and from every v of j to ``argmin_u E(u, v)`` (ties go to the lowest index). The argmins are taken
 in float32 by one fused numba pass over the descriptor Gram matrix (E is never stored; BLAS runs one

@@ -72,6 +72,8 @@ class NetworkObject:
     feature_scale : float, ``resized = (original - feature_offset) * feature_scale``.
     feature_offset : (2,) float64.
     size : (2,) int64 ``(H', W')`` of the resized frame.
+    mask : optional (H', W') bool object mask in the resized frame (the depth prior's visual hull
+        carves with it; not stored with the network).
     """
 
     object_id: str
@@ -87,6 +89,7 @@ class NetworkObject:
     feature_scale: float = 1.0
     feature_offset: np.ndarray = field(default_factory=lambda: np.zeros(2))
     size: np.ndarray = field(default_factory=lambda: np.array([150, 150]))
+    mask: np.ndarray | None = None
 
 
 @dataclass(frozen=True, eq=False)
