@@ -79,6 +79,7 @@ VARIANTS = {
     # the keypoint-depth docking prior (vvn.network.depth_prior.lift_test_view) instead of the box map
     "dock_depth": {"anchor_targets": True, "_prior": "depth"},
     "dock_depth_alpha0.5": {"anchor_targets": True, "_prior": "depth", "_alpha_scale": 0.5},
+    "dock_depth_alpha0.25": {"anchor_targets": True, "_prior": "depth", "_alpha_scale": 0.25},
     "dock_depth_alpha1": {"anchor_targets": True, "_prior": "depth", "_alpha_scale": 1.0},
     "dock_depth_alpha2": {"anchor_targets": True, "_prior": "depth", "_alpha_scale": 2.0},
     "dock_depth_objects3": {"anchor_targets": True, "_prior": "depth", "_objects": 3},

@@ -26,6 +26,7 @@ from .features.extract import DEFAULT_BACKEND
 from .geometry.rotations import rotation_angle_deg
 from .network.align import Aligner
 from .network.build import BuildSettings, build_network
+from .network.dock import DockSettings
 from .network.model import load_network
 from .parallel import DEFAULT_WORKERS
 from .reconstruct import flat_reconstruction, reconstruct_from_alignment
@@ -46,7 +47,9 @@ class DemoSettings:
     ----------
     class_name : procedural class; instances : collection size; seed : every random choice.
     test_models : held-out models; reconstructions : how many of them are aligned and reconstructed.
-    build : the network build (k, features); workers : precompute processes.
+    build : the network build (k, features, warp prior); dock : the docking settings (number of
+        objects, prior); workers : precompute processes. The paper's priors:
+        ``DemoSettings(build=BuildSettings(prior="tps"), dock=DockSettings(prior="box"))``.
     """
 
     class_name: str = "car"
@@ -55,6 +58,7 @@ class DemoSettings:
     test_models: int = 6
     reconstructions: int = 2
     build: BuildSettings = BuildSettings()
+    dock: DockSettings = DockSettings()
     workers: int = DEFAULT_WORKERS
 
 
@@ -106,7 +110,7 @@ def _run(out: Path, st: DemoSettings, log: Callable[[str], None], progress: bool
 
     tests = [by_id[i] for i in split.test if by_id[i].camera is not None][: st.reconstructions]
     log(f"[4/6] aligning {len(tests)} held-out object(s) to every network object")
-    aligner = Aligner(net_dir)
+    aligner = Aligner(net_dir, st.dock)
     aligned = {}
     for inst in tests:  # docked with the keypoint-estimated camera; the mirror with the mirrored one
         aligned[inst.id] = aligner.align_views(inst.image, inst.mask, inst.camera.R, test_id=inst.id)

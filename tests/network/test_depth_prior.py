@@ -256,3 +256,23 @@ def test_hull_lifting_puts_points_on_the_cuboid():
         inside = (np.abs(P) <= HALF + 2 * prior.hull.step).all(1)
         seen = objs[j].mask[np.rint(objs[j].positions[:, 1]).astype(int), np.rint(objs[j].positions[:, 0]).astype(int)]
         assert (on_face[seen] < 2.5 * prior.hull.step).mean() > 0.95 and inside[seen].all()
+
+
+def test_test_view_lifting_without_keypoints_finds_the_cuboid():
+    # a new view of the cuboid, known only by its rotation, mask box and grid: the hull's silhouette
+    # box gives its scale and translation, and the lifted grid lies on the cuboid's faces
+    from vvn.geometry.warps import mask_box
+    from vvn.network.depth_prior import lift_test_view
+
+    objs = _cuboid_views(24, 23)
+    prior = build_depth_prior(objs, DepthPriorSettings(hull_size=64, hull_vote=1.0, aspect_sd=0.0))
+    R = random_rotations(1, 99)[0]
+    mask = _cuboid_mask(R)
+    ys, xs = np.nonzero(mask)
+    grid = np.stack([xs, ys], 1)[::7].astype(float)
+    P = lift_test_view(prior, R, grid, 0, box=mask_box(mask))
+    on_face = np.abs(np.abs(P) / HALF - 1.0).min(1) * HALF.min()
+    assert (on_face < 3 * prior.hull.step).mean() > 0.9
+    lo, hi = prior.hull.silhouette_box(R)
+    b = mask_box(mask)
+    np.testing.assert_allclose(S * (hi - lo), b[2:] - b[:2], rtol=0.1)

@@ -153,7 +153,7 @@ def test_depth_prior_docking_is_the_argmin_of_its_cost():
     R = random_rotations(1, 8)[0]
     dk = dock(net, x, d, box, R, DockSettings(objects=3, rule="all"), prior=prior)
     assert DockSettings().prior == "depth" and DockSettings().weight == 0.5
-    P = lift_test_view(prior, R, x, int(dk.objects[0]))
+    P = lift_test_view(prior, R, x, int(dk.objects[0]), box=box)
     for k, j in enumerate(dk.objects):
         a, b = net.offsets[j], net.offsets[j + 1]
         hx = prior.project(int(j), P)

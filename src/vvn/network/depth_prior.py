@@ -34,9 +34,9 @@ a prior that knows the class's 3D shape and the estimated cameras:
    the paper's warp is: a thin-plate spline maps ``g_ij(L_i)`` onto ``L_j`` on those keypoints and is
    composed after it.
 6. **Docking** (:func:`lift_test_view`). A test image has a rotation but no keypoints. It takes the
-   class's mean proportions; its scale and translation put the lifted grid of the docking object
-   nearest in pose (in the mean proportions), seen with the test rotation, onto the test grid's
-   bounding box; its grid is then lifted as in 4 and projected into every docking object.
+   class's mean proportions; its scale and translation put the hull's silhouette, seen with the
+   test rotation, onto the test mask's bounding box; its grid is then lifted as in 4 and projected
+   into every docking object.
 
 Everything it uses is what the paper's priors use: the collection's annotation (keypoints, masks)
 and the cameras estimated from the keypoints; no truth. At test time it uses the test image's mask
@@ -47,7 +47,7 @@ and rotation only, as the box prior does. Frames: points are in each object's re
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Sequence
 
 import numpy as np
@@ -156,6 +156,7 @@ class VoteHull:
     origin: np.ndarray
     step: float
     threshold: float
+    _corners: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     def inside(self, P: np.ndarray) -> np.ndarray:
         """(...,) bool for points P (..., 3) of the mean shape's frame (outside the grid: False)."""
@@ -190,6 +191,16 @@ class VoteHull:
         out = P[np.arange(len(pts)), first]
         out[~hit.any(1)] = np.nan
         return out
+
+    def silhouette_box(self, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(lo (2,), hi (2,))``: the bounding box of the inside voxels seen with rotation R at unit
+        scale (voxel centres widened by half a voxel)."""
+        if self._corners is None:
+            object.__setattr__(self, "_corners", self.origin + self.step * np.argwhere(self.votes >= self.threshold))
+        if len(self._corners) == 0:
+            raise VvnError("the vote hull is empty (no voxel has enough votes)")
+        q = self._corners @ np.asarray(R, np.float64)[:2].T
+        return q.min(0) - 0.5 * self.step, q.max(0) + 0.5 * self.step
 
     def save(self, path) -> None:
         from .. import io as vio
@@ -496,16 +507,18 @@ def network_depth_prior(net) -> DepthPrior:
                              collinear_tol=float(net.settings.get("collinear_tol", COLLINEAR_TOL)), hull=hull)
 
 
-def lift_test_view(prior: DepthPrior, rotation: np.ndarray, positions: np.ndarray, nearest: int) -> np.ndarray:
+def lift_test_view(prior: DepthPrior, rotation: np.ndarray, positions: np.ndarray, nearest: int,
+                   box: np.ndarray | None = None) -> np.ndarray:
     """(T, 3) a test object's grid points lifted with no keypoints (docking), in the mean shape's
     proportions (project them with :meth:`DepthPrior.project` and no aspect).
 
     A test image has a rotation but no keypoints, and its proportions are unknown: it is taken to
-    have the class's mean proportions. Its scale and translation put the ``nearest`` docking
-    object's lifted grid, brought to the mean proportions and seen with ``rotation``, onto the test
-    grid's bounding box (one scale: the geometric mean of the width and height ratios). Its visible
-    keypoints are those the nearest docking object sees, placed by projecting the mean keypoint
-    shape. Then :func:`lift_points` as for a network object.
+    have the class's mean proportions. Its scale and translation put the vote hull's silhouette
+    seen with ``rotation`` onto the mask's bounding box ``box`` (one scale: the geometric mean of
+    the width and height ratios); without a hull or a box, they put the ``nearest`` docking
+    object's lifted grid, brought to the mean proportions, onto the test grid's bounding box. Its
+    visible keypoints are those the nearest docking object sees, placed by projecting the mean
+    keypoint shape. Then :func:`lift_points` as for a network object.
 
     Parameters
     ----------
@@ -513,15 +526,24 @@ def lift_test_view(prior: DepthPrior, rotation: np.ndarray, positions: np.ndarra
     rotation : (3, 3) the test rotation (object -> camera).
     positions : (T, 2) the test grid points, resized frame.
     nearest : index of the docking object nearest in pose.
+    box : (4,) the test mask's bounding box in the resized frame.
     """
     R = np.asarray(rotation, np.float64)
     x = np.asarray(positions, np.float64)
-    proxy = prior.lifted(nearest) / prior.aspects[nearest]  # (M, 3) in the mean shape's proportions
-    q = proxy @ R[:2].T
-    qs = np.maximum(q.max(0) - q.min(0), 1e-9)
-    xs = np.maximum(x.max(0) - x.min(0), 1e-9)
-    s = float(np.sqrt(np.prod(xs / qs)))
-    t = 0.5 * (x.max(0) + x.min(0)) - s * 0.5 * (q.max(0) + q.min(0))
+    if prior.hull is not None and box is not None:  # the hull's silhouette box onto the mask's box
+        lo, hi = prior.hull.silhouette_box(R)
+        b = np.asarray(box, np.float64).reshape(4)
+        xs = np.maximum(b[2:] - b[:2], 1e-9)
+        qs = np.maximum(hi - lo, 1e-9)
+        s = float(np.sqrt(np.prod(xs / qs)))
+        t = 0.5 * (b[:2] + b[2:]) - s * 0.5 * (lo + hi)
+    else:  # the nearest docking object's lifted grid onto the test grid's box
+        proxy = prior.lifted(nearest) / prior.aspects[nearest]  # (M, 3) in the mean shape's proportions
+        q = proxy @ R[:2].T
+        qs = np.maximum(q.max(0) - q.min(0), 1e-9)
+        xs = np.maximum(x.max(0) - x.min(0), 1e-9)
+        s = float(np.sqrt(np.prod(xs / qs)))
+        t = 0.5 * (x.max(0) + x.min(0)) - s * 0.5 * (q.max(0) + q.min(0))
     kp = s * prior.shape @ R[:2].T + t
     kp[~np.isfinite(prior.views.keypoints[nearest]).all(1)] = np.nan
     return lift_points(R, s, t, kp, prior.shape, x, where="test object", hull=prior.hull,

@@ -206,7 +206,7 @@ def dock(
         from .depth_prior import lift_test_view, network_depth_prior
 
         prior = network_depth_prior(net) if prior is None else prior
-        lifted = lift_test_view(prior, rotation, x, int(objs[0]))
+        lifted = lift_test_view(prior, rotation, x, int(objs[0]), box=box)
     for j in objs:
         a, b = int(net.offsets[j]), int(net.offsets[j + 1])
         xv = np.ascontiguousarray(net.positions[a:b], dtype=np.float64)
