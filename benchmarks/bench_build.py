@@ -1,14 +1,16 @@
-"""Benchmark: network build (pose kNN, TPS fits, matching costs, argmin edges) on synthetic objects.
+"""Benchmark: network build (pose kNN, warp priors, matching costs, argmin edges) on synthetic objects.
 
 Target (issue 5): 1,000 objects x 300 points, k = 30, SIFT-sized descriptors (D = 128) -> <= 10 min
 on the 2-core development machine. The objects are synthetic (no images): random poses, 300 grid
 points each, random unit descriptors and 12 keypoints projected from a fixed 3D template with about
-a quarter of them missing, so the build fits real TPS warps (and some box-affine fallbacks).
+a quarter of them missing, and masks that are the boxes of the projected template; the default depth prior (``--prior depth``) triangulates
+the keypoint shape, carves the vote hull and lifts every grid; ``--prior tps`` fits the paper's TPS
+warps (and some box-affine fallbacks).
 
 Prints one JSON object: sizes, wall time of the build (median of ``--repeats``), pairs, edges,
 warps by kind and peak resident memory.
 
-    .venv/bin/python benchmarks/bench_build.py [--objects 1000] [--points 300] [--k 30] [--repeats 1]
+    .venv/bin/python benchmarks/bench_build.py [--objects 1000] [--points 300] [--k 30] [--repeats 1] [--prior depth]
 """
 
 from __future__ import annotations
@@ -39,6 +41,9 @@ def synthetic_objects(n: int, m: int, dim: int = 128, z: int = 12, seed: int = 0
         d = rng.normal(size=(m, dim)).astype(np.float32)
         d /= np.linalg.norm(d, axis=1, keepdims=True)
         kp = (template @ R[i][:2].T) * 120 + 75
+        lo, hi = np.floor(kp.min(0)).astype(int), np.ceil(kp.max(0)).astype(int)
+        mask = np.zeros((150, 150), bool)  # the box of the whole projected template
+        mask[max(lo[1], 0):hi[1] + 1, max(lo[0], 0):hi[0] + 1] = True
         kp[rng.random(z) < 0.25] = np.nan
         objs.append(
             NetworkObject(
@@ -50,7 +55,10 @@ def synthetic_objects(n: int, m: int, dim: int = 128, z: int = 12, seed: int = 0
                 keypoints=kp,
                 box=np.array([0.0, 0.0, grid[:, 0].max() + 4, grid[:, 1].max() + 4]),
                 rotation=R[i],
+                camera_scale=120.0,  # the camera the keypoints show
+                camera_t=np.array([75.0, 75.0]),
                 size=np.array([150, 150]),
+                mask=mask,
             )
         )
     return objs
@@ -63,13 +71,14 @@ def main() -> None:
     ap.add_argument("--k", type=int, default=30)
     ap.add_argument("--dim", type=int, default=128)
     ap.add_argument("--repeats", type=int, default=1)
+    ap.add_argument("--prior", default="depth", help="the edges' warp prior: depth (default) or tps (the paper's)")
     a = ap.parse_args()
     objs = synthetic_objects(a.objects, a.points, a.dim)
     times = []
     net = None
     for _ in range(a.repeats):
         t0 = time.perf_counter()
-        net = build_graph(objs, BuildSettings(k=a.k), progress=False)
+        net = build_graph(objs, BuildSettings(k=a.k, prior=a.prior), progress=False)
         times.append(time.perf_counter() - t0)
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     print(
@@ -84,6 +93,7 @@ def main() -> None:
                 "pairs": net.settings["pairs"],
                 "edges": net.settings["edges"],
                 "warps": net.settings["warps"],
+                "prior": a.prior,
                 "build_s": float(np.median(times)),
                 "repeats": a.repeats,
                 "target_s": 600.0,

@@ -83,7 +83,7 @@ def build_bench_network(out: Path, objects: int, points: int, k: int = 30, seed:
     net = Network(
         settings=settings, object_ids=tuple(f"o{j:04d}" for j in range(N)), instance_ids=tuple(f"o{j:04d}" for j in range(N)),
         mirrored=np.zeros(N, bool), offsets=offsets, positions=syn.positions, descriptors=descriptors,
-        rotations=R, camera_scales=np.ones(N), camera_t=np.zeros((N, 2)),
+        rotations=R, camera_scales=np.full(N, 60.0), camera_t=np.full((N, 2), 75.0),  # the cameras the keypoints show
         viewpoints=np.array([rotation_to_viewpoint(r) for r in R]), boxes=boxes, keypoints=kp,
         feature_scales=np.ones(N), feature_offsets=np.zeros((N, 2)), sizes=np.tile([150, 150], (N, 1)),
         pairs=pairs.astype(np.int64), edge_src=rows, edge_dst=np.asarray(A.indices, dtype=np.int64),

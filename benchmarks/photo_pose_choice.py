@@ -54,12 +54,13 @@ def _sample(ids: list[str], n: int | None, seed: int = 0) -> list[str]:
 
 
 def photo_rows(net_dir: Path, ids: list[str], true_bins: dict[str, int], images: Path, hypotheses: int,
-               cache: Path, cached_only: bool = False) -> list[dict]:
+               cache: Path, cached_only: bool = False, dock_prior: str | None = None) -> list[dict]:
     """One row per photo: its true bin and per hypothesis (bin, probability, residual, docking cost).
 
     ``cached_only``: only the photos already in ``cache`` (a run cut short), nothing computed."""
     from vvn.errors import VvnError
     from vvn.network.align import Aligner
+    from vvn.network.dock import dock_settings
     from vvn.photo import load_photo, run_photo
     from vvn.pose import load_network_pose
 
@@ -71,7 +72,7 @@ def photo_rows(net_dir: Path, ids: list[str], true_bins: dict[str, int], images:
         if iid in rows:
             continue
         if aligner is None:
-            aligner, clf = Aligner(net_dir), load_network_pose(net_dir)
+            aligner, clf = Aligner(net_dir, dock_settings(prior=dock_prior)), load_network_pose(net_dir)
         t = time.perf_counter()
         row = {"id": iid, "true_bin": int(true_bins[iid])}
         try:
@@ -137,6 +138,7 @@ def main() -> None:
     ap.add_argument("--images", type=Path, required=True, help="Folder of the photos (<id>.jpg).")
     ap.add_argument("--work", type=Path, required=True)
     ap.add_argument("--hypotheses", type=int, default=4)
+    ap.add_argument("--dock-prior", default=None, help="docking prior (box or depth; default DockSettings')")
     ap.add_argument("--tune-fraction", type=float, default=0.2)
     ap.add_argument("--tune-seed", type=int, default=1)
     ap.add_argument("--workers", type=int, default=1)
@@ -157,14 +159,15 @@ def main() -> None:
 
     t0 = time.perf_counter()
     st = read_network_settings(args.net)
-    build = BuildSettings(k=int(st["k"]), features=FeatureConfig.from_record(st["features"], st.get("weights")))
+    build = BuildSettings(k=int(st["k"]), features=FeatureConfig.from_record(st["features"], st.get("weights")),
+                          prior="depth" if st.get("prior") else "tps")  # the warp prior NET was built with
     prep = prepare_network(args.train, args.work / "tune", build, test_fraction=args.tune_fraction,
                            seed=args.tune_seed, workers=args.workers, progress=False)
     by_id = {i.id: i for i in prep.collection.instances}
     tune_ids = _sample([i for i in prep.split.test if by_id[i].camera is not None], args.max_photos)
     tune_bins = {i: azimuth_bin(by_id[i].camera.R) for i in tune_ids}
     rows_tune = photo_rows(prep.net_dir, tune_ids, tune_bins, args.images, args.hypotheses, args.work / "rows_tune.json",
-                           args.cached_only)
+                           args.cached_only, args.dock_prior)
 
     train = prep.collection
     test = remap_keypoints(load_collection(args.test), train.keypoint_names)
@@ -172,7 +175,7 @@ def main() -> None:
     test_ids = _sample([i.id for i in test.instances if cams[i.id] is not None], args.max_photos)
     test_bins = {i: azimuth_bin(cams[i].R) for i in test_ids}
     rows_test = photo_rows(args.net, test_ids, test_bins, args.images, args.hypotheses, args.work / "rows_test.json",
-                           args.cached_only)
+                           args.cached_only, args.dock_prior)
 
     rule = tune(rows_tune)
     named = {k: v for k, v in CHOICE_RULES.items()}

@@ -216,9 +216,12 @@ def _cuboid_mask(R, size=150):
 def _cuboid_views(n, seed):
     Rs = random_rotations(n, seed)
     objs = _objects(CORNERS, Rs)
-    return [NetworkObject(o.object_id, o.instance_id, o.mirrored, o.positions, o.descriptors, o.keypoints, o.box,
-                          o.rotation, o.camera_scale, o.camera_t, o.feature_scale, o.feature_offset, o.size,
-                          _cuboid_mask(o.rotation)) for o in objs]
+    from vvn.geometry.warps import mask_box
+
+    masks = [_cuboid_mask(o.rotation) for o in objs]
+    return [NetworkObject(o.object_id, o.instance_id, o.mirrored, o.positions, o.descriptors, o.keypoints, mask_box(m),
+                          o.rotation, o.camera_scale, o.camera_t, o.feature_scale, o.feature_offset, o.size, m)
+            for o, m in zip(objs, masks)]
 
 
 def test_vote_hull_of_a_cuboid_is_the_cuboid(tmp_path):
@@ -260,7 +263,8 @@ def test_hull_lifting_puts_points_on_the_cuboid():
 
 def test_test_view_lifting_without_keypoints_finds_the_cuboid():
     # a new view of the cuboid, known only by its rotation, mask box and grid: the hull's silhouette
-    # box gives its scale and translation, and the lifted grid lies on the cuboid's faces
+    # box (calibrated on the nearest view's mask box) gives its scale and translation, and the lifted
+    # grid lies on the cuboid's faces
     from vvn.geometry.warps import mask_box
     from vvn.network.depth_prior import lift_test_view
 
@@ -276,3 +280,24 @@ def test_test_view_lifting_without_keypoints_finds_the_cuboid():
     lo, hi = prior.hull.silhouette_box(R)
     b = mask_box(mask)
     np.testing.assert_allclose(S * (hi - lo), b[2:] - b[:2], rtol=0.1)
+
+
+def test_test_view_camera_survives_a_hull_that_lost_thin_parts():
+    # carve with a vote threshold no voxel reaches except the cuboid's upper half: the silhouette box
+    # is too short, and the nearest view's mask box restores the missing margin
+    from vvn.geometry.warps import mask_box
+    from vvn.network.depth_prior import lift_test_view
+
+    objs = _cuboid_views(24, 24)
+    prior = build_depth_prior(objs, DepthPriorSettings(hull_size=48, hull_vote=1.0, aspect_sd=0.0))
+    v = prior.hull.votes.copy()
+    G = v.shape[0]
+    v[:, :, : G // 2] = 0.0  # the lower half (class frame z < 0) carved away
+    prior.hull = VoteHull(v, prior.hull.origin, prior.hull.step, prior.hull.threshold)
+    R = objs[3].rotation @ np.array([[np.cos(0.1), -np.sin(0.1), 0], [np.sin(0.1), np.cos(0.1), 0], [0, 0, 1]])
+    mask = _cuboid_mask(R)
+    ys, xs = np.nonzero(mask)
+    grid = np.stack([xs, ys], 1)[::7].astype(float)
+    P = lift_test_view(prior, R, grid, 3, box=mask_box(mask))
+    back = S * P @ R[:2].T + T  # the lifted points seen again: they must come back to the grid
+    assert np.median(np.linalg.norm(back - grid, axis=1)) < 3.0

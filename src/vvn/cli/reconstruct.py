@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from .common import LibraryChoice, emit, json_option, overwrite_option, pose_choice_options
+from .common import LibraryChoice, dock_prior_option, emit, json_option, overwrite_option, pose_choice_options
 
 from ..geometry.rotations import parse_viewpoint
 
@@ -20,6 +20,7 @@ __all__ = ["register"]
 @click.option("--viewpoint", default=None,
               help="AZ,EL,THETA of the object in degrees (PASCAL3D+ convention) [default: the network's pose classifier].")
 @pose_choice_options
+@dock_prior_option
 @click.option("--out", "out", type=click.Path(file_okay=False), required=True, help="Output directory.")
 @click.option("--mirror/--no-mirror", default=True, show_default=True, help="Use the mirrored image as a second view.")
 @click.option("--inliers/--no-inliers", default=True, show_default=True, help="Synthetic inlier extrapolation.")
@@ -32,8 +33,8 @@ __all__ = ["register"]
 @click.option("--ascii-ply", is_flag=True, help="Write the PLY as ASCII instead of binary.")
 @overwrite_option("--out")
 @json_option
-def reconstruct_cmd(net, image_path, mask_path, box, viewpoint, hypotheses, choice, out, mirror, inliers, resampling, snapping,
-                    solver, class_name, ascii_ply, overwrite, as_json):
+def reconstruct_cmd(net, image_path, mask_path, box, viewpoint, hypotheses, choice, dock_prior, out, mirror, inliers,
+                    resampling, snapping, solver, class_name, ascii_ply, overwrite, as_json):
     """Reconstruct the object in IMAGE using the network NET.
 
     Without --mask the object is segmented by GrabCut (in --box, or in the whole image with a border
@@ -50,6 +51,7 @@ def reconstruct_cmd(net, image_path, mask_path, box, viewpoint, hypotheses, choi
 
     from ..io import check_output, write_json, write_png
     from ..network.align import Aligner
+    from ..network.dock import DockSettings
     from ..photo import load_photo, parse_box, run_photo
     from ..reconstruct import ReconstructionSettings
     from ..viz.pointcloud import save_reconstruction
@@ -59,7 +61,7 @@ def reconstruct_cmd(net, image_path, mask_path, box, viewpoint, hypotheses, choi
     photo = load_photo(image_path, mask_path, parse_box(box))
     st = ReconstructionSettings(inliers=inliers, resampling=resampling, mirror=mirror, solver=solver,
                                 snapping=None if snapping == "auto" else snapping == "on")
-    res = run_photo(Aligner(net), photo, viewpoint=vp, hypotheses=hypotheses, settings=st, class_name=class_name,
+    res = run_photo(Aligner(net, DockSettings(prior=dock_prior)), photo, viewpoint=vp, hypotheses=hypotheses, settings=st, class_name=class_name,
                     choice=choice)
     rec = res.reconstruction
     paths = save_reconstruction(rec, out, image=photo.image, binary_ply=not ascii_ply, overwrite=overwrite)

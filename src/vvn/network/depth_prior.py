@@ -147,7 +147,8 @@ class VoteHull:
     Attributes
     ----------
     votes : (G, G, G) float32, the share of the carving views whose silhouette holds each voxel's
-        projection (index order x, y, z of the class frame).
+        projection (index order x, y, z of the class frame); a voxel stops being counted once it can
+        no longer reach the threshold, so below it the share is a lower bound.
     origin : (3,) centre of voxel (0, 0, 0); step : voxel edge (object units).
     threshold : a voxel is inside when its vote is at least this.
     """
@@ -192,14 +193,15 @@ class VoteHull:
         out[~hit.any(1)] = np.nan
         return out
 
-    def silhouette_box(self, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(lo (2,), hi (2,))``: the bounding box of the inside voxels seen with rotation R at unit
-        scale (voxel centres widened by half a voxel)."""
+    def silhouette_box(self, R: np.ndarray, aspect: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """``(lo (2,), hi (2,))``: the bounding box of the inside voxels (in proportions ``aspect``,
+        default the mean's) seen with rotation R at unit scale (voxel centres widened by half a voxel)."""
         if self._corners is None:
             object.__setattr__(self, "_corners", self.origin + self.step * np.argwhere(self.votes >= self.threshold))
         if len(self._corners) == 0:
             raise VvnError("the vote hull is empty (no voxel has enough votes)")
-        q = self._corners @ np.asarray(R, np.float64)[:2].T
+        P = self._corners if aspect is None else self._corners * np.asarray(aspect, np.float64)
+        q = P @ np.asarray(R, np.float64)[:2].T
         return q.min(0) - 0.5 * self.step, q.max(0) + 0.5 * self.step
 
     def save(self, path) -> None:
@@ -238,22 +240,26 @@ def carve_hull(objects: Sequence[NetworkObject], shape: np.ndarray, aspects: np.
     ax = origin[None, :] + step * np.arange(G)[:, None]  # (G, 3)
     X = np.stack(np.meshgrid(ax[:, 0], ax[:, 1], ax[:, 2], indexing="ij"), -1).reshape(-1, 3)
     pick = np.unique(np.linspace(0, len(objects) - 1, min(len(objects), int(settings.hull_views))).round().astype(int))
-    votes = np.zeros(len(X), np.float32)
-    n = 0
+    n = len(pick)
+    allowed = int(np.floor((1.0 - float(settings.hull_vote)) * n + 1e-9))  # misses a voxel may have and stay inside
+    hits = np.zeros(len(X), np.int32)
+    misses = np.zeros(len(X), np.int32)
+    alive = np.arange(len(X))
     for j in pick:
         o = objects[j]
         if o.mask is None:
             raise VvnError(f"object {o.object_id}: no mask for the vote hull")
         R, s, t = resized_camera(o)
-        x = s * (X * aspects[j]) @ R[:2].T + t
+        x = s * (X[alive] * aspects[j]) @ R[:2].T + t
         ix, iy = np.rint(x[:, 0]).astype(np.int64), np.rint(x[:, 1]).astype(np.int64)
         H, W = o.mask.shape
         ok = (ix >= 0) & (ix < W) & (iy >= 0) & (iy < H)
-        inside = np.zeros(len(X), bool)
+        inside = np.zeros(len(alive), bool)
         inside[ok] = o.mask[iy[ok], ix[ok]]
-        votes += inside
-        n += 1
-    return VoteHull((votes / n).reshape(G, G, G), origin, step, float(settings.hull_vote))
+        hits[alive] += inside
+        misses[alive] += ~inside
+        alive = alive[misses[alive] <= allowed]  # the others can no longer reach the threshold
+    return VoteHull((hits / n).astype(np.float32).reshape(G, G, G), origin, step, float(settings.hull_vote))
 
 
 @dataclass(frozen=True, eq=False)
@@ -265,6 +271,7 @@ class Views:
     R : (N, 3, 3) rotations; s : (N,) scales; t : (N, 2) translations (resized px).
     keypoints : (N, Z, 2) annotated keypoints, NaN where missing.
     positions : per view, (M_j, 2) grid points (or None where not needed).
+    boxes : (N, 4) mask bounding boxes ``(x0, y0, x1, y1)`` (resized frame), or None.
     """
 
     R: np.ndarray
@@ -272,13 +279,15 @@ class Views:
     t: np.ndarray
     keypoints: np.ndarray
     positions: tuple
+    boxes: np.ndarray | None = None
 
     @classmethod
     def of_objects(cls, objects: Sequence[NetworkObject]) -> "Views":
         cams = [resized_camera(o) for o in objects]
         return cls(np.stack([c[0] for c in cams]), np.array([c[1] for c in cams]), np.stack([c[2] for c in cams]),
                    np.stack([np.asarray(o.keypoints, np.float64) for o in objects]),
-                   tuple(np.asarray(o.positions, np.float64) for o in objects))
+                   tuple(np.asarray(o.positions, np.float64) for o in objects),
+                   np.stack([np.asarray(o.box, np.float64).reshape(4) for o in objects]))
 
     @classmethod
     def of_network(cls, net) -> "Views":
@@ -288,7 +297,8 @@ class Views:
         pos = np.asarray(net.positions, np.float64)
         off = np.asarray(net.offsets, np.int64)
         return cls(np.asarray(net.rotations, np.float64), np.asarray(net.camera_scales, np.float64) * fs, t,
-                   np.asarray(net.keypoints, np.float64), tuple(pos[off[j]:off[j + 1]] for j in range(len(fs))))
+                   np.asarray(net.keypoints, np.float64), tuple(pos[off[j]:off[j + 1]] for j in range(len(fs))),
+                   np.asarray(net.boxes, np.float64))
 
 
 def triangulate_keypoint_shape(views: Views) -> np.ndarray:
@@ -530,8 +540,16 @@ def lift_test_view(prior: DepthPrior, rotation: np.ndarray, positions: np.ndarra
     """
     R = np.asarray(rotation, np.float64)
     x = np.asarray(positions, np.float64)
-    if prior.hull is not None and box is not None:  # the hull's silhouette box onto the mask's box
+    if prior.hull is not None and box is not None and prior.views.boxes is not None:
+        # the hull's silhouette box onto the mask's box, with the margins by which the nearest
+        # docking object's mask exceeds the hull's silhouette in its own view (thin parts the votes
+        # carved away: chair legs)
+        v = prior.views
+        a0 = prior.aspects[nearest]
+        lo0, hi0 = prior.hull.silhouette_box(v.R[nearest], a0)
+        b0 = (v.boxes[nearest].reshape(2, 2) - v.t[nearest]) / v.s[nearest]
         lo, hi = prior.hull.silhouette_box(R)
+        lo, hi = lo + (b0[0] - lo0), hi + (b0[1] - hi0)
         b = np.asarray(box, np.float64).reshape(4)
         xs = np.maximum(b[2:] - b[:2], 1e-9)
         qs = np.maximum(hi - lo, 1e-9)
