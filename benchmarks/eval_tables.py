@@ -53,6 +53,9 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--sources", default="cad,procedural", help="which sources to run (comma-separated)")
     ap.add_argument("--collect-only", action="store_true", help="only assemble the tables from reports in --work")
+    ap.add_argument("--paper-priors", action="store_true",
+                    help="the paper's priors and docking (--prior tps --dock-prior box --docking-objects 10), "
+                         "as docs/results.md was made")
     a = ap.parse_args()
     work = Path(a.work)
     work.mkdir(parents=True, exist_ok=True)
@@ -73,16 +76,17 @@ def main() -> None:
             else:
                 _run(["collection", "make", "procedural", cls, "--instances", str(a.procedural), "--seed", "0",
                       "--out", str(cdir)])
+        paper = ["--prior", "tps", "--dock-prior", "box", "--docking-objects", "10"] if a.paper_priors else []
         if not a.skip_align:
             for feat in a.features.split(","):
                 args = ["eval", "align", str(cdir), "--backend", feat, "--out", str(work / f"{name}.align-{feat}"),
                         "--siftflow-pairs", str(a.siftflow_pairs), "--workers", str(a.workers), "--json", "-q",
-                        "--overwrite"]
+                        "--overwrite", *paper]
                 if feat == "mobilenet":
                     args += ["--weights", str(weights)]
                 _run(args)  # writes <name>.align-<feat>/report.json
         if not a.skip_recon:
-            _run(["eval", "recon", str(cdir), "--out", str(work / f"{name}.recon"), "--json", "-q", "--overwrite"])
+            _run(["eval", "recon", str(cdir), "--out", str(work / f"{name}.recon"), "--json", "-q", "--overwrite", *paper])
         print(f"[eval_tables] {name} done in {time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
     collected = _collect(work, jobs)
     (work / "tables.md").write_text(_markdown(collected))
