@@ -1,7 +1,7 @@
 """The virtual view network (paper sec. 3): build, store, precompute, dock and align.
 
 Modules: :mod:`.model` (:class:`Network` and its files), :mod:`.edges` (pose links, alpha, matching
-costs), :mod:`.build` (from a collection to ``NET/``), :mod:`.graph` (the point graph),
+costs), :mod:`.depth_prior` (the warp priors that carry depth: keypoint shape, vote hull), :mod:`.build` (from a collection to ``NET/``), :mod:`.graph` (the point graph),
 :mod:`.geodesics` (exact fast alignment and its Dijkstra reference), :mod:`.precompute` and
 :mod:`.table` (the point-to-point geodesic table on disk), :mod:`.dock` (test-time docking),
 :mod:`.align` (:class:`Aligner`), :mod:`.synthetic` and :mod:`.benchmark` (image-free networks for
@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from .align import AlignmentResult, Aligner, ImageAlignment, align_image, align_instance, load_alignment, save_alignment
 from .build import BuildSettings, build_graph, build_network, collection_objects, precompute_network
+from .depth_prior import DepthPrior, DepthPriorSettings, VoteHull
 from .dock import DockSettings, Docking, dock
 from .edges import DEFAULT_ALPHA_SCALE, DEFAULT_K, MIN_COST
 from .geodesics import Alignment, align, align_dijkstra
@@ -29,6 +30,8 @@ __all__ = [
     "Alignment",
     "AlignmentResult",
     "BuildSettings",
+    "DepthPrior",
+    "DepthPriorSettings",
     "DockSettings",
     "Docking",
     "DockingEdges",
@@ -38,6 +41,7 @@ __all__ = [
     "NetworkObject",
     "PointGraph",
     "PrecomputeResult",
+    "VoteHull",
     "align",
     "align_dijkstra",
     "align_image",
