@@ -1,4 +1,4 @@
-"""``vvn network build`` with the learned descriptor options."""
+"""``vvn network build`` with the learned descriptor and warp prior options."""
 
 from __future__ import annotations
 
@@ -33,3 +33,29 @@ def test_network_build_learned_options(tmp_path):
         r = CliRunner().invoke(main, ["network", "build", d, "--out", str(tmp_path / "n3"), "--k", "4", "-q", *args])
         assert r.exit_code == 2 and msg in r.output, r.output
         assert "Traceback" not in r.output
+
+
+def test_network_build_prior_option(tmp_path):
+    from vvn.network.depth_prior import HULL_FILE
+    from vvn.network.model import read_network_settings
+
+    c = make_procedural_collection("car", 6, seed=7, progress=False)
+    c.instances = [replace(i, camera=i.truth.camera) for i in c.instances]  # cameras are not what is tested
+    d = str(save_collection(c, tmp_path / "C"))
+    for prior, hull in (("depth", True), ("tps", False)):
+        net = tmp_path / f"net-{prior}"
+        r = CliRunner().invoke(main, ["network", "build", d, "--out", str(net), "--k", "4", "--prior", prior,
+                                      "--no-precompute", "-q"])
+        assert r.exit_code == 0, r.output
+        rec = read_network_settings(net)["prior"]
+        assert (rec is None) == (prior == "tps") and (net / HULL_FILE).is_file() == hull
+    # the default is the depth prior; a network of other settings in --out is refused
+    r = CliRunner().invoke(main, ["network", "build", d, "--out", str(tmp_path / "net-tps"), "--k", "4",
+                                  "--no-precompute", "-q"])
+    assert r.exit_code == 2 and "other settings" in r.output
+    r = CliRunner().invoke(main, ["network", "build", d, "--out", str(tmp_path / "n"), "--prior", "homography"])
+    assert r.exit_code == 2 and "homography" in r.output and "Traceback" not in r.output
+    (tmp_path / "net-depth" / HULL_FILE).unlink()
+    r = CliRunner().invoke(main, ["network", "build", d, "--out", str(tmp_path / "net-depth"), "--k", "4",
+                                  "--no-precompute", "-q"])
+    assert r.exit_code == 2 and HULL_FILE in r.output, r.output

@@ -68,8 +68,10 @@ class DockSettings:
     prior : ``"depth"`` (default, beyond the paper: the test grid lifted through the class's
         keypoint shape and vote hull seen with the test rotation and projected into each docking
         object, :func:`vvn.network.depth_prior.lift_test_view`) or ``"box"`` (the paper: the affine
-        map between the bounding boxes). Chosen with ``alpha_scale`` on the two tuning collections
-        (procedural car and chair, seed 7; docs/fidelity.md section 2d).
+        map between the bounding boxes). Chosen with ``alpha_scale`` on the tuning collections
+        (procedural car and chair seed 7, CAD aeroplane; docs/fidelity.md section 2d). A network
+        built with the paper's prior has no vote hull: there the test grid is lifted through the
+        keypoint shape alone.
     """
 
     objects: int = 5
