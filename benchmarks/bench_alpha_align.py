@@ -3,7 +3,7 @@ several warp weights ``alpha_scale`` on one collection (issue 13's alpha lever).
 ``OUT-a<alpha>`` (shared with bench_levers.py --alpha-scale).
 
 Usage: .venv/bin/python benchmarks/bench_alpha_align.py DIR --out OUT --alphas 4,1,0.25 [--dock-objects 10,5]
-    [--dock-alpha 1,0.25] [--features sift]
+    [--dock-alpha 1,0.25] [--features sift] [--prior depth|tps] [--depth-prior KEY=VALUE,...] [--dock-prior depth|box]
 """
 
 from __future__ import annotations
@@ -11,25 +11,13 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-
-
-def depth_prior_settings(text: str):
-    """DepthPriorSettings from ``key=value,...`` (numbers as floats or ints, booleans as 0/1, else strings)."""
-    from dataclasses import fields
-
-    from vvn.network.depth_prior import DepthPriorSettings
-
-    types = {f.name: f.type for f in fields(DepthPriorSettings)}
-    kw = {}
-    for item in filter(None, text.split(",")):
-        k, v = item.split("=", 1)
-        t = types[k]
-        kw[k] = bool(int(v)) if t in (bool, "bool") else int(v) if t in (int, "int") else float(v) \
-            if t in (float, "float") else v
-    return DepthPriorSettings(**kw)
+from pathlib import Path
 
 
 def main() -> None:
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from bench_levers import depth_prior_settings
+
     from vvn.evaluate.alignment import AlignEvalSettings, evaluate_alignment
     from vvn.features import make_config
     from vvn.network.build import BuildSettings
