@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +28,8 @@ def main() -> None:
     from vvn.collection import load_collection
     from vvn.demo import DemoSettings, run_demo
     from vvn.evaluate.reconstruction import fit_scale_translation, true_points
-    from vvn.io import write_png
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from fidelity_figure import write_figure
     from vvn.network.build import BuildSettings
     from vvn.network.dock import DockSettings
     from vvn.network.align import Aligner
@@ -71,13 +73,8 @@ def main() -> None:
             s = out[name][iid]
             tiles.append(render_views(sg * pts[ok] + tau, colour, azimuths=(90.0,), elevations=(90.0,),
                                       title=f"{name.split(' (')[0]}: depth scale {s['depth_scale']:.2f}", tile_px=220))
-        h = max(t.shape[0] for t in tiles)
-        rows.append(np.concatenate([np.pad(t, ((0, h - t.shape[0]), (0, 0), (0, 0)), constant_values=255)
-                                    for t in tiles], axis=1))
-    w = max(r.shape[1] for r in rows)
-    fig = np.concatenate([np.pad(r, ((0, 0), (0, w - r.shape[1]), (0, 0)), constant_values=255) for r in rows])
-    Path(a.png).parent.mkdir(parents=True, exist_ok=True)
-    write_png(a.png, fig)
+        rows.append(tiles)
+    write_figure(a.png, rows)
     print(json.dumps(out, indent=1))
 
 

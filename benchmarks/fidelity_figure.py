@@ -27,7 +27,6 @@ def main() -> None:
     from vvn.evaluate.reconstruction import fit_scale_translation, true_points
     from vvn.evaluate.setup import prepare_network
     from vvn.features import make_config
-    from vvn.io import write_png
     from vvn.network.align import Aligner
     from vvn.network.build import BuildSettings
     from vvn.reconstruct import ReconstructionSettings, reconstruct_from_alignment
@@ -66,14 +65,24 @@ def main() -> None:
                 tiles.append(render_views(tru[ok], col, azimuths=(90.0,), elevations=(90.0,), image=inst.image,
                                           title=f"{iid}: truth", tile_px=200))
             tiles.append(render_views(pts, col, azimuths=(90.0,), elevations=(90.0,), title=f"{v}", tile_px=200))
-        h = max(t.shape[0] for t in tiles)
-        rows.append(np.concatenate([np.pad(t, ((0, h - t.shape[0]), (0, 0), (0, 0)), constant_values=255)
-                                    for t in tiles], axis=1))
-    w = max(r.shape[1] for r in rows)
-    fig = np.concatenate([np.pad(r, ((0, 0), (0, w - r.shape[1]), (0, 0)), constant_values=255) for r in rows])
-    Path(a.png).parent.mkdir(parents=True, exist_ok=True)
-    write_png(a.png, fig)
+        rows.append(tiles)
+    write_figure(a.png, rows)
     print(a.png)
+
+
+def write_figure(path, rows) -> None:
+    """Write rows of RGB tiles (lists of (H, W, 3) uint8) as one PNG, padded white to a grid."""
+    from vvn.io import write_png
+
+    joined = []
+    for tiles in rows:
+        h = max(t.shape[0] for t in tiles)
+        joined.append(np.concatenate([np.pad(t, ((0, h - t.shape[0]), (0, 0), (0, 0)), constant_values=255)
+                                      for t in tiles], axis=1))
+    w = max(r.shape[1] for r in joined)
+    fig = np.concatenate([np.pad(r, ((0, 0), (0, w - r.shape[1]), (0, 0)), constant_values=255) for r in joined])
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    write_png(path, fig)
 
 
 if __name__ == "__main__":
