@@ -52,6 +52,7 @@ from typing import Sequence
 
 import numpy as np
 from scipy.interpolate import RBFInterpolator
+from scipy.spatial import cKDTree
 
 from ..errors import VvnError
 from ..geometry.warps import COLLINEAR_TOL, DUPLICATE_TOL, ThinPlateSplineWarp, usable_control_points
@@ -77,7 +78,7 @@ __all__ = [
 
 #: The warp priors of the network build: the paper's 2D keypoint TPS, or this module's.
 PRIORS = ("tps", "depth")
-#: Where lifted points get their depth: the class's vote hull (default), or the keypoints alone.
+#: Where lifted points get their depth (:class:`DepthPriorSettings` ``surface``).
 SURFACES = ("hull", "keypoints", "hull_keypoints")
 #: The vote hull of a network built with the hull depth prior.
 HULL_FILE = "hull.npz"
@@ -85,13 +86,23 @@ HULL_FILE = "hull.npz"
 
 @dataclass(frozen=True)
 class DepthPriorSettings:
-    """Settings of the keypoint-depth prior.
+    """Settings of the depth priors (see the module docstring).
 
     Attributes
     ----------
     noise_px : keypoint noise (resized px) of the proportion fit.
     aspect_sd : prior standard deviation of each axis scale around 1 (0: the mean shape as it is).
-    correct : make the prior exact at the shared keypoints (step 4); False (default): ``g3`` alone.
+    correct : make the prior exact at the shared keypoints (step 5); False (default).
+    surface : where lifted points get their depth: ``"hull"`` (default, the vote hull; the keypoints'
+        depth where a line of sight misses it and no neighbour hits), ``"keypoints"`` (the keypoints'
+        depth alone, no hull) or ``"hull_keypoints"`` (the keypoints' depth, moved back to the
+        hull's first inside point where it lies in front of it).
+    hull_size : voxels along each side of the vote hull's cube.
+    hull_vote : the share of the carving views a voxel needs to be inside.
+    hull_views : at most this many network objects carve (evenly spaced in network order).
+
+    ``hull_size`` 96 and ``hull_vote`` 0.85 were chosen by how much depth the lifted grids of the
+    tuning collections' training objects carry (docs/fidelity.md section 2d).
     """
 
     noise_px: float = 3.0
@@ -388,8 +399,6 @@ def lift_points(R: np.ndarray, s: float, t: np.ndarray, keypoints: np.ndarray, s
         if behind:  # the keypoints' depth, but never in front of the hull's first inside point
             hit &= (H @ R[2]) > depth
         elif hit.any() and not hit.all():  # a line that misses takes the depth of the nearest line that hits
-            from scipy.spatial import cKDTree
-
             near = cKDTree(pts[hit]).query(pts[~hit])[1]
             zh = (H[hit] @ R[2])[near]
             miss = np.concatenate([(pts[~hit] - t) / s, zh[:, None]], axis=1) @ R
@@ -400,14 +409,14 @@ def lift_points(R: np.ndarray, s: float, t: np.ndarray, keypoints: np.ndarray, s
 
 @dataclass(eq=False)
 class DepthPrior:
-    """The keypoint-depth warp prior of a set of views (the network's objects).
+    """The depth warp prior of a set of views (the network's objects).
 
     Attributes
     ----------
     views : their cameras, keypoints and grid points.
     shape : (Z, 3) mean keypoint shape; aspects : (N, 3) axis scales of each view's shape.
     settings : the settings it was made with.
-    hull : the class's vote hull (``settings.surface == "hull"``), or None.
+    hull : the class's vote hull (``settings.surface`` other than ``"keypoints"``), or None.
 
     ``lifted(j)`` (M_j, 3) are view j's grid points lifted to its object frame (computed once).
     """
