@@ -497,11 +497,14 @@ def build_network(
             prior = build_depth_prior(objects, settings.depth_prior, duplicate_tol=settings.duplicate_tol,
                                       collinear_tol=settings.collinear_tol)
         net = build_graph(objects, settings, progress=progress, extra_settings=extra, prior=prior)
-        save_network(net, out, overwrite=overwrite)
-        if projection is not None:
-            projection.save(out / LEARNED_FILE)
-        if prior is not None and prior.hull is not None:
-            prior.hull.save(out / HULL_FILE)
+
+        def extra_files(tmp: Path) -> None:  # written with the graph, atomically
+            if projection is not None:
+                projection.save(tmp / LEARNED_FILE)
+            if prior is not None and prior.hull is not None:
+                prior.hull.save(tmp / HULL_FILE)
+
+        save_network(net, out, overwrite=overwrite, extra=extra_files)
     if not (out / POSE_FILE).exists():  # the 24-bin pose classifier of photo-only test time
         train_network_pose(out, seed=settings.seed)
     if precompute:

@@ -27,7 +27,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 import scipy.sparse as sp
@@ -215,16 +215,21 @@ def _write_graph_files(net: Network, d: Path) -> None:
     vio.write_json(d / "settings.json", st)
 
 
-def save_network(net: Network, out: str | os.PathLike, overwrite: bool = False) -> Path:
+def save_network(net: Network, out: str | os.PathLike, overwrite: bool = False,
+                 extra: Callable[[Path], None] | None = None) -> Path:
     """Write the graph of a network to directory ``out`` atomically (built beside it, then swapped in).
 
     An existing ``out`` is refused unless ``overwrite`` (it is then replaced whole, table included).
     settings.json records the SHA-256 of every graph file and the graph's fingerprint
-    (:meth:`PointGraph.fingerprint`), checked when the network and its table are read.
+    (:meth:`PointGraph.fingerprint`), checked when the network and its table are read. ``extra``,
+    when given, writes further files (the learned descriptor, the vote hull) into the directory
+    being built, so they appear together with the graph or not at all.
     """
     out = Path(out)
     with vio.build_dir(out, overwrite=overwrite) as tmp:
         _write_graph_files(net, tmp)
+        if extra is not None:
+            extra(Path(tmp))
     return out
 
 
