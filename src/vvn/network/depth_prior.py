@@ -281,8 +281,8 @@ class Views:
     ----------
     R : (N, 3, 3) rotations; s : (N,) scales; t : (N, 2) translations (resized px).
     keypoints : (N, Z, 2) annotated keypoints, NaN where missing.
-    positions : per view, (M_j, 2) grid points (or None where not needed).
-    boxes : (N, 4) mask bounding boxes ``(x0, y0, x1, y1)`` (resized frame), or None.
+    positions : per view, (M_j, 2) grid points.
+    boxes : (N, 4) mask bounding boxes ``(x0, y0, x1, y1)`` (resized frame).
     """
 
     R: np.ndarray
@@ -290,7 +290,7 @@ class Views:
     t: np.ndarray
     keypoints: np.ndarray
     positions: tuple
-    boxes: np.ndarray | None = None
+    boxes: np.ndarray
 
     @classmethod
     def of_objects(cls, objects: Sequence[NetworkObject]) -> "Views":
@@ -302,7 +302,7 @@ class Views:
 
     @classmethod
     def of_network(cls, net) -> "Views":
-        """The views of a :class:`vvn.network.model.Network` (positions are read lazily by callers)."""
+        """The views of a :class:`vvn.network.model.Network` (each view's positions a slice of the nodes')."""
         fs = np.asarray(net.feature_scales, np.float64)
         t = (np.asarray(net.camera_t, np.float64) - np.asarray(net.feature_offsets, np.float64)) * fs[:, None]
         pos = np.asarray(net.positions, np.float64)
@@ -441,10 +441,7 @@ class DepthPrior:
 
     def lifted(self, j: int) -> np.ndarray:
         if j not in self._lifted:
-            pos = self.views.positions[j]
-            if pos is None:
-                raise VvnError(f"network object {j}: grid points not given to the depth prior")
-            self._lifted[j] = self.lift(j, pos)
+            self._lifted[j] = self.lift(j, self.views.positions[j])
         return self._lifted[j]
 
     def project(self, j: int, P: np.ndarray, aspect: np.ndarray | None = None) -> np.ndarray:
@@ -549,7 +546,7 @@ def lift_test_view(prior: DepthPrior, rotation: np.ndarray, positions: np.ndarra
     """
     R = np.asarray(rotation, np.float64)
     x = np.asarray(positions, np.float64)
-    if prior.hull is not None and box is not None and prior.views.boxes is not None:
+    if prior.hull is not None and box is not None:
         # the hull's silhouette box onto the mask's box, with the margins by which the nearest
         # docking object's mask exceeds the hull's silhouette in its own view (thin parts the votes
         # carved away: chair legs)

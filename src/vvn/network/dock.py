@@ -199,7 +199,7 @@ def dock(
             f"test descriptors have {d.shape[1]} dimensions, the network's {net.descriptors.shape[1]}"
             f" (backend {net.settings.get('backend')!r})"
         )
-    alpha = net.alpha if settings.weight == 1.0 else net.alpha * settings.weight
+    alpha = net.alpha * settings.weight
     objs = docking_objects(net, rotation, settings.objects)
     src_l, dst_l, cost_l = [], [], []
     d2 = (d * d).sum(1)
