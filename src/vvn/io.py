@@ -29,7 +29,7 @@ import os
 import re
 import secrets
 import shutil
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import IO, Any
 
@@ -508,6 +508,26 @@ def read_json(path: str | os.PathLike, what: str = "JSON", missing: str | None =
         raise VvnError(f"{path}: corrupt {what} ({exc})") from None
     except OSError as exc:
         raise user_error(exc, path) from None
+
+
+def read_npz(path: str | os.PathLike, what: str, parse: Callable[[Any], Any], missing: str | None = None) -> Any:
+    """``parse(z)`` of the open ``.npz`` file ``path`` (no pickles); :class:`VvnError` naming the file
+    when it is missing (``missing`` is the hint), not an npz, lacks a key or does not parse.
+
+    The shared loader of the project's array files (vote hull, learned descriptor, alignment, pose
+    classifier): ``parse`` reads the arrays it needs (and may raise VvnError itself)."""
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return parse(z)
+    except FileNotFoundError:
+        raise VvnError(f"{path}: missing" + (f" ({missing})" if missing else "")) from None
+    except IsADirectoryError:
+        raise VvnError(f"{path}: is a directory, expected a {what} file") from None
+    except VvnError:
+        raise
+    except Exception as exc:  # zip, key and value errors of a corrupt or foreign file
+        raise VvnError(f"{path}: unreadable {what} ({type(exc).__name__}: {exc})") from None
 
 
 def read_versioned_json(

@@ -175,17 +175,14 @@ class PoseClassifier:
     @classmethod
     def load(cls, path) -> "PoseClassifier":
         """Read a classifier written by :meth:`save`; VvnError naming the file when missing or corrupt."""
-        from pathlib import Path
+        from . import io as vio
 
-        path = Path(path)
-        try:
-            with np.load(path) as z:
-                m = _LinearSoftmax(z["mean"], z["scale"], z["coef"], z["intercept"])
-                return cls(m, np.array(z["bin_rotations"]), np.array(z["classes"]))
-        except FileNotFoundError:
-            raise VvnError(f"{path}: missing (the network has no pose classifier: rebuild it with `vvn network build`)") from None
-        except Exception as exc:  # zip and key errors of a corrupt file
-            raise VvnError(f"{path}: unreadable pose classifier ({type(exc).__name__}: {exc})") from None
+        def parse(z) -> "PoseClassifier":
+            m = _LinearSoftmax(z["mean"], z["scale"], z["coef"], z["intercept"])
+            return cls(m, np.array(z["bin_rotations"]), np.array(z["classes"]))
+
+        return vio.read_npz(path, "pose classifier", parse,
+                            missing="the network has no pose classifier: rebuild it with `vvn network build`")
 
 
 @dataclass(frozen=True)

@@ -108,6 +108,10 @@ def test_exact_points_score_zero_after_scale_and_translation(target):
     tilt = score_points((pts - c) @ Ry.T + c, pos, m, tgt, target.truth)
     assert abs(tilt.rotation_deg - 10.0) < 0.5 and tilt.depth_error > 0.01
     assert abs(tilt.depth_scale - 1.0) < 0.02 and abs(tilt.similarity_rotation_deg - 10.0) < 0.5
+    # the signed tilt names the axis: a turn about the camera's y axis (a yaw), and its sign
+    assert abs(tilt.tilt_y_deg - 10.0) < 0.5 and abs(tilt.tilt_x_deg) < 0.5 and abs(tilt.tilt_z_deg) < 0.5
+    back = score_points((pts - c) @ Ry + c, pos, m, tgt, target.truth)
+    assert abs(back.tilt_y_deg + 10.0) < 0.5
 
 
 def test_depth_scale_separates_flattening_from_tilt(target):
@@ -125,6 +129,7 @@ def test_depth_scale_separates_flattening_from_tilt(target):
     Rx = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
     both = score_points(((pts - c) @ Rx.T) * np.array([1.0, 1.0, 0.6]) + c, pos, m, tgt, target.truth)
     assert abs(both.depth_scale - 0.6) < 0.02 and abs(both.rotation_deg - 8.0) < 0.5
+    assert abs(both.tilt_x_deg - 8.0) < 0.5 and abs(both.tilt_y_deg) < 0.5  # a pitch: depth along the image vertical
     # flat: depth scale 0
     flat = pts.copy()
     flat[:, 2] = flat[tgt, 2].mean()

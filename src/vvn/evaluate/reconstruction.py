@@ -60,6 +60,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
 
 from .. import io as vio
 from ..collection import Collection, Instance, Truth, load_collection
@@ -100,7 +101,7 @@ __all__ = [
 
 #: Metric names of :class:`ShapeScore` averaged by :func:`evaluate_reconstruction`.
 METRICS = ("chamfer", "chamfer_visible", "depth_error", "point_error", "rotation_deg", "depth_scale",
-           "similarity_rotation_deg", "scale")
+           "tilt_x_deg", "tilt_y_deg", "tilt_z_deg", "similarity_rotation_deg", "scale")
 
 
 @dataclass(frozen=True)
@@ -113,6 +114,12 @@ class ShapeScore:
     rotation_deg : angle (degrees) of the rotation once depth may scale on its own
         (:func:`fit_rotation_depth_scale`).
     depth_scale : reconstructed depth over true depth (1 = true, 0 = flat).
+    tilt_x_deg, tilt_y_deg, tilt_z_deg : the signed components (degrees) of that rotation's rotation
+        vector in the target camera frame (x right, y down, z depth; the rotation takes the true
+        shape into the reconstruction's frame): ``tilt_x_deg`` is a pitch (depth
+        changing along the image vertical), ``tilt_y_deg`` a yaw (along the horizontal), ``tilt_z_deg``
+        an in-plane turn. Their means over test objects show a systematic tilt that the unsigned
+        ``rotation_deg`` hides.
     similarity_rotation_deg : angle (degrees) of a plain similarity fitted on the target points.
     scale : the fitted scale sigma.
     n_points, n_target : number of points scored, and of target points among them.
@@ -125,6 +132,9 @@ class ShapeScore:
     point_error: float
     rotation_deg: float
     depth_scale: float
+    tilt_x_deg: float
+    tilt_y_deg: float
+    tilt_z_deg: float
     similarity_rotation_deg: float
     scale: float
     n_points: int
@@ -299,6 +309,7 @@ def score_points(points: np.ndarray, positions: np.ndarray, mirror: np.ndarray, 
         point_error=float(np.linalg.norm(aligned[ok] - tru[ok], axis=1).mean()) / diag,
         rotation_deg=float(rotation_angle_deg(Rd)),
         depth_scale=float(depth_scale),
+        **dict(zip(("tilt_x_deg", "tilt_y_deg", "tilt_z_deg"), (float(v) for v in np.degrees(Rotation.from_matrix(Rd).as_rotvec())))),
         similarity_rotation_deg=float(rotation_angle_deg(R)),
         scale=sigma,
         n_points=int(ok_rec.sum()),

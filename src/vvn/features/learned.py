@@ -199,18 +199,16 @@ def load_projection(path: str | os.PathLike) -> LearnedProjection:
     p = Path(path)
     if p.is_dir():
         p = p / LEARNED_FILE
-    try:
-        with np.load(p, allow_pickle=False) as z:
-            if int(z["format"]) != _FORMAT:
-                raise VvnError(f"{p}: learned descriptor format {int(z['format'])}, expected {_FORMAT}")
-            return LearnedProjection(z["mean"], z["matrix"], z["eigenvalues"], json.loads(str(z["base"])),
-                                     json.loads(str(z["settings"])), json.loads(str(z["info"])))
-    except FileNotFoundError:
-        raise VvnError(f"{p}: no learned descriptor there (build the network with --learned)") from None
-    except VvnError:
-        raise
-    except Exception as exc:
-        raise VvnError(f"{p}: unreadable learned descriptor ({exc!r})") from None
+
+    def parse(z) -> LearnedProjection:
+        if int(z["format"]) != _FORMAT:
+            raise VvnError(f"{p}: learned descriptor format {int(z['format'])}, expected {_FORMAT}")
+        return LearnedProjection(z["mean"], z["matrix"], z["eigenvalues"], json.loads(str(z["base"])),
+                                 json.loads(str(z["settings"])), json.loads(str(z["info"])))
+
+    from .. import io as vio
+
+    return vio.read_npz(p, "learned descriptor", parse, missing="no learned descriptor there: build the network with --learned")
 
 
 # ----------------------------------------------------------------------------------------------

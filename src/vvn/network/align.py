@@ -445,17 +445,13 @@ def _read_image(z, prefix: str, object_ids: tuple[str, ...]) -> ImageAlignment:
 def load_alignment(path: str | os.PathLike) -> AlignmentResult:
     """Read a file written by :func:`save_alignment` (VvnError naming the file on any problem)."""
     path = Path(path)
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            if str(z["format"]) != ALIGNMENT_FORMAT:
-                raise VvnError(f"{path}: not a {ALIGNMENT_FORMAT} file")
-            oids = tuple(str(s) for s in z["object_ids"])
-            orig = _read_image(z, "", oids)
-            mir = _read_image(z, "mirror_", oids) if bool(z["has_mirror"]) else None
-            return AlignmentResult(orig, mir, str(z["network"]))
-    except FileNotFoundError:
-        raise VvnError(f"{path}: missing") from None
-    except VvnError:
-        raise
-    except Exception as exc:
-        raise VvnError(f"{path}: unreadable alignment file ({exc!r})") from None
+
+    def parse(z) -> AlignmentResult:
+        if str(z["format"]) != ALIGNMENT_FORMAT:
+            raise VvnError(f"{path}: not a {ALIGNMENT_FORMAT} file")
+        oids = tuple(str(s) for s in z["object_ids"])
+        orig = _read_image(z, "", oids)
+        mir = _read_image(z, "mirror_", oids) if bool(z["has_mirror"]) else None
+        return AlignmentResult(orig, mir, str(z["network"]))
+
+    return vio.read_npz(path, "alignment file", parse)

@@ -223,14 +223,11 @@ class VoteHull:
 
     @classmethod
     def load(cls, path) -> "VoteHull":
-        try:
-            with np.load(path) as z:
-                return cls(z["votes"].astype(np.float32), z["origin"].astype(np.float64), float(z["step"]),
-                           float(z["threshold"]))
-        except FileNotFoundError:
-            raise VvnError(f"{path}: missing (the network was built with the hull depth prior; rebuild it)") from None
-        except (OSError, KeyError, ValueError) as exc:
-            raise VvnError(f"{path}: not a vote hull ({exc}); rebuild the network") from None
+        from .. import io as vio
+
+        return vio.read_npz(path, "vote hull", lambda z: cls(z["votes"].astype(np.float32), z["origin"].astype(np.float64),
+                                                          float(z["step"]), float(z["threshold"])),
+                            missing="the network was built with the hull depth prior; rebuild it")
 
 
 def carve_hull(objects: Sequence[NetworkObject], shape: np.ndarray, aspects: np.ndarray,
