@@ -178,14 +178,15 @@ def main() -> None:
             rec = reconstruct_from_alignment(net, alv, inst.image, st, descriptors=descs)
             sc = score_reconstruction(rec, inst.truth)
             rows[v].append({"chamfer": sc.chamfer, "rotation_deg": sc.rotation_deg, "depth_scale": sc.depth_scale,
-                            "depth_error": sc.depth_error})
+                            "depth_error": sc.depth_error, "tilt_x_deg": sc.tilt_x_deg, "tilt_y_deg": sc.tilt_y_deg})
     out = {"collection": a.collection, "anchor_targets": a.anchor_targets, "instances": len(tests), "variants": {}}
     for v, rs in rows.items():
         m = {k: float(np.mean([r[k] for r in rs])) for k in rs[0]}
         m.update({f"median_{k}": float(np.median([r[k] for r in rs])) for k in ("rotation_deg", "depth_scale")})
         out["variants"][v] = m
         print(f"{v:30s} chamfer {m['chamfer']:.4f} rot {m['rotation_deg']:.1f} (median {m['median_rotation_deg']:.1f}) "
-              f"depth_scale {m['depth_scale']:.2f} (median {m['median_depth_scale']:.2f})", file=sys.stderr, flush=True)
+              f"depth_scale {m['depth_scale']:.2f} (median {m['median_depth_scale']:.2f}) "
+              f"pitch {m['tilt_x_deg']:+.1f} yaw {m['tilt_y_deg']:+.1f}", file=sys.stderr, flush=True)
     print(json.dumps(out, indent=1))
 
 

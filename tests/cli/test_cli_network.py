@@ -49,10 +49,14 @@ def test_network_build_prior_option(tmp_path):
         assert r.exit_code == 0, r.output
         rec = read_network_settings(net)["prior"]
         assert (rec is None) == (prior == "tps") and (net / HULL_FILE).is_file() == hull
-    # the default is the depth prior; a network of other settings in --out is refused
+    # the default (auto) is the depth prior for this rendered collection; a network of other settings
+    # in --out is refused
     r = CliRunner().invoke(main, ["network", "build", d, "--out", str(tmp_path / "net-tps"), "--k", "4",
                                   "--no-precompute", "-q"])
     assert r.exit_code == 2 and "other settings" in r.output
+    r = CliRunner().invoke(main, ["network", "build", d, "--out", str(tmp_path / "net-auto"), "--k", "4",
+                                  "--no-precompute", "-q"])
+    assert r.exit_code == 0 and "warp prior: depth (auto: depth for renders" in r.output, r.output
     r = CliRunner().invoke(main, ["network", "build", d, "--out", str(tmp_path / "n"), "--prior", "homography"])
     assert r.exit_code == 2 and "homography" in r.output and "Traceback" not in r.output
     (tmp_path / "net-depth" / HULL_FILE).unlink()

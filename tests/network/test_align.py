@@ -305,3 +305,23 @@ def test_zeroed_graph_sha256_and_overwritten_chunk_are_refused(cad, tmp_path):
     assert r.output.startswith("vvn: error: ") and r.output.count("\n") == 1
     assert "row block distance of object" in r.output and "corrupt" in r.output
     assert not (tmp_path / "a.npz").exists()
+
+
+def test_auto_prior_follows_the_collection_source(cad, tmp_path):
+    """`auto` (the default) builds renders with the depth prior and photographs with the paper's TPS;
+    docking follows the network (depth, else the box map)."""
+    assert load_network(cad["net"]).settings["prior"]["kind"] == "depth"  # a CAD (rendered) collection
+    assert Aligner(cad["net"]).dock_settings.prior == "depth"
+    photos = tmp_path / "photos"
+    save_collection(cad["train_col"], photos)
+    run_cameras(photos)
+    m = json.loads((photos / "manifest.json").read_text())
+    m["meta"] = {"source": "coco"}  # the same images, declared as photographs
+    (photos / "manifest.json").write_text(json.dumps(m))
+    out = build_network(photos, tmp_path / "pnet", BuildSettings(k=2), progress=False)
+    assert load_network(out).settings["prior"] is None and not (out / "hull.npz").exists()
+    assert Aligner(out).dock_settings.prior == "box"
+    assert Aligner(out, DockSettings(prior="depth")).dock_settings.prior == "depth"  # asked for: kept
+    # an explicit prior is the one used, whatever the source
+    assert load_network(build_network(photos, tmp_path / "dnet", BuildSettings(k=2, prior="depth"),
+                                      precompute=False, progress=False)).settings["prior"]["kind"] == "depth"

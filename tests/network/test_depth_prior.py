@@ -186,7 +186,17 @@ def test_build_settings_name_the_prior():
     assert net.settings["prior"] == {"kind": "depth", **DepthPriorSettings().to_json()}
     assert set(net.settings["warps"]) == {"depth", "depth_tps"}
     assert build_graph(objs, BuildSettings(k=2, prior="tps"), progress=False, threads=1).settings["prior"] is None
-    assert BuildSettings().prior == "depth"
+    assert BuildSettings().prior == "auto"
+    assert build_graph(objs, BuildSettings(k=2), progress=False, threads=1).settings["prior"]["kind"] == "depth"
+
+
+def test_auto_prior_by_collection_source():
+    """'auto' is the depth prior for renders and the paper's TPS for photographs or unknown sources."""
+    from vvn.network.depth_prior import auto_prior
+
+    assert auto_prior({"source": "cad"}) == auto_prior({"source": "procedural"}) == "depth"
+    assert auto_prior({"source": "coco"}) == auto_prior({"source": "pascal"}) == "tps"
+    assert auto_prior(None) == auto_prior({}) == auto_prior([]) == "tps"
 
 
 def test_depth_prior_needs_three_triangulated_keypoints():

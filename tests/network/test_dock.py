@@ -152,7 +152,7 @@ def test_depth_prior_docking_is_the_argmin_of_its_cost():
     x, d, box = _test_object(dim=16)
     R = random_rotations(1, 8)[0]
     dk = dock(net, x, d, box, R, DockSettings(objects=3, rule="all"), prior=prior)
-    assert DockSettings().prior == "depth" and DockSettings().weight == 0.5
+    assert DockSettings().prior == "auto" and DockSettings(prior="depth").weight == 0.5
     P = lift_test_view(prior, R, x, int(dk.objects[0]), box=box)
     for k, j in enumerate(dk.objects):
         a, b = net.offsets[j], net.offsets[j + 1]
@@ -167,3 +167,29 @@ def test_depth_prior_docking_is_the_argmin_of_its_cost():
     assert not np.array_equal(box_dk.dst, dk.dst)
     with pytest.raises(VvnError, match="docking prior"):
         DockSettings(prior="tps")
+    # "auto" follows the network: this one was built with the depth prior
+    auto = dock(net, x, d, box, R, DockSettings(objects=3, rule="all"), prior=prior)
+    np.testing.assert_array_equal(auto.dst, dk.dst)
+
+
+def test_auto_docking_prior_follows_the_network():
+    from vvn.network.dock import resolve_dock_settings
+
+    depth_net = {"prior": {"kind": "depth", "surface": "hull"}}
+    assert resolve_dock_settings(DockSettings(), depth_net).prior == "depth"
+    assert resolve_dock_settings(DockSettings(), {"prior": None}).prior == "box"  # the paper's TPS network
+    assert resolve_dock_settings(DockSettings(), {}).prior == "box"  # built before the depth prior
+    assert resolve_dock_settings(DockSettings(prior="box"), depth_net).prior == "box"  # asked for: kept
+    assert resolve_dock_settings(DockSettings(objects=7), depth_net).objects == 7
+    objs = _objs_for_auto()
+    net = build_graph(objs, BuildSettings(k=3, prior="tps"), progress=False)
+    x, d, box = _test_object(dim=16)
+    R = random_rotations(1, 8)[0]
+    np.testing.assert_array_equal(dock(net, x, d, box, R, DockSettings(objects=3, rule="all")).dst,
+                                  dock(net, x, d, box, R, DockSettings(objects=3, rule="all", prior="box")).dst)
+
+
+def _objs_for_auto():
+    from net_objects import synthetic_objects
+
+    return synthetic_objects(10, seed=3, missing=0.0)

@@ -136,15 +136,17 @@ def _plain(obj: Any) -> Any:
 
 def prior_option(f: Callable) -> Callable:
     """``--prior``: the network edges' warp prior (:class:`vvn.network.build.BuildSettings` ``prior``)."""
-    return click.option("--prior", type=LibraryChoice("vvn.network.depth_prior", "PRIORS"), default="depth",
+    return click.option("--prior", type=LibraryChoice("vvn.network.depth_prior", "PRIORS"), default="auto",
                         show_default=True,
-                        help="Warp prior of the network's edges: keypoint depth and vote hull (beyond the paper), "
-                             "or tps, the paper's 2D keypoint warp.")(f)
+                        help="Warp prior of the network's edges: depth (keypoint shape and vote hull, beyond the "
+                             "paper), tps (the paper's 2D keypoint warp), or auto: depth for rendered collections, "
+                             "tps for photographs.")(f)
 
 
 def dock_prior_option(f: Callable) -> Callable:
     """``--dock-prior``: the docking prior (:class:`vvn.network.dock.DockSettings` ``prior``)."""
-    return click.option("--dock-prior", type=LibraryChoice("vvn.network.dock", "DOCK_PRIORS"), default="depth",
+    return click.option("--dock-prior", type=LibraryChoice("vvn.network.dock", "DOCK_PRIORS"), default="auto",
                         show_default=True,
-                        help="Docking prior: the test grid lifted through the class's keypoint shape and vote hull "
-                             "(beyond the paper), or box, the paper's bounding-box map.")(f)
+                        help="Docking prior: depth (the test grid lifted through the class's keypoint shape and "
+                             "vote hull, beyond the paper), box (the paper's bounding-box map), or auto: the kind "
+                             "the network was built with (depth, else box).")(f)

@@ -67,6 +67,8 @@ def build_command(collection, out, k, alpha, alpha_scale, backend, stride, weigh
         "pairs": st["pairs"],
         "alpha": st["alpha"],
         "warps": st["warps"],
+        "prior": (st.get("prior") or {}).get("kind", "tps"),
+        "prior_asked": prior,
         "skipped_instances": len(st.get("skipped_instances", [])),
         "learned": st.get("learned_info"),
         "precomputed": (path / "table").is_dir() and precompute,
@@ -75,6 +77,8 @@ def build_command(collection, out, k, alpha, alpha_scale, backend, stride, weigh
     emit(summary, as_json, lambda r: [
         f"network {r['network']}: {r['objects']} objects, {r['nodes']} nodes, {r['edges']} edges "
         f"({r['pairs']} object pairs, alpha {r['alpha']:.4g})",
+        f"  warp prior: {r['prior']}" + (" (auto: depth for renders, tps for photographs)" if r["prior_asked"] == "auto"
+                                          else ""),
         f"  geodesic table: {'precomputed' if r['precomputed'] else 'not computed (--no-precompute)'}; "
         f"{r['skipped_instances']} instance(s) skipped; {r['seconds']} s",
     ] + ([f"  learned descriptor: trained on {r['learned']['positives']} truth matches of {r['learned']['models']} "

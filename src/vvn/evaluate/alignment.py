@@ -78,7 +78,8 @@ class AlignEvalSettings:
         the paper's 10 is a setting).
     dock_alpha_scale : the docking prior's weight relative to the network's alpha
         (:class:`vvn.network.dock.DockSettings` ``alpha_scale``; 1 = the paper; None = its default).
-    dock_prior : the docking prior, "box" (the paper) or "depth" (``DockSettings.prior``).
+    dock_prior : the docking prior, "box" (the paper), "depth" or "auto" (default: the network's kind;
+        ``DockSettings.prior``).
     keypoints : score only these keypoint names (e.g. those another collection also has); None: all.
     rename : ``(old, new)`` pairs renaming the separate test collection's keypoints to the training
         collection's names before they are shared (applied at once: ``a=b,b=a`` swaps). The car photos
@@ -301,7 +302,8 @@ def _evaluate_alignment(collection, out, settings: AlignEvalSettings, *, test=No
                   "train_instances": len(train_col), "test_instances": len(tests), "test_skipped_no_camera": skipped},
         "network": {"objects": net.num_objects, "nodes": net.num_nodes, "k": int(net.settings["k"]),
                     "dock_rule": st.dock_rule, "dock_objects": st.dock_objects,
-                    "dock_alpha_scale": st.dock_alpha_scale, "dock_prior": st.dock_prior},
+                    "dock_alpha_scale": st.dock_alpha_scale, "dock_prior": aligner.dock_settings.prior,
+                    "prior": (net.settings.get("prior") or {}).get("kind", "tps")},
         "timings_s": {"cameras_network": round(t_build, 2), "methods": round(t_methods, 2)},
     }
     for m in st.methods:

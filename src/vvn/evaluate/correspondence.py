@@ -383,10 +383,12 @@ def run_correspondence_experiment(
     from ..network.dock import dock_settings
 
     dock = dock_settings(dock_objects, dock_prior)
-    rep = evaluate_correspondence(prep.collection, Aligner(prep.net_dir, dock), prep.split, pose="estimated",
+    aligner = Aligner(prep.net_dir, dock)
+    rep = evaluate_correspondence(prep.collection, aligner, prep.split, pose="estimated",
                                   max_instances=max_instances, progress=progress)
     rep["dock_objects"] = dock.objects
-    rep["dock_prior"] = dock.prior
+    rep["dock_prior"] = aligner.dock_settings.prior  # "auto" resolved against the network
+    rep["prior"] = (aligner.network.settings.get("prior") or {}).get("kind", "tps")
     rep["class"] = prep.collection.class_name
     rep["backend"] = read_network_settings(prep.net_dir)["backend"]
     rep["split"] = {"train_models": prep.split.train_sources, "test_models": prep.split.test_sources}

@@ -530,11 +530,13 @@ def _run_experiment(collection, out, prepare_network, build, test_fraction, seed
 
     from ..network.align import Aligner
 
-    rep = evaluate_reconstruction(tcol, Aligner(prep.net_dir, dock), split=split, methods=methods,
+    aligner = Aligner(prep.net_dir, dock)
+    rep = evaluate_reconstruction(tcol, aligner, split=split, methods=methods,
                                   pose="estimated", max_instances=max_instances, progress=progress,
                                   on_reconstruction=keep)
     rep["dock_objects"] = dock.objects
-    rep["dock_prior"] = dock.prior
+    rep["dock_prior"] = aligner.dock_settings.prior  # "auto" resolved against the network
+    rep["prior"] = (aligner.network.settings.get("prior") or {}).get("kind", "tps")
     rep["split"] = ({"train_models": prep.split.train_sources, "test_models": prep.split.test_sources} if test is None
                     else {"train_collection": str(collection), "test_collection": str(test),
                           "test_cameras": "resected against the training collection's mean shape (its frame)"})

@@ -41,7 +41,7 @@ from ..errors import VvnError
 from ..features.extract import FeatureConfig
 from ..geometry.rotations import check_rotation, check_viewpoint, mirror_rotation, viewpoint_to_rotation
 from ..geometry.warps import mask_box
-from .dock import Docking, DockSettings, dock
+from .dock import Docking, DockSettings, dock, resolve_dock_settings
 from .geodesics import align, align_dijkstra
 from .graph import DockingEdges
 from .model import TABLE_DIR, Network, load_network
@@ -167,13 +167,14 @@ class Aligner:
     Parameters
     ----------
     net_dir : the NET directory.
-    dock_settings : docking settings (number of docking objects, rule).
+    dock_settings : docking settings (number of docking objects, rule, prior; ``prior="auto"`` is
+        resolved against the network here, :func:`vvn.network.dock.resolve_dock_settings`).
     """
 
     def __init__(self, net_dir: str | os.PathLike, dock_settings: DockSettings = DockSettings()):
         self.path = Path(net_dir)
         self.network = load_network(self.path, mmap=True, edges=False)
-        self.dock_settings = dock_settings
+        self.dock_settings = resolve_dock_settings(dock_settings, self.network.settings)
         tpath = self.path / TABLE_DIR
         if not tpath.exists():
             raise VvnError(f"{self.path}: no geodesic table (run `vvn network build` again to precompute it)")

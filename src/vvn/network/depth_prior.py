@@ -63,6 +63,8 @@ __all__ = [
     "DepthPrior",
     "Views",
     "PRIORS",
+    "RENDERED_SOURCES",
+    "auto_prior",
     "resized_camera",
     "resized_mask",
     "VoteHull",
@@ -76,8 +78,11 @@ __all__ = [
     "lift_test_view",
 ]
 
-#: The warp priors of the network build: the paper's 2D keypoint TPS, or this module's.
-PRIORS = ("tps", "depth")
+#: The warp priors of the network build: ``"auto"`` (:func:`auto_prior`), the paper's 2D keypoint
+#: TPS, or this module's.
+PRIORS = ("auto", "tps", "depth")
+#: Collection sources whose images are renders of 3D models (``vvn collection make cad|procedural``).
+RENDERED_SOURCES = ("cad", "procedural")
 #: Where lifted points get their depth (:class:`DepthPriorSettings` ``surface``).
 SURFACES = ("hull", "keypoints", "hull_keypoints")
 #: The vote hull of a network built with the hull depth prior.
@@ -133,6 +138,20 @@ class DepthPriorSettings:
         if self.surface != "keypoints":
             d.update(hull_size=int(self.hull_size), hull_vote=float(self.hull_vote), hull_views=int(self.hull_views))
         return d
+
+
+def auto_prior(meta: dict | None) -> str:
+    """The edges' warp prior ``"auto"`` stands for, given a collection manifest's ``meta``:
+    ``"depth"`` for renders (``meta["source"]`` in :data:`RENDERED_SOURCES`), ``"tps"`` (the paper's)
+    for anything else: photographs and collections of unknown origin.
+
+    Why: on the three render tuning collections the depth prior lowers Chamfer by 18-23% (docs/
+    fidelity.md section 2d); on a tuning split of the car photos' TRAINING images (80/20 by image,
+    no test photo) it makes keypoint transfer worse in every viewpoint bin, by 10-69%
+    (docs/real-photos.md), where keypoint cameras and GrabCut-filled masks are noisier.
+    """
+    source = meta.get("source") if isinstance(meta, dict) else None
+    return "depth" if source in RENDERED_SOURCES else "tps"
 
 
 def resized_camera(obj: NetworkObject) -> tuple[np.ndarray, float, np.ndarray]:

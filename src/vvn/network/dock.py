@@ -21,15 +21,17 @@ docking object, to ``argmin_v E(t, v)`` (ties to the lowest index). Then the doc
 
 All costs are computed in float64 and floored at :data:`vvn.network.edges.MIN_COST`.
 
-By default (``DockSettings.prior = "depth"``, beyond the paper) ``h(x_t)`` is not the box map but
-the test grid lifted to 3D through the class's keypoint shape and vote hull, seen with the test
-rotation, and projected into the docking object (:func:`vvn.network.depth_prior.lift_test_view`),
-with weight ``0.5 alpha`` (:data:`DEPTH_DOCK_ALPHA_SCALE`). ``DockSettings(prior="box")`` is the paper's.
+With ``DockSettings.prior = "depth"`` (beyond the paper) ``h(x_t)`` is not the box map but the test
+grid lifted to 3D through the class's keypoint shape and vote hull, seen with the test rotation, and
+projected into the docking object (:func:`vvn.network.depth_prior.lift_test_view`), with weight
+``0.5 alpha`` (:data:`DEPTH_DOCK_ALPHA_SCALE`). ``DockSettings(prior="box")`` is the paper's. The
+default ``"auto"`` follows the network: ``"depth"`` on a network built with the depth prior,
+``"box"`` on one built with the paper's (:func:`resolve_dock_settings`).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numba
 import numpy as np
@@ -41,10 +43,10 @@ from ..geometry.warps import box_affine
 from .edges import MIN_COST
 from .model import Network
 
-__all__ = ["DOCK_RULES", "DOCK_PRIORS", "DockSettings", "dock_settings", "Docking", "docking_objects", "dock"]
+__all__ = ["DOCK_RULES", "DOCK_PRIORS", "DockSettings", "dock_settings", "resolve_dock_settings", "Docking", "docking_objects", "dock"]
 
 DOCK_RULES = ("cheapest_incoming", "all")
-DOCK_PRIORS = ("box", "depth")
+DOCK_PRIORS = ("auto", "box", "depth")
 #: The depth docking prior's default weight (x the network's alpha), chosen on the tuning collections.
 DEPTH_DOCK_ALPHA_SCALE = 0.5
 
@@ -65,23 +67,26 @@ class DockSettings:
         network's alpha (1 = the paper: the network's alpha); lower trusts the descriptors more at
         docking. None (default): 1 with the box prior, :data:`DEPTH_DOCK_ALPHA_SCALE` with the
         depth prior.
-    prior : ``"depth"`` (default, beyond the paper: the test grid lifted through the class's
-        keypoint shape and vote hull seen with the test rotation and projected into each docking
-        object, :func:`vvn.network.depth_prior.lift_test_view`) or ``"box"`` (the paper: the affine
-        map between the bounding boxes). Chosen with ``alpha_scale`` on the tuning collections
-        (procedural car and chair seed 7, CAD aeroplane; docs/fidelity.md section 2d). A network
-        built with the paper's prior has no vote hull: there the test grid is lifted through the
-        keypoint shape alone.
+    prior : ``"depth"`` (beyond the paper: the test grid lifted through the class's keypoint shape
+        and vote hull seen with the test rotation and projected into each docking object,
+        :func:`vvn.network.depth_prior.lift_test_view`), ``"box"`` (the paper: the affine map
+        between the bounding boxes) or ``"auto"`` (default: ``"depth"`` on a network built with the
+        depth prior, ``"box"`` on one built with the paper's TPS; :func:`resolve_dock_settings`).
+        The depth prior and its weight were chosen on the tuning collections (procedural car and
+        chair seed 7, CAD aeroplane; docs/fidelity.md section 2d). Forced onto a network built with
+        the paper's prior, which has no vote hull, it lifts the test grid through the keypoint shape
+        alone.
     """
 
     objects: int = 5
     rule: str = "cheapest_incoming"
     alpha_scale: float | None = None
-    prior: str = "depth"
+    prior: str = "auto"
 
     @property
     def weight(self) -> float:
-        """The docking prior's weight relative to the network's alpha (``alpha_scale`` resolved)."""
+        """The docking prior's weight relative to the network's alpha (``alpha_scale`` resolved; for
+        ``prior="auto"``, resolve the settings against the network first)."""
         if self.alpha_scale is not None:
             return float(self.alpha_scale)
         return DEPTH_DOCK_ALPHA_SCALE if self.prior == "depth" else 1.0
@@ -95,6 +100,15 @@ class DockSettings:
             raise VvnError(f"dock rule setting must be one of {DOCK_RULES}, got {self.rule!r}")
         if self.prior not in DOCK_PRIORS:
             raise VvnError(f"docking prior setting must be one of {DOCK_PRIORS}, got {self.prior!r}")
+
+
+def resolve_dock_settings(settings: DockSettings, net_settings: dict) -> DockSettings:
+    """``settings`` with ``prior="auto"`` replaced by the network's own kind (``net_settings`` is a
+    network's ``settings.json``): ``"depth"`` when its edges used the depth prior, else ``"box"``."""
+    if settings.prior != "auto":
+        return settings
+    kind = (net_settings.get("prior") or {}).get("kind", "tps")
+    return replace(settings, prior="depth" if kind == "depth" else "box")
 
 
 def dock_settings(objects: int | None = None, prior: str | None = None) -> DockSettings:
@@ -199,6 +213,7 @@ def dock(
             f"test descriptors have {d.shape[1]} dimensions, the network's {net.descriptors.shape[1]}"
             f" (backend {net.settings.get('backend')!r})"
         )
+    settings = resolve_dock_settings(settings, net.settings)
     alpha = net.alpha * settings.weight
     objs = docking_objects(net, rotation, settings.objects)
     src_l, dst_l, cost_l = [], [], []
