@@ -36,7 +36,7 @@ def main() -> None:
     from vvn.evaluate.reconstruction import _surface_at
     from vvn.features import compute_collection_features, make_config
     from vvn.network.build import collection_objects
-    from vvn.network.depth_prior import DepthPriorSettings, build_depth_prior
+    from vvn.network.depth_prior import RENDER_HULL_VOTE, DepthPriorSettings, build_depth_prior
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("collection")
@@ -44,7 +44,7 @@ def main() -> None:
     ap.add_argument("--max-pairs", type=int, default=3000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--aspect-sd", type=float, default=DepthPriorSettings.aspect_sd)
-    ap.add_argument("--hull-vote", type=float, default=DepthPriorSettings.hull_vote)
+    ap.add_argument("--hull-vote", type=float, default=RENDER_HULL_VOTE)
     ap.add_argument("--hull-size", type=int, default=DepthPriorSettings.hull_size)
     a = ap.parse_args()
     t0 = time.perf_counter()

@@ -49,17 +49,33 @@ def test_network_build_prior_option(tmp_path):
         assert r.exit_code == 0, r.output
         rec = read_network_settings(net)["prior"]
         assert (rec is None) == (prior == "tps") and (net / HULL_FILE).is_file() == hull
-    # the default (auto) is the depth prior for this rendered collection; a network of other settings
-    # in --out is refused
+    # the default is the depth prior (vote 85% for this rendered collection); a network of other
+    # settings in --out is refused
     r = CliRunner().invoke(main, ["network", "build", d, "--out", str(tmp_path / "net-tps"), "--k", "4",
                                   "--no-precompute", "-q"])
     assert r.exit_code == 2 and "other settings" in r.output
     r = CliRunner().invoke(main, ["network", "build", d, "--out", str(tmp_path / "net-auto"), "--k", "4",
                                   "--no-precompute", "-q"])
-    assert r.exit_code == 0 and "warp prior: depth (auto: depth for renders" in r.output, r.output
+    assert r.exit_code == 0 and "warp prior: depth (vote hull at 85%)" in r.output, r.output
     r = CliRunner().invoke(main, ["network", "build", d, "--out", str(tmp_path / "n"), "--prior", "homography"])
     assert r.exit_code == 2 and "homography" in r.output and "Traceback" not in r.output
     (tmp_path / "net-depth" / HULL_FILE).unlink()
     r = CliRunner().invoke(main, ["network", "build", d, "--out", str(tmp_path / "net-depth"), "--k", "4",
                                   "--no-precompute", "-q"])
     assert r.exit_code == 2 and HULL_FILE in r.output, r.output
+
+
+def test_network_build_hull_vote_option(tmp_path):
+    from vvn.network.model import read_network_settings
+
+    c = make_procedural_collection("car", 6, seed=7, progress=False)
+    c.instances = [replace(i, camera=i.truth.camera) for i in c.instances]  # cameras are not what is tested
+    d = str(save_collection(c, tmp_path / "C"))
+    r = CliRunner().invoke(main, ["network", "build", d, "--out", str(tmp_path / "n"), "--k", "4", "--hull-vote", "0.6",
+                                  "--no-precompute", "-q"])
+    assert r.exit_code == 0 and "warp prior: depth (vote hull at 60%)" in r.output, r.output
+    assert read_network_settings(tmp_path / "n")["prior"]["hull_vote"] == 0.6
+    for args, msg in ((["--hull-vote", "0.6", "--prior", "tps"], "--hull-vote applies with --prior depth only"),
+                      (["--hull-vote", "1.5"], "--hull-vote")):
+        r = CliRunner().invoke(main, ["network", "build", d, "--out", str(tmp_path / "m"), "--k", "4", "-q", *args])
+        assert r.exit_code == 2 and msg in r.output and "Traceback" not in r.output, r.output

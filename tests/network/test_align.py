@@ -307,10 +307,13 @@ def test_zeroed_graph_sha256_and_overwritten_chunk_are_refused(cad, tmp_path):
     assert not (tmp_path / "a.npz").exists()
 
 
-def test_auto_prior_follows_the_collection_source(cad, tmp_path):
-    """`auto` (the default) builds renders with the depth prior and photographs with the paper's TPS;
-    docking follows the network (depth, else the box map)."""
-    assert load_network(cad["net"]).settings["prior"]["kind"] == "depth"  # a CAD (rendered) collection
+def test_hull_vote_follows_the_collection_source(cad, tmp_path):
+    """The depth prior's vote hull is carved at 85% for renders and 50% for photographs; docking
+    follows the network's prior (depth, else the box map)."""
+    from vvn.network.depth_prior import VoteHull
+
+    assert load_network(cad["net"]).settings["prior"]["hull_vote"] == 0.85  # a CAD (rendered) collection
+    assert VoteHull.load(cad["net"] / "hull.npz").threshold == 0.85
     assert Aligner(cad["net"]).dock_settings.prior == "depth"
     photos = tmp_path / "photos"
     save_collection(cad["train_col"], photos)
@@ -319,9 +322,13 @@ def test_auto_prior_follows_the_collection_source(cad, tmp_path):
     m["meta"] = {"source": "coco"}  # the same images, declared as photographs
     (photos / "manifest.json").write_text(json.dumps(m))
     out = build_network(photos, tmp_path / "pnet", BuildSettings(k=2), progress=False)
-    assert load_network(out).settings["prior"] is None and not (out / "hull.npz").exists()
-    assert Aligner(out).dock_settings.prior == "box"
-    assert Aligner(out, DockSettings(prior="depth")).dock_settings.prior == "depth"  # asked for: kept
-    # an explicit prior is the one used, whatever the source
-    assert load_network(build_network(photos, tmp_path / "dnet", BuildSettings(k=2, prior="depth"),
-                                      precompute=False, progress=False)).settings["prior"]["kind"] == "depth"
+    assert load_network(out).settings["prior"]["hull_vote"] == 0.5 and VoteHull.load(out / "hull.npz").threshold == 0.5
+    # a vote given is the one used, whatever the source
+    from vvn.network.depth_prior import DepthPriorSettings
+
+    given = build_network(photos, tmp_path / "gnet", BuildSettings(k=2, depth_prior=DepthPriorSettings(hull_vote=0.85)),
+                          precompute=False, progress=False)
+    assert load_network(given).settings["prior"]["hull_vote"] == 0.85
+    tps = build_network(photos, tmp_path / "tnet", BuildSettings(k=2, prior="tps"), progress=False)
+    assert Aligner(tps).dock_settings.prior == "box"
+    assert Aligner(tps, DockSettings(prior="depth")).dock_settings.prior == "depth"  # asked for: kept

@@ -186,17 +186,21 @@ def test_build_settings_name_the_prior():
     assert net.settings["prior"] == {"kind": "depth", **DepthPriorSettings().to_json()}
     assert set(net.settings["warps"]) == {"depth", "depth_tps"}
     assert build_graph(objs, BuildSettings(k=2, prior="tps"), progress=False, threads=1).settings["prior"] is None
-    assert BuildSettings().prior == "auto"
-    assert build_graph(objs, BuildSettings(k=2), progress=False, threads=1).settings["prior"]["kind"] == "depth"
+    assert BuildSettings().prior == "depth"
 
 
-def test_auto_prior_by_collection_source():
-    """'auto' is the depth prior for renders and the paper's TPS for photographs or unknown sources."""
-    from vvn.network.depth_prior import auto_prior
+def test_hull_vote_by_collection_kind():
+    """The vote threshold left None is 85% for renders and 50% for photographs or unknown sources."""
+    from vvn.network.depth_prior import PHOTO_HULL_VOTE, RENDER_HULL_VOTE, collection_hull_vote
 
-    assert auto_prior({"source": "cad"}) == auto_prior({"source": "procedural"}) == "depth"
-    assert auto_prior({"source": "coco"}) == auto_prior({"source": "pascal"}) == "tps"
-    assert auto_prior(None) == auto_prior({}) == auto_prior([]) == "tps"
+    assert RENDER_HULL_VOTE == 0.85 and PHOTO_HULL_VOTE == 0.5
+    assert collection_hull_vote({"source": "cad"}) == collection_hull_vote({"source": "procedural"}) == 0.85
+    assert collection_hull_vote({"source": "coco"}) == collection_hull_vote({"source": "pascal"}) == 0.5
+    assert collection_hull_vote(None) == collection_hull_vote({}) == collection_hull_vote([]) == 0.5
+    st = DepthPriorSettings()
+    assert st.hull_vote is None and st.vote == 0.85 and st.to_json()["hull_vote"] == 0.85
+    assert st.for_collection({"source": "coco"}).vote == 0.5
+    assert DepthPriorSettings(hull_vote=0.7).for_collection({"source": "coco"}).vote == 0.7  # given: kept
 
 
 def test_depth_prior_needs_three_triangulated_keypoints():

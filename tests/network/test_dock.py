@@ -181,6 +181,9 @@ def test_auto_docking_prior_follows_the_network():
     assert resolve_dock_settings(DockSettings(), {}).prior == "box"  # built before the depth prior
     assert resolve_dock_settings(DockSettings(prior="box"), depth_net).prior == "box"  # asked for: kept
     assert resolve_dock_settings(DockSettings(objects=7), depth_net).objects == 7
+    with pytest.raises(VvnError, match="resolved"):
+        DockSettings().weight  # noqa: B018 - unresolved "auto" has no weight
+    assert DockSettings(alpha_scale=2.0).weight == 2.0
     objs = _objs_for_auto()
     net = build_graph(objs, BuildSettings(k=3, prior="tps"), progress=False)
     x, d, box = _test_object(dim=16)

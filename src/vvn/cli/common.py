@@ -135,12 +135,25 @@ def _plain(obj: Any) -> Any:
 
 
 def prior_option(f: Callable) -> Callable:
-    """``--prior``: the network edges' warp prior (:class:`vvn.network.build.BuildSettings` ``prior``)."""
-    return click.option("--prior", type=LibraryChoice("vvn.network.depth_prior", "PRIORS"), default="auto",
+    """``--prior`` and ``--hull-vote``: the network edges' warp prior (:class:`vvn.network.build.BuildSettings`
+    ``prior``) and its vote hull's threshold; the command takes ``prior`` and ``hull_vote``
+    (:func:`prior_settings` turns them into BuildSettings keywords)."""
+    f = click.option("--hull-vote", type=click.FloatRange(0, 1, min_open=True), default=None,
+                     help="Share of the network's masks a voxel of the depth prior's vote hull needs "
+                          "[default: 0.85 for renders, 0.5 for photographs].")(f)
+    return click.option("--prior", type=LibraryChoice("vvn.network.depth_prior", "PRIORS"), default="depth",
                         show_default=True,
-                        help="Warp prior of the network's edges: depth (keypoint shape and vote hull, beyond the "
-                             "paper), tps (the paper's 2D keypoint warp), or auto: depth for rendered collections, "
-                             "tps for photographs.")(f)
+                        help="Warp prior of the network's edges: keypoint depth and vote hull (beyond the "
+                             "paper), or tps, the paper's 2D keypoint warp.")(f)
+
+
+def prior_settings(prior: str, hull_vote: float | None) -> dict:
+    """BuildSettings keywords of ``--prior`` and ``--hull-vote``."""
+    from ..network.depth_prior import DepthPriorSettings
+
+    if hull_vote is not None and prior != "depth":
+        raise click.UsageError("--hull-vote applies with --prior depth only")
+    return {"prior": prior, "depth_prior": DepthPriorSettings(hull_vote=hull_vote)}
 
 
 def dock_prior_option(f: Callable) -> Callable:

@@ -7,7 +7,7 @@ from pathlib import Path
 import click
 
 from .common import (LibraryChoice, backend_option, dock_prior_option, emit, json_option, overwrite_option, prior_option,
-                     quiet_option)
+                     prior_settings, quiet_option)
 
 __all__ = ["register"]
 
@@ -70,7 +70,7 @@ def _table(report: dict) -> list[str]:
 @json_option
 @quiet_option
 def align_cmd(path, backend, weights, methods, out, test_fraction, seed, k, siftflow_pairs, workers, dock_rule,
-              docking_objects, prior, dock_prior, test, keypoints, rename, overwrite, as_json, quiet) -> None:
+              docking_objects, prior, hull_vote, dock_prior, test, keypoints, rename, overwrite, as_json, quiet) -> None:
     """Keypoint-transfer error by viewpoint difference (paper eq. 5) for NN, SIFT flow and VVN.
 
     DIR is split by model, or, with --test TEST, is the training collection and TEST the test one.
@@ -82,7 +82,7 @@ def align_cmd(path, backend, weights, methods, out, test_fraction, seed, k, sift
     from ..features import make_config
     from ..network.build import BuildSettings
 
-    build = BuildSettings(k=k, features=make_config(backend, weights=weights), prior=prior)
+    build = BuildSettings(k=k, features=make_config(backend, weights=weights), **prior_settings(prior, hull_vote))
     st = AlignEvalSettings(build=build, methods=tuple(m.strip() for m in methods.split(",") if m.strip()),
                            test_fraction=test_fraction, seed=seed, siftflow_pairs=siftflow_pairs, workers=workers,
                            dock_rule=dock_rule, dock_objects=docking_objects, dock_prior=dock_prior,
@@ -110,7 +110,7 @@ def register(group: click.Group) -> None:
 @json_option
 @quiet_option
 def recon_cmd(path, backend, weights, out, methods, test_fraction, seed, k, max_instances, workers, docking_objects,
-              prior, dock_prior, test, overwrite, as_json, quiet) -> None:
+              prior, hull_vote, dock_prior, test, overwrite, as_json, quiet) -> None:
     """Shape error of single-image reconstructions against the true surface, with the ablations.
 
     With --test TEST the network is built on all of DIR and TEST's objects are reconstructed; test
@@ -121,7 +121,7 @@ def recon_cmd(path, backend, weights, out, methods, test_fraction, seed, k, max_
     from ..network.build import BuildSettings
 
     out = out or f"{Path(path).resolve()}.eval-recon-{backend}" + (f"-test-{Path(test).name}" if test else "")
-    build = BuildSettings(k=k, features=make_config(backend, weights=weights), prior=prior)
+    build = BuildSettings(k=k, features=make_config(backend, weights=weights), **prior_settings(prior, hull_vote))
     rep = run_reconstruction_experiment(path, out, build, test_fraction=test_fraction, seed=seed, workers=workers, max_instances=max_instances,
                                         methods=[m.strip() for m in methods.split(",") if m.strip()], test=test,
                                         progress=not quiet, dock_objects=docking_objects, dock_prior=dock_prior,
@@ -157,7 +157,7 @@ def _recon_table(rep: dict) -> list[str]:
 @json_option
 @quiet_option
 def dense_cmd(path, backend, weights, out, test_fraction, seed, k, max_instances, workers, docking_objects, prior,
-              dock_prior, overwrite, as_json, quiet) -> None:
+              hull_vote, dock_prior, overwrite, as_json, quiet) -> None:
     """Dense correspondence error of the network's matches against truth, by viewpoint difference.
 
     Every grid point of every test object, against a truth correspondence in each network object
@@ -171,7 +171,7 @@ def dense_cmd(path, backend, weights, out, test_fraction, seed, k, max_instances
 
     out = out or f"{Path(path).resolve()}.eval-recon-{backend}"
     check_output(Path(out) / "dense.json", overwrite)
-    build = BuildSettings(k=k, features=make_config(backend, weights=weights), prior=prior)
+    build = BuildSettings(k=k, features=make_config(backend, weights=weights), **prior_settings(prior, hull_vote))
     rep = run_correspondence_experiment(path, out, build, test_fraction=test_fraction, seed=seed, workers=workers,
                                         max_instances=max_instances, progress=not quiet, dock_objects=docking_objects,
                                         dock_prior=dock_prior)

@@ -6,7 +6,8 @@ import time
 
 import click
 
-from .common import backend_option, emit, json_option, learned_options, learned_settings, prior_option, quiet_option
+from .common import (backend_option, emit, json_option, learned_options, learned_settings, prior_option, prior_settings,
+                     quiet_option)
 
 __all__ = ["register"]
 
@@ -39,7 +40,7 @@ def network_group() -> None:
 @json_option
 @quiet_option
 def build_command(collection, out, k, alpha, alpha_scale, backend, stride, weights, learned, learned_dim, learned_from,
-                  prior, workers, scheduler, mirrors, precompute, overwrite, as_json, quiet):
+                  prior, hull_vote, workers, scheduler, mirrors, precompute, overwrite, as_json, quiet):
     """Build the network of collection DIR into NET and precompute its point-to-point geodesics.
 
     Running it again with the same settings resumes an interrupted precompute.
@@ -54,7 +55,8 @@ def build_command(collection, out, k, alpha, alpha_scale, backend, stride, weigh
         raise click.UsageError("--weights applies to --backend mobilenet only")
     t0 = time.perf_counter()
     features = cached_config(collection, backend, stride, weights)
-    settings = BuildSettings(k=k, alpha=alpha, alpha_scale=alpha_scale, features=features, prior=prior,
+    settings = BuildSettings(k=k, alpha=alpha, alpha_scale=alpha_scale, features=features,
+                             **prior_settings(prior, hull_vote),
                              **learned_settings(learned, learned_dim, learned_from))
     path = build_network(collection, out, settings, mirrors=mirrors, workers=workers,
                          scheduler=scheduler, precompute=precompute, overwrite=overwrite, progress=not quiet)
@@ -68,7 +70,7 @@ def build_command(collection, out, k, alpha, alpha_scale, backend, stride, weigh
         "alpha": st["alpha"],
         "warps": st["warps"],
         "prior": (st.get("prior") or {}).get("kind", "tps"),
-        "prior_asked": prior,
+        "hull_vote": (st.get("prior") or {}).get("hull_vote"),
         "skipped_instances": len(st.get("skipped_instances", [])),
         "learned": st.get("learned_info"),
         "precomputed": (path / "table").is_dir() and precompute,
@@ -77,8 +79,7 @@ def build_command(collection, out, k, alpha, alpha_scale, backend, stride, weigh
     emit(summary, as_json, lambda r: [
         f"network {r['network']}: {r['objects']} objects, {r['nodes']} nodes, {r['edges']} edges "
         f"({r['pairs']} object pairs, alpha {r['alpha']:.4g})",
-        f"  warp prior: {r['prior']}" + (" (auto: depth for renders, tps for photographs)" if r["prior_asked"] == "auto"
-                                          else ""),
+        f"  warp prior: {r['prior']}" + (f" (vote hull at {r['hull_vote']:.0%})" if r["hull_vote"] is not None else ""),
         f"  geodesic table: {'precomputed' if r['precomputed'] else 'not computed (--no-precompute)'}; "
         f"{r['skipped_instances']} instance(s) skipped; {r['seconds']} s",
     ] + ([f"  learned descriptor: trained on {r['learned']['positives']} truth matches of {r['learned']['models']} "

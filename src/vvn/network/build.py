@@ -35,7 +35,7 @@ from ..geometry.rotations import rotation_to_viewpoint
 from ..geometry.warps import COLLINEAR_TOL, DUPLICATE_TOL, mask_box
 from ..pose import POSE_FILE, train_network_pose
 from ..progress import bar as progress_bar
-from .depth_prior import HULL_FILE, PRIORS, DepthPriorSettings, auto_prior, build_depth_prior, resized_mask
+from .depth_prior import HULL_FILE, PRIORS, DepthPriorSettings, build_depth_prior, resized_mask
 from .edges import (
     DEFAULT_ALPHA_SCALE,
     DEFAULT_K,
@@ -85,15 +85,13 @@ class BuildSettings:
         match with it; None (default): the paper's descriptors.
     learned_from : instead, use the projection trained with another network (its NET directory or
         its ``descriptor.npz``), e.g. on another class; its base features must be these.
-    prior : the edges' warp prior: ``"depth"`` (beyond the paper), grid points lifted to 3D
+    prior : the edges' warp prior: ``"depth"`` (default, beyond the paper), grid points lifted to 3D
         through the keypoint shape, the class's vote hull and the estimated cameras
         (:mod:`vvn.network.depth_prior`), or ``"tps"``, the paper's 2D thin-plate spline on the
-        shared keypoints, or ``"auto"`` (default): :func:`build_network` takes ``"depth"`` for a
-        collection of renders and ``"tps"`` for photographs
-        (:func:`vvn.network.depth_prior.auto_prior`; chosen on tuning collections of both kinds,
-        docs/fidelity.md section 2d, docs/real-photos.md); :func:`build_graph`, which sees
-        objects and no collection, takes ``"depth"`` for it.
-    depth_prior : settings of the ``"depth"`` prior.
+        shared keypoints. Chosen on the render tuning collections (docs/fidelity.md section 2d) and
+        on a tuning split of training photos (docs/real-photos.md).
+    depth_prior : settings of the ``"depth"`` prior (its vote threshold, None by default, is set by
+        :func:`build_network` from the collection's kind: renders or photographs).
     """
 
     k: int = DEFAULT_K
@@ -106,7 +104,7 @@ class BuildSettings:
     collinear_tol: float = COLLINEAR_TOL
     learned: LearnedSettings | None = None
     learned_from: str | None = None
-    prior: str = "auto"
+    prior: str = "depth"
     depth_prior: DepthPriorSettings = DepthPriorSettings()
 
     def __post_init__(self) -> None:
@@ -173,8 +171,6 @@ def build_graph(objects: Sequence[NetworkObject], settings: BuildSettings = Buil
         is ``"depth"`` (made from the objects when None; its vote hull needs their masks).
     """
     _check_objects(objects)
-    if settings.prior == "auto":  # no collection to tell renders from photographs here: the depth prior
-        settings = replace(settings, prior="depth")
     sizes = np.array([len(o.positions) for o in objects], dtype=np.int64)
     offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
     descriptors = np.concatenate([np.asarray(o.descriptors, np.float32) for o in objects], axis=0)
@@ -416,8 +412,8 @@ def build_network(
     ----------
     collection : the collection directory (cameras estimated: ``vvn cameras``).
     out : the network directory NET.
-    settings : build settings (k, alpha, the feature configuration, the warp prior: ``"auto"`` is
-        resolved here from the collection's source, and the network records the prior it used).
+    settings : build settings (k, alpha, the feature configuration, the warp prior; a depth prior's
+        vote threshold left None is set here from the collection's source, and recorded).
     cameras : optional camera override (see :func:`collection_objects`).
     mirrors : add the mirrored copy of every instance (the paper's network; default).
     workers, scheduler : parallelism of the feature extraction (workers) and of the precompute.
@@ -439,8 +435,8 @@ def build_network(
         raise VvnError(f"{cpath}: the collection has no instances")
     config = settings.features if settings.features is not None else cached_config(cpath)
     settings = replace(settings, features=config)
-    if settings.prior == "auto":  # renders -> the depth prior, photographs -> the paper's TPS
-        settings = replace(settings, prior=auto_prior(manifest.get("meta")))
+    # the vote hull's threshold by the collection's kind (renders 0.85, photographs 0.5)
+    settings = replace(settings, depth_prior=settings.depth_prior.for_collection(manifest.get("meta")))
     record = config.record()
     key = {
         "k": int(settings.k),

@@ -47,7 +47,7 @@ and rotation only, as the box prior does. Frames: points are in each object's re
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Sequence
 
 import numpy as np
@@ -64,7 +64,9 @@ __all__ = [
     "Views",
     "PRIORS",
     "RENDERED_SOURCES",
-    "auto_prior",
+    "RENDER_HULL_VOTE",
+    "PHOTO_HULL_VOTE",
+    "collection_hull_vote",
     "resized_camera",
     "resized_mask",
     "VoteHull",
@@ -78,11 +80,14 @@ __all__ = [
     "lift_test_view",
 ]
 
-#: The warp priors of the network build: ``"auto"`` (:func:`auto_prior`), the paper's 2D keypoint
-#: TPS, or this module's.
-PRIORS = ("auto", "tps", "depth")
+#: The warp priors of the network build: the paper's 2D keypoint TPS, or this module's.
+PRIORS = ("tps", "depth")
 #: Collection sources whose images are renders of 3D models (``vvn collection make cad|procedural``).
 RENDERED_SOURCES = ("cad", "procedural")
+#: The vote hull's threshold for renders (chosen on the render tuning collections, docs/fidelity.md 2d)
+#: and for photographs (chosen on a tuning split of the car photos' training images, docs/real-photos.md).
+RENDER_HULL_VOTE = 0.85
+PHOTO_HULL_VOTE = 0.5
 #: Where lifted points get their depth (:class:`DepthPriorSettings` ``surface``).
 SURFACES = ("hull", "keypoints", "hull_keypoints")
 #: The vote hull of a network built with the hull depth prior.
@@ -103,11 +108,15 @@ class DepthPriorSettings:
         depth alone, no hull) or ``"hull_keypoints"`` (the keypoints' depth, moved back to the
         hull's first inside point where it lies in front of it).
     hull_size : voxels along each side of the vote hull's cube.
-    hull_vote : the share of the carving views a voxel needs to be inside.
+    hull_vote : the share of the carving views a voxel needs to be inside; None (default): by the
+        collection's kind (:func:`collection_hull_vote`, resolved by
+        :func:`vvn.network.build.build_network`; :data:`RENDER_HULL_VOTE` where no collection is
+        known). ``vote`` is the value used.
     hull_views : at most this many network objects carve (evenly spaced in network order).
 
-    ``hull_size`` 96 and ``hull_vote`` 0.85 were chosen by how much depth the lifted grids of the
-    tuning collections' training objects carry (docs/fidelity.md section 2d).
+    ``hull_size`` 96 and the renders' vote 0.85 were chosen by how much depth the lifted grids of the
+    tuning collections' training objects carry (docs/fidelity.md section 2d); the photographs' 0.5
+    by keypoint transfer on a tuning split of training photos (docs/real-photos.md).
     """
 
     noise_px: float = 3.0
@@ -115,7 +124,7 @@ class DepthPriorSettings:
     correct: bool = False
     surface: str = "hull"
     hull_size: int = 96
-    hull_vote: float = 0.85
+    hull_vote: float | None = None
     hull_views: int = 400
 
     def __post_init__(self) -> None:
@@ -127,7 +136,7 @@ class DepthPriorSettings:
             raise VvnError(f"depth prior surface must be one of {', '.join(SURFACES)}, got {self.surface!r}")
         if int(self.hull_size) != self.hull_size or not 8 <= self.hull_size <= 256:
             raise VvnError(f"hull_size must be an integer in [8, 256], got {self.hull_size!r}")
-        if not (0 < self.hull_vote <= 1):
+        if self.hull_vote is not None and not (0 < self.hull_vote <= 1):
             raise VvnError(f"hull_vote must be in (0, 1], got {self.hull_vote!r}")
         if int(self.hull_views) != self.hull_views or self.hull_views < 2:
             raise VvnError(f"hull_views must be an integer >= 2, got {self.hull_views!r}")
@@ -136,22 +145,34 @@ class DepthPriorSettings:
         d = {"noise_px": float(self.noise_px), "aspect_sd": float(self.aspect_sd), "correct": bool(self.correct),
              "surface": self.surface}
         if self.surface != "keypoints":
-            d.update(hull_size=int(self.hull_size), hull_vote=float(self.hull_vote), hull_views=int(self.hull_views))
+            d.update(hull_size=int(self.hull_size), hull_vote=float(self.vote), hull_views=int(self.hull_views))
         return d
 
+    @property
+    def vote(self) -> float:
+        """The vote threshold used: ``hull_vote``, or :data:`RENDER_HULL_VOTE` when it is None."""
+        return RENDER_HULL_VOTE if self.hull_vote is None else float(self.hull_vote)
 
-def auto_prior(meta: dict | None) -> str:
-    """The edges' warp prior ``"auto"`` stands for, given a collection manifest's ``meta``:
-    ``"depth"`` for renders (``meta["source"]`` in :data:`RENDERED_SOURCES`), ``"tps"`` (the paper's)
-    for anything else: photographs and collections of unknown origin.
+    def for_collection(self, meta: dict | None) -> "DepthPriorSettings":
+        """These settings with ``hull_vote`` None resolved for a collection (:func:`collection_hull_vote`)."""
+        if self.hull_vote is not None:
+            return self
+        return replace(self, hull_vote=collection_hull_vote(meta))
 
-    Why: on the three render tuning collections the depth prior lowers Chamfer by 18-23% (docs/
-    fidelity.md section 2d); on a tuning split of the car photos' TRAINING images (80/20 by image,
-    no test photo) it makes keypoint transfer worse in every viewpoint bin, by 10-69%
-    (docs/real-photos.md), where keypoint cameras and GrabCut-filled masks are noisier.
+
+def collection_hull_vote(meta: dict | None) -> float:
+    """The vote threshold for a collection (its manifest's ``meta``): :data:`RENDER_HULL_VOTE` for
+    renders (``meta["source"]`` in :data:`RENDERED_SOURCES`), :data:`PHOTO_HULL_VOTE` for anything
+    else (photographs, collections of unknown origin).
+
+    Why two: keypoint cameras and GrabCut-filled masks of photographs are noisier than those of
+    renders, and 85% agreement carves a photo hull's ends away. On a tuning split of the car photos'
+    training images (no test photo) keypoint transfer with the depth priors was, as a mean over the
+    six viewpoint bins, 52.5 px at 85%, 36.5 at 70%, 32.2 at 60%, **28.0 at 50%**, 32.1 at 40% and
+    40.2 at 30%, against 38.8 px for the paper's TPS (docs/real-photos.md).
     """
     source = meta.get("source") if isinstance(meta, dict) else None
-    return "depth" if source in RENDERED_SOURCES else "tps"
+    return RENDER_HULL_VOTE if source in RENDERED_SOURCES else PHOTO_HULL_VOTE
 
 
 def resized_camera(obj: NetworkObject) -> tuple[np.ndarray, float, np.ndarray]:
@@ -268,7 +289,7 @@ def carve_hull(objects: Sequence[NetworkObject], shape: np.ndarray, aspects: np.
     X = np.stack(np.meshgrid(ax[:, 0], ax[:, 1], ax[:, 2], indexing="ij"), -1).reshape(-1, 3)
     pick = np.unique(np.linspace(0, len(objects) - 1, min(len(objects), int(settings.hull_views))).round().astype(int))
     n = len(pick)
-    allowed = int(np.floor((1.0 - float(settings.hull_vote)) * n + 1e-9))  # misses a voxel may have and stay inside
+    allowed = int(np.floor((1.0 - settings.vote) * n + 1e-9))  # misses a voxel may have and stay inside
     hits = np.zeros(len(X), np.int32)
     misses = np.zeros(len(X), np.int32)
     alive = np.arange(len(X))
@@ -286,7 +307,7 @@ def carve_hull(objects: Sequence[NetworkObject], shape: np.ndarray, aspects: np.
         hits[alive] += inside
         misses[alive] += ~inside
         alive = alive[misses[alive] <= allowed]  # the others can no longer reach the threshold
-    return VoteHull((hits / n).astype(np.float32).reshape(G, G, G), origin, step, float(settings.hull_vote))
+    return VoteHull((hits / n).astype(np.float32).reshape(G, G, G), origin, step, settings.vote)
 
 
 @dataclass(frozen=True, eq=False)

@@ -43,7 +43,8 @@ from ..geometry.warps import box_affine
 from .edges import MIN_COST
 from .model import Network
 
-__all__ = ["DOCK_RULES", "DOCK_PRIORS", "DockSettings", "dock_settings", "resolve_dock_settings", "Docking", "docking_objects", "dock"]
+__all__ = ["DOCK_RULES", "DOCK_PRIORS", "DockSettings", "dock_settings", "resolve_dock_settings", "Docking",
+           "docking_objects", "dock"]
 
 DOCK_RULES = ("cheapest_incoming", "all")
 DOCK_PRIORS = ("auto", "box", "depth")
@@ -89,6 +90,9 @@ class DockSettings:
         ``prior="auto"``, resolve the settings against the network first)."""
         if self.alpha_scale is not None:
             return float(self.alpha_scale)
+        if self.prior == "auto":
+            raise VvnError("the docking prior 'auto' has no weight until resolved against a network "
+                           "(vvn.network.dock.resolve_dock_settings)")
         return DEPTH_DOCK_ALPHA_SCALE if self.prior == "depth" else 1.0
 
     def __post_init__(self) -> None:
