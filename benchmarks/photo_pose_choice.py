@@ -159,8 +159,12 @@ def main() -> None:
 
     t0 = time.perf_counter()
     st = read_network_settings(args.net)
+    from vvn.network.depth_prior import DepthPriorSettings
+
+    rec = st.get("prior") or {}  # the warp prior NET was built with (None: the paper's TPS)
     build = BuildSettings(k=int(st["k"]), features=FeatureConfig.from_record(st["features"], st.get("weights")),
-                          prior="depth" if st.get("prior") else "tps")  # the warp prior NET was built with
+                          prior="depth" if rec else "tps",
+                          depth_prior=DepthPriorSettings(hull_vote=rec.get("hull_vote")) if rec else DepthPriorSettings())
     prep = prepare_network(args.train, args.work / "tune", build, test_fraction=args.tune_fraction,
                            seed=args.tune_seed, workers=args.workers, progress=False)
     by_id = {i.id: i for i in prep.collection.instances}
