@@ -103,13 +103,13 @@ def depth_prior_settings(text: str):
 
     from vvn.network.depth_prior import DepthPriorSettings
 
-    types = {f.name: f.type for f in fields(DepthPriorSettings)}
+    types = {f.name: str(f.type).replace(" | None", "") for f in fields(DepthPriorSettings)}  # "float | None" -> "float"
     kw = {}
     for item in filter(None, text.split(",")):
         k, v = item.split("=", 1)
         t = types[k]
-        kw[k] = bool(int(v)) if t in (bool, "bool") else int(v) if t in (int, "int") else float(v) \
-            if t in (float, "float") else v
+        kw[k] = bool(int(v)) if t in ("bool", "<class 'bool'>") else int(v) if t in ("int", "<class 'int'>") \
+            else float(v) if t in ("float", "<class 'float'>") else v
     return DepthPriorSettings(**kw)
 
 

@@ -299,6 +299,7 @@ def score_points(points: np.ndarray, positions: np.ndarray, mirror: np.ndarray, 
     aligned = sigma * pts + tau
     R = _similarity_rotation(pts[fit], tru[fit])
     Rd, depth_scale, _ = fit_rotation_depth_scale(pts[fit], tru[fit])
+    tilt = np.degrees(Rotation.from_matrix(Rd).as_rotvec())  # (3,) pitch, yaw, in-plane
     ref = reference_surface(truth, mirror=True)
     vis = reference_surface(truth, mirror=False)
     diag = float(np.linalg.norm(ref.max(0) - ref.min(0)))
@@ -309,7 +310,9 @@ def score_points(points: np.ndarray, positions: np.ndarray, mirror: np.ndarray, 
         point_error=float(np.linalg.norm(aligned[ok] - tru[ok], axis=1).mean()) / diag,
         rotation_deg=float(rotation_angle_deg(Rd)),
         depth_scale=float(depth_scale),
-        **dict(zip(("tilt_x_deg", "tilt_y_deg", "tilt_z_deg"), (float(v) for v in np.degrees(Rotation.from_matrix(Rd).as_rotvec())))),
+        tilt_x_deg=float(tilt[0]),
+        tilt_y_deg=float(tilt[1]),
+        tilt_z_deg=float(tilt[2]),
         similarity_rotation_deg=float(rotation_angle_deg(R)),
         scale=sigma,
         n_points=int(ok_rec.sum()),

@@ -208,7 +208,8 @@ def load_projection(path: str | os.PathLike) -> LearnedProjection:
 
     from .. import io as vio
 
-    return vio.read_npz(p, "learned descriptor", parse, missing="no learned descriptor there: build the network with --learned")
+    return vio.read_npz(p, "learned descriptor", parse,
+                        missing="no learned descriptor there: build the network with --learned")
 
 
 # ----------------------------------------------------------------------------------------------
