@@ -1,0 +1,331 @@
+"""Test-time docking levers of docs/fidelity.md section 2e, each swapped into the default pipeline.
+
+DIAGNOSTIC, for TUNING collections only: the network is prepared as ``vvn eval recon`` does (an
+existing ``--out`` is reused), then every test object is reconstructed with the default settings
+and with each ``--lever``, and scored (chamfer, rotation_deg, depth_scale, the pitch tilt_x_deg).
+Nothing here is a method of the package; each lever replaces one piece of docking or of the
+matches for the duration of its run:
+
+* ``dock_vote=V``: dock through a vote hull carved at V from the training objects' masks (the
+  edges keep the network's);
+* ``blend=W``: every match moved to ``(1 - W) match + W prediction``, the prediction being the test
+  grid's lift (:func:`vvn.network.depth_prior.lift_test_view`) projected into that network object;
+* ``transfer``: the test grid's depth taken from the docking objects' own lifts at the matched points;
+* ``aspect_fit``: the test object's axis proportions, 25 ratio hypotheses, chosen by how well the
+  hull's silhouette overlaps the test grid's cells;
+* ``model_hull``: dock through the visual hull of one training model, carved from its own views
+  (multi-view collections), the one whose silhouette overlaps the test grid best;
+* ``learned`` / ``learned_desc``: the test lift's depth from a regressor trained on the TRAINING
+  objects' true depth (gradient-boosted trees on the box-normalised grid position and the estimated
+  rotation; ``_desc`` adds 16 PCA components of the descriptor). Truth of training models only;
+* ``box_norm=W``: the depth prior's projection into a docking object moved ``W`` of the way to its
+  box-to-box map onto that object's mask box;
+* ``detilt`` / ``detilt_pitch``: after the reconstruction, the target points' linear depth gradient
+  (along x and y, or y only) replaced by that of the test grid's hull lift.
+
+Usage::
+
+    .venv/bin/python benchmarks/diag_docking.py DIR --out OUT [--max-instances N] \\
+        --levers dock_vote=0.7,blend=0.5,transfer,aspect_fit,model_hull,learned,box_norm=0.5
+
+Prints one JSON object {lever: metrics}; "default" is the unmodified pipeline.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import itertools
+import json
+import sys
+import warnings
+from dataclasses import replace
+
+import numpy as np
+
+CELL = 8.0  # the grid stride (px of the resized frame): silhouette overlaps are counted in its cells
+
+
+def _cells(points: np.ndarray) -> set:
+    return {tuple(c) for c in np.floor(np.asarray(points) / CELL).astype(int)}
+
+
+def _box_camera(prior, R, nearest, box, hull=None, aspect=None, calibrate=True):
+    """(s, t) of the test camera from the hull's silhouette box against the mask box, calibrated by the
+    nearest docking object as :func:`vvn.network.depth_prior.lift_test_view` does."""
+    hull = prior.hull if hull is None else hull
+    lo, hi = hull.silhouette_box(R, aspect)
+    if calibrate:
+        v = prior.views
+        lo0, hi0 = hull.silhouette_box(v.R[nearest], prior.aspects[nearest])
+        b0 = (v.boxes[nearest].reshape(2, 2) - v.t[nearest]) / v.s[nearest]
+        lo, hi = lo + (b0[0] - lo0), hi + (b0[1] - hi0)
+    b = np.asarray(box, np.float64).reshape(4)
+    s = float(np.sqrt(np.prod(np.maximum(b[2:] - b[:2], 1e-9) / np.maximum(hi - lo, 1e-9))))
+    return s, 0.5 * (b[:2] + b[2:]) - s * 0.5 * (lo + hi)
+
+
+def _lift_with(prior, R, x, nearest, s, t, hull, aspect):
+    from vvn.network.depth_prior import lift_points
+
+    kp = s * (prior.shape * aspect) @ R[:2].T + t
+    kp[~np.isfinite(prior.views.keypoints[nearest]).all(1)] = np.nan
+    return lift_points(R, s, t, kp, prior.shape * aspect, x, where="test object", hull=hull, aspect=aspect) / aspect
+
+
+class Levers:
+    """The levers over one prepared network (training objects with masks, the aligner's prior)."""
+
+    def __init__(self, prep, aligner):
+        from vvn.network.build import collection_objects
+
+        self.prep, self.al = prep, aligner
+        col = prep.collection
+        train = replace(col.subset([i for i in col.instances if i.id in set(prep.split.train)]), path=col.path)
+        st = aligner.network.settings
+        self.objs, _ = collection_objects(train, backend=st["backend"], stride=int(st["stride"]), progress=False)
+        if [o.object_id for o in self.objs] != list(aligner.network.object_ids):
+            raise SystemExit("the network's objects are not the training split's")
+        self.by_id = {i.id: i for i in col.instances}
+        self.descriptors = None  # the current test view's (set while aligning)
+
+    # ---------------------------------------------------------------- the swaps
+    @contextlib.contextmanager
+    def patched(self, lever: str):
+        import vvn.network.depth_prior as dp
+        from vvn.network.align import Aligner
+
+        name, _, arg = lever.partition("=")
+        lift0, project0, align0 = dp.lift_test_view, dp.DepthPrior.project, Aligner.align_features
+        me = self
+
+        def align_features(al, positions, descriptors, box, rotation, **kw):
+            me.descriptors = np.asarray(descriptors, np.float64)
+            a = align0(al, positions, descriptors, box, rotation, **kw)
+            if not kw.get("mirrored"):
+                me.view = (np.asarray(positions, np.float64), box, np.asarray(rotation, np.float64),
+                           int(a.docking.objects[0]))
+            if name == "blend":
+                a = me._blend(a, positions, box, rotation, float(arg))
+            return a
+
+        Aligner.align_features = align_features
+        import vvn.evaluate.reconstruction as er
+
+        score0 = er.score_reconstruction
+        if name in ("detilt", "detilt_pitch"):
+            er.score_reconstruction = lambda rec, truth: score0(self._detilt(rec, name == "detilt_pitch"), truth)
+        if name in ("dock_vote", "transfer", "aspect_fit", "model_hull", "learned", "learned_desc"):
+            lift = self._lift_factory(name, arg, lift0)
+            dp.lift_test_view = lift
+        elif name == "box_norm":
+            w = float(arg)
+
+            def project(prior, j, P, aspect=None):
+                from vvn.geometry.warps import box_affine
+
+                g = project0(prior, j, P, aspect)
+                h = box_affine(np.r_[g.min(0), g.max(0)], prior.views.boxes[j])(g)
+                return (1 - w) * g + w * h
+
+            dp.DepthPrior.project = project
+        elif name not in ("default", "blend", "detilt", "detilt_pitch"):
+            raise SystemExit(f"unknown lever {lever!r}")
+        try:
+            yield
+        finally:
+            dp.lift_test_view, dp.DepthPrior.project, Aligner.align_features = lift0, project0, align0
+            er.score_reconstruction = score0
+
+    def _detilt(self, rec, pitch_only):
+        from vvn.network.depth_prior import lift_test_view
+
+        positions, box, R, nearest = self.view
+        q = lift_test_view(self.al.depth_prior, R, positions, nearest, box=box) @ R.T  # camera frame, object units
+        t = rec.target & (rec.view == 0)
+        p, idx = rec.points[t], rec.index[t]
+        cr = np.linalg.lstsq(np.c_[p[:, :2], np.ones(len(p))], p[:, 2], rcond=None)[0]
+        cq = np.linalg.lstsq(np.c_[q[idx, :2], np.ones(len(idx))], q[idx, 2], rcond=None)[0]
+        da, db = (0.0 if pitch_only else cr[0] - cq[0]), cr[1] - cq[1]
+        pts = rec.points.copy()
+        pts[rec.target, 2] -= da * pts[rec.target, 0] + db * pts[rec.target, 1]
+        return replace(rec, points=pts)
+
+    def _blend(self, a, positions, box, rotation, w):
+        from vvn.network.depth_prior import lift_test_view
+
+        pr = self.al.depth_prior
+        P = lift_test_view(pr, rotation, positions, int(a.docking.objects[0]), box=box)
+        loc = a.location.copy()
+        for j in range(len(loc)):
+            ok = np.isfinite(loc[j]).all(1)
+            loc[j, ok] = (1 - w) * loc[j, ok] + w * pr.project(j, P)[ok]
+        return replace(a, location=loc)
+
+    def _lift_factory(self, name, arg, lift0):
+        from vvn.network.depth_prior import DepthPriorSettings, carve_hull
+
+        base = self.al.depth_prior
+        if name == "dock_vote":
+            hull = carve_hull(self.objs, base.shape, base.aspects, DepthPriorSettings(hull_vote=float(arg)))
+
+            def lift(prior, rotation, positions, nearest, box=None):
+                return lift0(replace(prior, hull=hull), rotation, positions, nearest, box)
+            return lift
+        if name == "transfer":
+            return _TwoPassTransfer(self, lift0)
+        if name == "aspect_fit":
+            def lift(prior, rotation, positions, nearest, box=None):
+                R, x = np.asarray(rotation, np.float64), np.asarray(positions, np.float64)
+                corners = prior.hull.origin + prior.hull.step * np.argwhere(prior.hull.votes >= prior.hull.threshold)
+                cells, best = _cells(x), None
+                grid = (0.8, 0.9, 1.0, 1.1, 1.25)
+                for r1, r2 in itertools.product(grid, grid):
+                    a = np.array([1.0, r1, r2])
+                    a = a / np.prod(a) ** (1 / 3)
+                    s, t = _box_camera(prior, R, nearest, box, aspect=a)
+                    hc = _cells(s * (corners * a) @ R[:2].T + t)
+                    iou = len(cells & hc) / max(len(cells | hc), 1)
+                    if best is None or iou > best[0]:
+                        best = (iou, a, s, t)
+                _, a, s, t = best
+                return _lift_with(prior, R, x, nearest, s, t, prior.hull, a)
+            return lift
+        if name == "model_hull":
+            src = {i.id: i.source_id for i in self.prep.collection.instances}
+            hulls = {}
+            for m in sorted({src[o.instance_id] for o in self.objs}):
+                idx = [k for k, o in enumerate(self.objs) if src[o.instance_id] == m]
+                h = carve_hull([self.objs[k] for k in idx], base.shape, np.ones((len(idx), 3)), DepthPriorSettings())
+                hulls[m] = (h, np.exp(np.log(base.aspects[idx]).mean(0)))
+
+            def lift(prior, rotation, positions, nearest, box=None):
+                R, x = np.asarray(rotation, np.float64), np.asarray(positions, np.float64)
+                cells, best = _cells(x), None
+                for m, (h, am) in hulls.items():
+                    s, t = _box_camera(prior, R, nearest, box, hull=h, calibrate=False)
+                    corners = h.origin + h.step * np.argwhere(h.votes >= h.threshold)
+                    hc = _cells(s * corners @ R[:2].T + t)
+                    iou = len(cells & hc) / max(len(cells | hc), 1)
+                    if best is None or iou > best[0]:
+                        best = (iou, h, am, s, t)
+                _, h, am, s, t = best
+                return _lift_with(prior, R, x, nearest, s, t, h, np.ones(3)) / am
+            return lift
+        return self._learned_lift(lift0, name == "learned_desc")
+
+    def _learned_lift(self, lift0, with_desc):
+        from sklearn.ensemble import HistGradientBoostingRegressor
+
+        from vvn.evaluate.reconstruction import _surface_at
+
+        pca = None
+        if with_desc:
+            D = np.concatenate([o.descriptors for o in self.objs if not o.mirrored]).astype(np.float64)
+            D -= D.mean(0)
+            pca = np.linalg.svd(D[:: max(1, len(D) // 20000)], full_matrices=False)[2][:16].T
+
+        def feats(x, box, R, desc):
+            b = np.asarray(box, np.float64).reshape(4)
+            diag = float(np.linalg.norm(b[2:] - b[:2]))
+            F = np.c_[(x - 0.5 * (b[:2] + b[2:])) / diag, np.repeat(np.asarray(R).reshape(1, 9), len(x), 0)]
+            return (np.c_[F, desc @ pca] if pca is not None else F), diag
+
+        Xs, ys = [], []
+        for o in self.objs:
+            if o.mirrored:
+                continue
+            inst = self.by_id[o.instance_id]
+            X = _surface_at(np.asarray(inst.truth.visible_points, np.float64),
+                            np.asarray(o.positions) / o.feature_scale + o.feature_offset)
+            ok = np.isfinite(X).all(1)
+            z = (X[ok] @ inst.truth.camera.R[2]) * inst.truth.camera.s * o.feature_scale  # resized px
+            F, diag = feats(np.asarray(o.positions)[ok], o.box, o.rotation, np.asarray(o.descriptors, np.float64)[ok])
+            Xs.append(F)
+            ys.append((z - np.median(z)) / diag)
+        model = HistGradientBoostingRegressor(max_iter=300, learning_rate=0.1, random_state=0).fit(
+            np.concatenate(Xs), np.concatenate(ys))
+        me = self
+
+        def lift(prior, rotation, positions, nearest, box=None):
+            P = lift0(prior, rotation, positions, nearest, box)
+            R, x = np.asarray(rotation, np.float64), np.asarray(positions, np.float64)
+            F, diag = feats(x, box, R, me.descriptors)
+            s, _ = _box_camera(prior, R, nearest, box)
+            cam = P @ R.T  # object units: keep x, y and the hull lift's median depth
+            z = model.predict(F) * diag / s
+            cam[:, 2] = z - np.median(z) + np.median(cam[:, 2])
+            return cam @ R
+        return lift
+
+
+class _TwoPassTransfer:
+    """``transfer``: the aligner docks once with the hull lift; the test depth is then read from the
+    docking objects' own lifts at those matches, and the test is docked again with it."""
+
+    def __init__(self, levers: Levers, lift0):
+        self.levers, self.lift0 = levers, lift0
+        self.inner = False
+
+    def __call__(self, prior, rotation, positions, nearest, box=None):
+        P = self.lift0(prior, rotation, positions, nearest, box)
+        if self.inner:
+            return P
+        from vvn.network.dock import dock
+
+        al, R = self.levers.al, np.asarray(rotation, np.float64)
+        self.inner = True
+        try:
+            d = dock(al.network, positions, self.levers.descriptors, box, R, al.dock_settings, prior=prior)
+        finally:
+            self.inner = False
+        zs = []
+        for k, j in enumerate(d.objects):
+            j = int(j)
+            z = np.full(len(P), np.nan)
+            sel = (d.dst >= al.network.offsets[j]) & (d.dst < al.network.offsets[j + 1])
+            pts = np.asarray(al.network.positions)[d.dst[sel]]
+            z[d.src[sel]] = (prior.lift(j, pts) / prior.aspects[j]) @ R[2]
+            zs.append(z)
+        with warnings.catch_warnings():  # test points no docking object matched: NaN, left to the hull lift
+            warnings.simplefilter("ignore", RuntimeWarning)
+            zt = np.nanmedian(np.stack(zs), axis=0)
+        cam = P @ R.T
+        good = np.isfinite(zt)
+        cam[good, 2] = zt[good]
+        return cam @ R
+
+
+def main() -> None:
+    from vvn.evaluate.reconstruction import evaluate_reconstruction
+    from vvn.evaluate.setup import prepare_network
+    from vvn.features import make_config
+    from vvn.network.align import Aligner
+    from vvn.network.build import BuildSettings
+    from vvn.reconstruct import ReconstructionSettings
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("collection")
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--features", default="sift")
+    ap.add_argument("--max-instances", type=int, default=None)
+    ap.add_argument("--levers", default="dock_vote=0.7,blend=0.5,transfer,aspect_fit,model_hull,learned,box_norm=0.5")
+    a = ap.parse_args()
+    prep = prepare_network(a.collection, a.out, BuildSettings(features=make_config(a.features)), progress=False)
+    al = Aligner(prep.net_dir)
+    lv = Levers(prep, al)
+    out = {"collection": a.collection, "levers": {}}
+    for lever in ["default", *filter(None, a.levers.split(","))]:
+        with lv.patched(lever):
+            rep = evaluate_reconstruction(prep.collection, al, split=prep.split, methods=("full",),
+                                          settings=ReconstructionSettings(), max_instances=a.max_instances,
+                                          progress=False)
+        m = rep["methods"]["full"]
+        out["levers"][lever] = {k: m[k] for k in ("chamfer", "rotation_deg", "depth_scale", "tilt_x_deg")}
+        print(f"{lever:16s} " + " ".join(f"{k} {v:.4f}" for k, v in out["levers"][lever].items()), file=sys.stderr,
+              flush=True)
+    print(json.dumps(out, indent=1))
+
+
+if __name__ == "__main__":
+    main()
