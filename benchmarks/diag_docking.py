@@ -51,18 +51,9 @@ def _cells(points: np.ndarray) -> set:
 
 
 def _box_camera(prior, R, nearest, box, hull=None, aspect=None, calibrate=True):
-    """(s, t) of the test camera from the hull's silhouette box against the mask box, calibrated by the
-    nearest docking object as :func:`vvn.network.depth_prior.lift_test_view` does."""
-    hull = prior.hull if hull is None else hull
-    lo, hi = hull.silhouette_box(R, aspect)
-    if calibrate:
-        v = prior.views
-        lo0, hi0 = hull.silhouette_box(v.R[nearest], prior.aspects[nearest])
-        b0 = (v.boxes[nearest].reshape(2, 2) - v.t[nearest]) / v.s[nearest]
-        lo, hi = lo + (b0[0] - lo0), hi + (b0[1] - hi0)
-    b = np.asarray(box, np.float64).reshape(4)
-    s = float(np.sqrt(np.prod(np.maximum(b[2:] - b[:2], 1e-9) / np.maximum(hi - lo, 1e-9))))
-    return s, 0.5 * (b[:2] + b[2:]) - s * 0.5 * (lo + hi)
+    from vvn.network.depth_prior import docking_camera
+
+    return docking_camera(prior, R, nearest, box, aspect=aspect, hull=hull, calibrate=calibrate)
 
 
 def _lift_with(prior, R, x, nearest, s, t, hull, aspect):

@@ -77,6 +77,7 @@ __all__ = [
     "lift_points",
     "build_depth_prior",
     "network_depth_prior",
+    "docking_camera",
     "lift_test_view",
 ]
 
@@ -560,6 +561,30 @@ def network_depth_prior(net) -> DepthPrior:
                              collinear_tol=float(net.settings.get("collinear_tol", COLLINEAR_TOL)), hull=hull)
 
 
+def docking_camera(prior: DepthPrior, rotation: np.ndarray, nearest: int, box: np.ndarray,
+                   aspect: np.ndarray | None = None, hull: VoteHull | None = None,
+                   calibrate: bool = True) -> tuple[float, np.ndarray]:
+    """``(s, t (2,))``: a test view's camera scale and translation (resized frame) that put the vote
+    hull's silhouette, seen with ``rotation`` in proportions ``aspect`` (default the mean's), onto the
+    test mask's bounding box ``box`` (4,); one scale, the geometric mean of the width and height ratios.
+
+    With ``calibrate`` the silhouette box is first widened by the margins by which the ``nearest``
+    docking object's own mask box exceeds the hull's silhouette in its own (known) camera: the thin
+    parts the votes carved away (chair legs). ``hull`` replaces the prior's (default).
+    """
+    h = prior.hull if hull is None else hull
+    R = np.asarray(rotation, np.float64)
+    lo, hi = h.silhouette_box(R, aspect)
+    if calibrate:
+        v = prior.views
+        lo0, hi0 = h.silhouette_box(v.R[nearest], prior.aspects[nearest])
+        b0 = (v.boxes[nearest].reshape(2, 2) - v.t[nearest]) / v.s[nearest]
+        lo, hi = lo + (b0[0] - lo0), hi + (b0[1] - hi0)
+    b = np.asarray(box, np.float64).reshape(4)
+    s = float(np.sqrt(np.prod(np.maximum(b[2:] - b[:2], 1e-9) / np.maximum(hi - lo, 1e-9))))
+    return s, 0.5 * (b[:2] + b[2:]) - s * 0.5 * (lo + hi)
+
+
 def lift_test_view(prior: DepthPrior, rotation: np.ndarray, positions: np.ndarray, nearest: int,
                    box: np.ndarray | None = None) -> np.ndarray:
     """(T, 3) a test object's grid points lifted with no keypoints (docking), in the mean shape's
@@ -584,20 +609,7 @@ def lift_test_view(prior: DepthPrior, rotation: np.ndarray, positions: np.ndarra
     R = np.asarray(rotation, np.float64)
     x = np.asarray(positions, np.float64)
     if prior.hull is not None and box is not None:
-        # the hull's silhouette box onto the mask's box, with the margins by which the nearest
-        # docking object's mask exceeds the hull's silhouette in its own view (thin parts the votes
-        # carved away: chair legs)
-        v = prior.views
-        a0 = prior.aspects[nearest]
-        lo0, hi0 = prior.hull.silhouette_box(v.R[nearest], a0)
-        b0 = (v.boxes[nearest].reshape(2, 2) - v.t[nearest]) / v.s[nearest]
-        lo, hi = prior.hull.silhouette_box(R)
-        lo, hi = lo + (b0[0] - lo0), hi + (b0[1] - hi0)
-        b = np.asarray(box, np.float64).reshape(4)
-        xs = np.maximum(b[2:] - b[:2], 1e-9)
-        qs = np.maximum(hi - lo, 1e-9)
-        s = float(np.sqrt(np.prod(xs / qs)))
-        t = 0.5 * (b[:2] + b[2:]) - s * 0.5 * (lo + hi)
+        s, t = docking_camera(prior, R, nearest, box)
     else:  # the nearest docking object's lifted grid onto the test grid's box
         proxy = prior.lifted(nearest) / prior.aspects[nearest]  # (M, 3) in the mean shape's proportions
         q = proxy @ R[:2].T
