@@ -50,6 +50,17 @@ def _cells(points: np.ndarray) -> set:
     return {tuple(c) for c in np.floor(np.asarray(points) / CELL).astype(int)}
 
 
+def _overlap(cells: set, points: np.ndarray) -> float:
+    """Intersection over union of the grid cells ``cells`` and those the image points fall in."""
+    other = _cells(points)
+    return len(cells & other) / max(len(cells | other), 1)
+
+
+def _inside(hull) -> np.ndarray:
+    """(V, 3) centres of the hull's inside voxels."""
+    return hull.origin + hull.step * np.argwhere(hull.votes >= hull.threshold)
+
+
 def _box_camera(prior, R, nearest, box, hull=None, aspect=None, calibrate=True):
     from vvn.network.depth_prior import docking_camera
 
@@ -166,17 +177,17 @@ class Levers:
         if name == "transfer":
             return _TwoPassTransfer(self, lift0)
         if name == "aspect_fit":
+            corners = _inside(base.hull)  # the aligner's prior: the one every lift is given
+
             def lift(prior, rotation, positions, nearest, box=None):
                 R, x = np.asarray(rotation, np.float64), np.asarray(positions, np.float64)
-                corners = prior.hull.origin + prior.hull.step * np.argwhere(prior.hull.votes >= prior.hull.threshold)
                 cells, best = _cells(x), None
                 grid = (0.8, 0.9, 1.0, 1.1, 1.25)
                 for r1, r2 in itertools.product(grid, grid):
                     a = np.array([1.0, r1, r2])
                     a = a / np.prod(a) ** (1 / 3)
                     s, t = _box_camera(prior, R, nearest, box, aspect=a)
-                    hc = _cells(s * (corners * a) @ R[:2].T + t)
-                    iou = len(cells & hc) / max(len(cells | hc), 1)
+                    iou = _overlap(cells, s * (corners * a) @ R[:2].T + t)
                     if best is None or iou > best[0]:
                         best = (iou, a, s, t)
                 _, a, s, t = best
@@ -188,16 +199,14 @@ class Levers:
             for m in sorted({src[o.instance_id] for o in self.objs}):
                 idx = [k for k, o in enumerate(self.objs) if src[o.instance_id] == m]
                 h = carve_hull([self.objs[k] for k in idx], base.shape, np.ones((len(idx), 3)), DepthPriorSettings())
-                hulls[m] = (h, np.exp(np.log(base.aspects[idx]).mean(0)))
+                hulls[m] = (h, _inside(h), np.exp(np.log(base.aspects[idx]).mean(0)))
 
             def lift(prior, rotation, positions, nearest, box=None):
                 R, x = np.asarray(rotation, np.float64), np.asarray(positions, np.float64)
                 cells, best = _cells(x), None
-                for m, (h, am) in hulls.items():
+                for h, corners, am in hulls.values():
                     s, t = _box_camera(prior, R, nearest, box, hull=h, calibrate=False)
-                    corners = h.origin + h.step * np.argwhere(h.votes >= h.threshold)
-                    hc = _cells(s * corners @ R[:2].T + t)
-                    iou = len(cells & hc) / max(len(cells | hc), 1)
+                    iou = _overlap(cells, s * corners @ R[:2].T + t)
                     if best is None or iou > best[0]:
                         best = (iou, h, am, s, t)
                 _, h, am, s, t = best
@@ -271,8 +280,7 @@ class _TwoPassTransfer:
         finally:
             self.inner = False
         zs = []
-        for k, j in enumerate(d.objects):
-            j = int(j)
+        for j in d.objects.tolist():
             z = np.full(len(P), np.nan)
             sel = (d.dst >= al.network.offsets[j]) & (d.dst < al.network.offsets[j + 1])
             pts = np.asarray(al.network.positions)[d.dst[sel]]

@@ -47,6 +47,7 @@ def build_command(collection, out, k, alpha, alpha_scale, backend, stride, weigh
     """
     from ..features import cached_config
     from ..network.build import BuildSettings, build_network
+    from ..network.depth_prior import network_prior_kind
     from ..network.model import read_network_settings
 
     if scheduler is not None and workers != 1:
@@ -69,7 +70,7 @@ def build_command(collection, out, k, alpha, alpha_scale, backend, stride, weigh
         "pairs": st["pairs"],
         "alpha": st["alpha"],
         "warps": st["warps"],
-        "prior": (st.get("prior") or {}).get("kind", "tps"),
+        "prior": network_prior_kind(st),
         "hull_vote": (st.get("prior") or {}).get("hull_vote"),
         "skipped_instances": len(st.get("skipped_instances", [])),
         "learned": st.get("learned_info"),

@@ -77,6 +77,7 @@ __all__ = [
     "lift_points",
     "build_depth_prior",
     "network_depth_prior",
+    "network_prior_kind",
     "docking_camera",
     "lift_test_view",
 ]
@@ -544,6 +545,12 @@ def build_depth_prior(
         for j in range(len(views.s)):
             prior.lifted(j)
     return prior
+
+
+def network_prior_kind(net_settings: dict) -> str:
+    """The warp prior a network's edges were built with, from its ``settings.json``: ``"depth"``, or
+    ``"tps"`` (the paper's; such networks, and those built before the depth prior, have no record)."""
+    return (net_settings.get("prior") or {}).get("kind", "tps")
 
 
 def network_depth_prior(net) -> DepthPrior:

@@ -40,6 +40,7 @@ from threadpoolctl import threadpool_limits
 from ..errors import VvnError
 from ..geometry.rotations import pairwise_pose_distance
 from ..geometry.warps import box_affine
+from .depth_prior import network_prior_kind
 from .edges import MIN_COST
 from .model import Network
 
@@ -111,8 +112,7 @@ def resolve_dock_settings(settings: DockSettings, net_settings: dict) -> DockSet
     network's ``settings.json``): ``"depth"`` when its edges used the depth prior, else ``"box"``."""
     if settings.prior != "auto":
         return settings
-    kind = (net_settings.get("prior") or {}).get("kind", "tps")
-    return replace(settings, prior="depth" if kind == "depth" else "box")
+    return replace(settings, prior="depth" if network_prior_kind(net_settings) == "depth" else "box")
 
 
 def dock_settings(objects: int | None = None, prior: str | None = None) -> DockSettings:
