@@ -320,7 +320,8 @@ def main() -> None:
                                           settings=ReconstructionSettings(), max_instances=a.max_instances,
                                           progress=False)
         m = rep["methods"]["full"]
-        out["levers"][lever] = {k: m[k] for k in ("chamfer", "rotation_deg", "depth_scale", "tilt_x_deg")}
+        out["levers"][lever] = {k: m[k] for k in ("chamfer", "rotation_deg", "depth_scale", "depth_correlation",
+                                                                 "tilt_x_deg")}
         print(f"{lever:16s} " + " ".join(f"{k} {v:.4f}" for k, v in out["levers"][lever].items()), file=sys.stderr,
               flush=True)
     print(json.dumps(out, indent=1))

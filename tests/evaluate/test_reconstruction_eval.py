@@ -134,6 +134,32 @@ def test_depth_scale_separates_flattening_from_tilt(target):
     flat = pts.copy()
     flat[:, 2] = flat[tgt, 2].mean()
     assert abs(score_points(flat, pos, m, tgt, target.truth).depth_scale) < 1e-9
+    assert score_points(flat, pos, m, tgt, target.truth).depth_correlation == 0.0
+
+
+def test_depth_correlation_tells_compression_from_a_shrunk_estimate(target):
+    """Both reconstructions have depth scale 0.5. The compressed one has the true depth's shape
+    (correlation 1: scaling it back cures it); the other is half the true depth plus depth that has
+    nothing to do with the truth (a prior's), so its correlation is lower."""
+    pts, pos, m = _truth_cloud(target)
+    ok = np.isfinite(pts).all(1)
+    pts, pos, m = pts[ok], pos[ok], m[ok]
+    tgt = ~m
+    c = pts.mean(0)
+    squash = (pts - c) * np.array([1.0, 1.0, 0.5]) + c
+    sq = score_points(squash, pos, m, tgt, target.truth)
+    assert abs(sq.depth_scale - 0.5) < 1e-6 and abs(sq.depth_correlation - 1.0) < 1e-9
+    z = pts[:, 2] - c[2]
+    other = np.random.default_rng(0).normal(size=len(z))
+    other -= other[tgt].mean()
+    other -= other[tgt] @ z[tgt] / (z[tgt] @ z[tgt]) * z  # unrelated to the true depth on the fitted points
+    other *= z[tgt].std() / other[tgt].std()
+    shrunk = pts.copy()
+    shrunk[:, 2] = c[2] + 0.5 * z + 0.5 * other
+    sh = score_points(shrunk, pos, m, tgt, target.truth)
+    assert abs(sh.depth_scale - 0.5) < 0.05
+    assert abs(sh.depth_correlation - 1 / np.sqrt(2)) < 0.05  # cov 0.5 var, sd sqrt(0.5) of the true one
+    assert sh.rotation_deg < 3.0
 
 
 def test_flat_and_no_mirror_are_penalised(target):

@@ -141,7 +141,8 @@ def _recon_table(rep: dict) -> list[str]:
             continue
         lines.append(f"  {m:14s} chamfer {f(s.get('chamfer'), '.4f')}  depth {f(s.get('depth_error'), '.4f')}  "
                      f"rotation {f(s.get('rotation_deg'), '.1f')} deg (mean pitch {f(s.get('tilt_x_deg'), '+.1f')}, "
-                     f"yaw {f(s.get('tilt_y_deg'), '+.1f')})  depth scale {f(s.get('depth_scale'), '.2f')}")
+                     f"yaw {f(s.get('tilt_y_deg'), '+.1f')})  depth scale {f(s.get('depth_scale'), '.2f')} "
+                     f"(correlation {f(s.get('depth_correlation'), '.2f')})")
     if rep.get("failures"):
         lines.append(f"  not reconstructed: {len(rep['failures'])} ({', '.join(sorted(rep['failures'])[:5])})")
     return lines

@@ -42,6 +42,13 @@ R is found by Gauss-Newton over its rotation vector from the identity and from t
 rotation, keeping the better.) ``similarity_rotation_deg`` is the rotation of a plain similarity
 fit on the same pairs, which mixes the two.
 
+``depth_scale`` is a regression slope (reconstructed depth on true depth), so it is below 1 for two
+different reasons: a depth that is compressed (every point's depth times 0.6: scaling it back is the
+cure) and a depth that is only partly right (a shrunk estimate, e.g. a class prior's depth plus part
+of the object's own; scaling it up makes the error larger). ``depth_correlation`` tells them apart:
+the Pearson correlation of the target points' reconstructed depth with their true depth turned by R
+(1 for any compression, lower as the depth's shape departs from the truth's, 0 for a flat shape).
+
 Metrics (all lengths divided by the diagonal of the reference surface's bounding box)
 -----------------------------------------------------------------------------------
 * ``chamfer``: symmetric Chamfer distance between all reconstructed points and the reference
@@ -94,6 +101,7 @@ __all__ = [
     "reference_surface",
     "fit_scale_translation",
     "fit_rotation_depth_scale",
+    "depth_correlation",
     "chamfer_distance",
     "score_points",
     "score_reconstruction",
@@ -102,7 +110,7 @@ __all__ = [
 
 #: Metric names of :class:`ShapeScore` averaged by :func:`evaluate_reconstruction`.
 METRICS = ("chamfer", "chamfer_visible", "depth_error", "point_error", "rotation_deg", "depth_scale",
-           "tilt_x_deg", "tilt_y_deg", "tilt_z_deg", "similarity_rotation_deg", "scale")
+           "depth_correlation", "tilt_x_deg", "tilt_y_deg", "tilt_z_deg", "similarity_rotation_deg", "scale")
 
 
 @dataclass(frozen=True)
@@ -115,6 +123,8 @@ class ShapeScore:
     rotation_deg : angle (degrees) of the rotation once depth may scale on its own
         (:func:`fit_rotation_depth_scale`).
     depth_scale : reconstructed depth over true depth (1 = true, 0 = flat).
+    depth_correlation : correlation of the target points' reconstructed depth with their true depth
+        in the same fit (:func:`depth_correlation`; 1 = right up to a depth scale, 0 = flat or unrelated).
     tilt_x_deg, tilt_y_deg, tilt_z_deg : the signed components (degrees) of that rotation's rotation
         vector in the target camera frame (x right, y down, z depth; the rotation takes the true
         shape into the reconstruction's frame): ``tilt_x_deg`` is a pitch (depth
@@ -133,6 +143,7 @@ class ShapeScore:
     point_error: float
     rotation_deg: float
     depth_scale: float
+    depth_correlation: float
     tilt_x_deg: float
     tilt_y_deg: float
     tilt_z_deg: float
@@ -265,6 +276,21 @@ def fit_rotation_depth_scale(p: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, 
     return R, (b / a if a != 0 else float("nan")), a
 
 
+def depth_correlation(p: np.ndarray, q: np.ndarray, R: np.ndarray) -> float:
+    """Pearson correlation of the depths of p (K, 3) with those of R q (the fit's rotation; both in
+    the target camera frame, depth = z); 0 when either has no depth variation.
+
+    >>> q = np.random.default_rng(0).normal(size=(100, 3))
+    >>> round(depth_correlation(q * [1.0, 1.0, 0.3], q, np.eye(3)), 6)  # compressed: still 1
+    1.0
+    """
+    zp = np.asarray(p, np.float64)[:, 2]
+    zq = (np.asarray(q, np.float64) @ np.asarray(R, np.float64).T)[:, 2]
+    zp, zq = zp - zp.mean(), zq - zq.mean()
+    den = float(np.sqrt((zp @ zp) * (zq @ zq)))
+    return float(zp @ zq / den) if den > 1e-12 * max(1.0, float(zq @ zq)) else 0.0
+
+
 def chamfer_distance(a: np.ndarray, b: np.ndarray) -> float:
     """Symmetric Chamfer distance: mean of the two directed mean nearest-neighbour distances."""
     a = np.asarray(a, np.float64)
@@ -311,6 +337,7 @@ def score_points(points: np.ndarray, positions: np.ndarray, mirror: np.ndarray, 
         point_error=float(np.linalg.norm(aligned[ok] - tru[ok], axis=1).mean()) / diag,
         rotation_deg=float(rotation_angle_deg(Rd)),
         depth_scale=float(depth_scale),
+        depth_correlation=depth_correlation(pts[fit], tru[fit], Rd),
         tilt_x_deg=float(tilt[0]),
         tilt_y_deg=float(tilt[1]),
         tilt_z_deg=float(tilt[2]),
