@@ -33,8 +33,8 @@ Usage::
 
     .venv/bin/python benchmarks/diag_depth.py DIR --out OUT [--max-instances N] [--png FIG]
 
-Prints one JSON object; ``--png`` draws the true, lifted and reconstructed depth of every test
-object and the reconstruction's error (blue = nearer than the truth).
+Prints one JSON object; ``--png`` draws the true, lifted and reconstructed depth of
+``--png-objects`` test objects and the reconstruction's error (blue = nearer than the truth).
 """
 
 from __future__ import annotations
@@ -345,6 +345,7 @@ def main() -> None:
     ap.add_argument("--max-instances", type=int, default=None)
     ap.add_argument("--scales", default="1,1.15,1.3,1.5,2")
     ap.add_argument("--png", default=None)
+    ap.add_argument("--png-objects", type=int, default=4, help="objects drawn, spread over the test set")
     a = ap.parse_args()
     prep = prepare_network(a.collection, a.out, BuildSettings(features=make_config(a.features)), progress=False)
     al = Aligner(prep.net_dir)
@@ -406,7 +407,8 @@ def main() -> None:
         print(f"symmetry {name:18s} " + " ".join(f"{n} {v:.4f}" for n, v in _mean_scores(after).items())
               + f"  ({len(changed)} objects changed: chamfer {sub})", file=sys.stderr, flush=True)
     if a.png:
-        figure(kept, a.png)
+        pick = np.unique(np.linspace(0, len(kept) - 1, min(a.png_objects, len(kept))).round().astype(int))
+        figure([kept[k] for k in pick], a.png)
     print(json.dumps(out, indent=1))
 
 

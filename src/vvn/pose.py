@@ -15,6 +15,8 @@ multinomial logistic regression (scikit-learn) on standardised descriptors is th
 
 from __future__ import annotations
 
+import warnings
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -110,10 +112,6 @@ class PoseClassifier:
         The inverse regularisation C is chosen among ``Cs`` by 3-fold cross-validation on the
         training data alone (folds grouped by ``groups``, e.g. the source model, when given).
         """
-        from sklearn.linear_model import LogisticRegression
-        from sklearn.pipeline import make_pipeline
-        from sklearn.preprocessing import StandardScaler
-
         X = np.asarray(X, float)
         rotations = np.asarray(rotations, float)
         if len(X) != len(rotations) or len(X) < 2:
@@ -124,6 +122,20 @@ class PoseClassifier:
             bins[b] = project_to_so3(rotations[y == b].mean(0))
         if len(np.unique(y)) < 2:
             raise VvnError("pose classifier: all training rotations fall into one bin")
+        with warnings.catch_warnings():
+            # 24 azimuth bins over a few dozen training images: sklearn suspects a regression target
+            warnings.filterwarnings("ignore", message="The number of unique classes is greater than 50%",
+                                    category=UserWarning)
+            model = cls._fit_model(X, y, groups, Cs, seed)
+        return cls(model, bins, np.asarray(model.classes_))
+
+    @staticmethod
+    def _fit_model(X, y, groups, Cs, seed):
+        """The scaled logistic regression, its C chosen by cross-validation (see :meth:`fit`)."""
+        from sklearn.linear_model import LogisticRegression
+        from sklearn.pipeline import make_pipeline
+        from sklearn.preprocessing import StandardScaler
+
         C = Cs[0]
         if len(Cs) > 1 and len(X) >= 30:
             from sklearn.model_selection import GroupKFold, KFold, cross_val_score
@@ -143,7 +155,7 @@ class PoseClassifier:
             C = Cs[int(np.argmax(scores))]
         model = make_pipeline(StandardScaler(), LogisticRegression(C=C, max_iter=2000, random_state=seed))
         model.fit(X, y)
-        return cls(model, bins, np.asarray(model.classes_))
+        return model
 
     def predict_proba(self, X: np.ndarray) -> np.ndarray:
         """(n, 24) bin probabilities (zero for bins never seen in training)."""

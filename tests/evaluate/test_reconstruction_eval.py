@@ -256,3 +256,40 @@ def test_eval_recon_writes_the_report(tmp_path):
     assert "vvn-viewer-1" in page and "vvn-viewer-2" not in page and "missing picture" not in page
     assert ">Error against viewpoint</h2>" in page and ">Metrics</h2>" in page
     assert page.count("data:image/png;base64,") >= 3  # the plot and the two renders
+
+
+def test_eval_recon_pose_truth_docks_with_the_true_camera(tmp_path, monkeypatch):
+    """``--pose truth`` (an oracle, only when asked) docks every test object with its TRUE camera and
+    says so in the report; the default docks with the estimated one. A separate test collection
+    cannot take it (its true cameras are in its own frame)."""
+    from vvn.collection import load_collection, save_collection
+    from vvn.evaluate.reconstruction import run_reconstruction_experiment
+    from vvn.network.align import Aligner
+    from vvn.network.build import BuildSettings
+    from vvn.sources.procedural import make_procedural_collection
+
+    c = save_collection(make_procedural_collection("car", 12, seed=3, progress=False), tmp_path / "C")
+    used = []
+    views0 = Aligner.align_views
+
+    def align_views(self, image, mask, rotation, **kw):
+        used.append((kw.get("test_id"), np.asarray(rotation)))
+        return views0(self, image, mask, rotation, **kw)
+
+    monkeypatch.setattr(Aligner, "align_views", align_views)
+    reps = {}
+    for pose in ("estimated", "truth"):
+        used.clear()
+        reps[pose] = run_reconstruction_experiment(c, tmp_path / pose, BuildSettings(k=4), test_fraction=0.25, workers=1,
+                                                   methods=("full",), max_instances=1, examples=0, progress=False,
+                                                   pose=pose)
+        col = load_collection(c, with_truth=True)
+        (iid, R), = used
+        cam = col[iid].truth.camera if pose == "truth" else col[iid].camera
+        assert np.allclose(R, cam.R) and reps[pose]["pose"] == pose
+    assert not np.allclose(col[iid].truth.camera.R, col[iid].camera.R)  # the two runs did differ
+    with pytest.raises(VvnError, match="pose setting"):
+        run_reconstruction_experiment(c, tmp_path / "x", BuildSettings(k=4), pose="true")
+    with pytest.raises(VvnError, match="own frame"):
+        run_reconstruction_experiment(c, tmp_path / "y", BuildSettings(k=4), pose="truth", test=c)
+    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()

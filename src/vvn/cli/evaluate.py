@@ -106,11 +106,14 @@ def register(group: click.Group) -> None:
 @click.option("--max-instances", type=click.IntRange(min=1), default=None, help="Score only the first N test objects.")
 @click.option("--test", "test", metavar="TEST", type=click.Path(file_okay=False), default=None,
               help="Separate test collection (network on all of DIR; test cameras from their keypoints in DIR's frame).")
+@click.option("--pose", type=LibraryChoice("vvn.network.align", "POSES"), default="estimated", show_default=True,
+              help="Camera that docks each test object: its keypoint-estimated one (the paper's), or the true one "
+                   "(an oracle: how much of the error is the camera's).")
 @overwrite_option("the report in --out (its training split and network are reused when they match)")
 @json_option
 @quiet_option
 def recon_cmd(path, backend, weights, out, methods, test_fraction, seed, k, max_instances, workers, docking_objects,
-              prior, hull_vote, dock_prior, test, overwrite, as_json, quiet) -> None:
+              prior, hull_vote, dock_prior, test, pose, overwrite, as_json, quiet) -> None:
     """Shape error of single-image reconstructions against the true surface, with the ablations.
 
     With --test TEST the network is built on all of DIR and TEST's objects are reconstructed; test
@@ -125,7 +128,7 @@ def recon_cmd(path, backend, weights, out, methods, test_fraction, seed, k, max_
     rep = run_reconstruction_experiment(path, out, build, test_fraction=test_fraction, seed=seed, workers=workers, max_instances=max_instances,
                                         methods=[m.strip() for m in methods.split(",") if m.strip()], test=test,
                                         progress=not quiet, dock_objects=docking_objects, dock_prior=dock_prior,
-                                        overwrite=overwrite)
+                                        overwrite=overwrite, pose=pose)
     emit({k: v for k, v in rep.items() if k != "per_instance"}, as_json, lambda r: [*_recon_table(r), f"report in {out}"])
 
 

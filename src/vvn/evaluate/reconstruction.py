@@ -74,7 +74,7 @@ from ..collection import Collection, Instance, Truth, load_collection
 from ..progress import bar as progress_bar
 from ..errors import VvnError
 from ..geometry.rotations import MIRROR, project_to_so3, rotation_angle_deg, rotation_to_viewpoint
-from ..network.align import Aligner
+from ..network.align import POSES, Aligner
 from ..network.build import BuildSettings
 from ..network.model import read_network_settings
 from ..network.depth_prior import network_prior_kind
@@ -422,8 +422,8 @@ def evaluate_reconstruction(
     bad = [m for m in methods if m not in METHODS]
     if bad or not methods:
         raise VvnError(f"unknown reconstruction method(s) {bad} (choose from {', '.join(METHODS)})")
-    if pose not in ("estimated", "truth"):
-        raise VvnError(f"pose setting must be estimated or truth, got {pose!r}")
+    if pose not in POSES:
+        raise VvnError(f"pose setting must be one of {', '.join(POSES)}, got {pose!r}")
     base = settings if settings is not None else ReconstructionSettings()
     col = collection if isinstance(collection, Collection) else load_collection(collection, with_truth=True)
     aligner = net if isinstance(net, Aligner) else Aligner(net)
@@ -513,6 +513,7 @@ def run_reconstruction_experiment(
     dock_objects: int | None = None,
     overwrite: bool = False,
     dock_prior: str | None = None,
+    pose: str = "estimated",
 ) -> dict:
     """``vvn eval recon``: the paper's section 5.2 protocol on a collection with truth.
 
@@ -529,16 +530,24 @@ def run_reconstruction_experiment(
     existing report is refused unless ``overwrite`` (the training split and network in ``out`` are
     reused when their settings match). A folder ``out`` made by a failing run is removed again.
     ``dock_objects``, ``dock_prior``: docking objects and prior (default :class:`vvn.network.dock.DockSettings`'s;
-    the paper's are 10 and "box").
+    the paper's are 10 and "box"). ``pose``: "estimated" (default, the paper's setting) or "truth" (an
+    oracle: every test object docked with its TRUE camera, to measure how much of the error is the
+    camera's; recorded in the report).
     """
+    if pose not in POSES:
+        raise VvnError(f"pose setting must be one of {', '.join(POSES)}, got {pose!r}")
+    if pose == "truth" and test is not None:
+        raise VvnError(f"{test}: a separate test collection's true cameras are in its own frame, not the "
+                       "network's: --pose truth needs the test objects in DIR")
     vio.check_output(Path(out) / "report.json", overwrite)
     with vio.work_dir(out):
         return _run_experiment(collection, out, prepare_network, build, test_fraction, seed, workers, methods,
-                               max_instances, examples, progress, dock_settings(dock_objects, dock_prior), test)
+                               max_instances, examples, progress, dock_settings(dock_objects, dock_prior), test,
+                               pose)
 
 
 def _run_experiment(collection, out, prepare_network, build, test_fraction, seed, workers, methods, max_instances,
-                    examples, progress, dock, test=None) -> dict:
+                    examples, progress, dock, test=None, pose="estimated") -> dict:
     if test is None:
         prep = prepare_network(collection, out, build, test_fraction=test_fraction, seed=seed, workers=workers,
                                progress=progress)
@@ -559,12 +568,11 @@ def _run_experiment(collection, out, prepare_network, build, test_fraction, seed
             save_reconstruction(rec, Path(out) / "examples" / inst.id, image=inst.image, overwrite=True)
             clouds[inst.id] = (rec.points, rec.colours, rec.mirror)
 
-    from ..network.align import Aligner
-
     aligner = Aligner(prep.net_dir, dock)
     rep = evaluate_reconstruction(tcol, aligner, split=split, methods=methods,
-                                  pose="estimated", max_instances=max_instances, progress=progress,
+                                  pose=pose, max_instances=max_instances, progress=progress,
                                   on_reconstruction=keep)
+    rep["pose"] = pose
     rep["dock_objects"] = dock.objects
     rep["dock_prior"] = aligner.dock_settings.prior  # "auto" resolved against the network
     rep["prior"] = network_prior_kind(aligner.network.settings)
