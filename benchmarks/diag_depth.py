@@ -39,13 +39,14 @@ Prints one JSON object; ``--png`` draws the true, lifted and reconstructed depth
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import warnings
 from dataclasses import replace
 
 import numpy as np
+
+import _diag
 
 SHAPE_KEYS = ("chamfer", "rotation_deg", "depth_scale", "depth_correlation", "tilt_x_deg")
 
@@ -331,24 +332,16 @@ def figure(kept, path: str) -> None:
 
 def main() -> None:
     import vvn.evaluate.reconstruction as er
-    from vvn.evaluate.setup import prepare_network
-    from vvn.features import make_config
     from vvn.network.align import Aligner
-    from vvn.network.build import BuildSettings
     from vvn.network.depth_prior import lift_test_view
     from vvn.reconstruct import ReconstructionSettings
 
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("collection")
-    ap.add_argument("--out", required=True)
-    ap.add_argument("--features", default="sift")
-    ap.add_argument("--max-instances", type=int, default=None)
+    ap = _diag.parser(__doc__)
     ap.add_argument("--scales", default="1,1.15,1.3,1.5,2")
     ap.add_argument("--png", default=None)
     ap.add_argument("--png-objects", type=int, default=4, help="objects drawn, spread over the test set")
     a = ap.parse_args()
-    prep = prepare_network(a.collection, a.out, BuildSettings(features=make_config(a.features)), progress=False)
-    al = Aligner(prep.net_dir)
+    prep, al = _diag.prepared(a)
     if al.depth_prior is None:
         raise SystemExit("the network has no depth prior: the lift diagnostic needs one")
     seen = {}

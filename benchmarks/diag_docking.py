@@ -33,7 +33,6 @@ Prints one JSON object {lever: metrics}; "default" is the unmodified pipeline.
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import itertools
 import json
@@ -42,6 +41,8 @@ import warnings
 from dataclasses import replace
 
 import numpy as np
+
+import _diag
 
 CELL = 8.0  # the grid stride (px of the resized frame): silhouette overlaps are counted in its cells
 
@@ -297,21 +298,12 @@ class _TwoPassTransfer:
 
 def main() -> None:
     from vvn.evaluate.reconstruction import evaluate_reconstruction
-    from vvn.evaluate.setup import prepare_network
-    from vvn.features import make_config
-    from vvn.network.align import Aligner
-    from vvn.network.build import BuildSettings
     from vvn.reconstruct import ReconstructionSettings
 
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("collection")
-    ap.add_argument("--out", required=True)
-    ap.add_argument("--features", default="sift")
-    ap.add_argument("--max-instances", type=int, default=None)
+    ap = _diag.parser(__doc__)
     ap.add_argument("--levers", default="dock_vote=0.7,blend=0.5,transfer,aspect_fit,model_hull,learned,box_norm=0.5")
     a = ap.parse_args()
-    prep = prepare_network(a.collection, a.out, BuildSettings(features=make_config(a.features)), progress=False)
-    al = Aligner(prep.net_dir)
+    prep, al = _diag.prepared(a)
     lv = Levers(prep, al)
     out = {"collection": a.collection, "levers": {}}
     for lever in ["default", *filter(None, a.levers.split(","))]:

@@ -16,32 +16,24 @@ and Chamfer of every hypothesis per object, and which hypothesis the residual pi
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 
 import numpy as np
+
+import _diag
 
 
 def main() -> None:
     from scipy.spatial.transform import Rotation
 
     from vvn.evaluate.reconstruction import score_reconstruction
-    from vvn.evaluate.setup import prepare_network
-    from vvn.features import make_config
-    from vvn.network.align import Aligner
-    from vvn.network.build import BuildSettings
     from vvn.reconstruct import ReconstructionSettings, reconstruct_from_alignment
 
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("collection")
-    ap.add_argument("--out", required=True)
-    ap.add_argument("--features", default="sift")
+    ap = _diag.parser(__doc__)
     ap.add_argument("--degrees", type=float, default=8.0)
-    ap.add_argument("--max-instances", type=int, default=None)
     a = ap.parse_args()
-    prep = prepare_network(a.collection, a.out, BuildSettings(features=make_config(a.features)), progress=False)
-    al = Aligner(prep.net_dir)
+    prep, al = _diag.prepared(a)
     col = prep.collection
     turns = [np.zeros(3)] + [sign * a.degrees * axis for axis in np.eye(3)[:2] for sign in (1.0, -1.0)]
     names = ["estimated", f"pitch +{a.degrees:g}", f"pitch -{a.degrees:g}", f"yaw +{a.degrees:g}", f"yaw -{a.degrees:g}"]

@@ -12,29 +12,20 @@ Usage::
 
 from __future__ import annotations
 
-import argparse
 import json
 
 import numpy as np
+
+import _diag
 
 
 def main() -> None:
     import vvn.evaluate.correspondence as ec
     from vvn.evaluate.reconstruction import evaluate_reconstruction
-    from vvn.evaluate.setup import prepare_network
-    from vvn.features import make_config
     from vvn.geometry.rotations import rotation_to_viewpoint
-    from vvn.network.align import Aligner
-    from vvn.network.build import BuildSettings
 
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("collection")
-    ap.add_argument("--out", required=True)
-    ap.add_argument("--features", default="sift")
-    ap.add_argument("--max-instances", type=int, default=None)
-    a = ap.parse_args()
-    prep = prepare_network(a.collection, a.out, BuildSettings(features=make_config(a.features)), progress=False)
-    al = Aligner(prep.net_dir)
+    a = _diag.parser(__doc__).parse_args()
+    prep, al = _diag.prepared(a)
     rep = evaluate_reconstruction(prep.collection, al, split=prep.split, methods=("full",),
                                   max_instances=a.max_instances, progress=False)
     by = {i.id: i for i in prep.collection.instances}

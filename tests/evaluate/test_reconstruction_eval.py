@@ -114,16 +114,21 @@ def test_exact_points_score_zero_after_scale_and_translation(target):
     assert abs(back.tilt_y_deg + 10.0) < 0.5
 
 
-def test_depth_scale_separates_flattening_from_tilt(target):
-    """A reconstruction squashed in depth and tilted: the similarity's rotation mixes the two, the
-    depth-scale fit returns each (the issue's measurement)."""
+def _squashed_by_half(target):
+    """The truth cloud's finite points, their grid positions, mirror and target flags, centroid, and
+    the score of the cloud with its depth squashed to half about the centroid."""
     pts, pos, m = _truth_cloud(target)
     ok = np.isfinite(pts).all(1)
     pts, pos, m = pts[ok], pos[ok], m[ok]
-    tgt = ~m
     c = pts.mean(0)
     squash = (pts - c) * np.array([1.0, 1.0, 0.5]) + c
-    sq = score_points(squash, pos, m, tgt, target.truth)
+    return pts, pos, m, ~m, c, score_points(squash, pos, m, ~m, target.truth)
+
+
+def test_depth_scale_separates_flattening_from_tilt(target):
+    """A reconstruction squashed in depth and tilted: the similarity's rotation mixes the two, the
+    depth-scale fit returns each (the issue's measurement)."""
+    pts, pos, m, tgt, c, sq = _squashed_by_half(target)
     assert abs(sq.depth_scale - 0.5) < 1e-6 and sq.rotation_deg < 1e-3
     a = np.deg2rad(8.0)
     Rx = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
@@ -141,13 +146,7 @@ def test_depth_correlation_tells_compression_from_a_shrunk_estimate(target):
     """Both reconstructions have depth scale 0.5. The compressed one has the true depth's shape
     (correlation 1: scaling it back cures it); the other is half the true depth plus depth that has
     nothing to do with the truth (a prior's), so its correlation is lower."""
-    pts, pos, m = _truth_cloud(target)
-    ok = np.isfinite(pts).all(1)
-    pts, pos, m = pts[ok], pos[ok], m[ok]
-    tgt = ~m
-    c = pts.mean(0)
-    squash = (pts - c) * np.array([1.0, 1.0, 0.5]) + c
-    sq = score_points(squash, pos, m, tgt, target.truth)
+    pts, pos, m, tgt, c, sq = _squashed_by_half(target)
     assert abs(sq.depth_scale - 0.5) < 1e-6 and abs(sq.depth_correlation - 1.0) < 1e-9
     z = pts[:, 2] - c[2]
     other = np.random.default_rng(0).normal(size=len(z))
@@ -158,7 +157,7 @@ def test_depth_correlation_tells_compression_from_a_shrunk_estimate(target):
     shrunk[:, 2] = c[2] + 0.5 * z + 0.5 * other
     sh = score_points(shrunk, pos, m, tgt, target.truth)
     assert abs(sh.depth_scale - 0.5) < 0.05
-    assert abs(sh.depth_correlation - 1 / np.sqrt(2)) < 0.05  # cov 0.5 var, sd sqrt(0.5) of the true one
+    assert abs(sh.depth_correlation - 1 / np.sqrt(2)) < 0.05  # 0.5 / sqrt(0.5^2 + 0.5^2)
     assert sh.rotation_deg < 3.0
 
 
