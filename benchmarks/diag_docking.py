@@ -20,6 +20,8 @@ matches for the duration of its run:
   rotation; ``_desc`` adds 16 PCA components of the descriptor). Truth of training models only;
 * ``box_norm=W``: the depth prior's projection into a docking object moved ``W`` of the way to its
   box-to-box map onto that object's mask box;
+* ``shape_dock=P``: the docking objects are the n (5) of the P nearest in pose whose grids, mapped
+  box to box onto the test grid, lie nearest to it (a silhouette match) instead of the n nearest;
 * ``detilt`` / ``detilt_pitch``: after the reconstruction, the target points' linear depth gradient
   (along x and y, or y only) replaced by that of the test grid's hull lift.
 
@@ -98,12 +100,15 @@ class Levers:
         import vvn.network.depth_prior as dp
         from vvn.network.align import Aligner
 
+        dk = sys.modules["vvn.network.dock"]  # the module (vvn.network re-exports a function of that name)
         name, _, arg = lever.partition("=")
         lift0, project0, align0 = dp.lift_test_view, dp.DepthPrior.project, Aligner.align_features
+        objects0 = dk.docking_objects
         me = self
 
         def align_features(al, positions, descriptors, box, rotation, **kw):
             me.descriptors = np.asarray(descriptors, np.float64)
+            me.docking_view = (np.asarray(positions, np.float64), np.asarray(box, np.float64))
             a = align0(al, positions, descriptors, box, rotation, **kw)
             if not kw.get("mirrored"):
                 me.view = (np.asarray(positions, np.float64), box, np.asarray(rotation, np.float64),
@@ -132,6 +137,8 @@ class Levers:
                 return (1 - w) * g + w * h
 
             dp.DepthPrior.project = project
+        elif name == "shape_dock":
+            dk.docking_objects = self._shape_docking(int(arg), objects0)
         elif name not in ("default", "blend", "detilt", "detilt_pitch"):
             raise SystemExit(f"unknown lever {lever!r}")
         try:
@@ -139,6 +146,29 @@ class Levers:
         finally:
             dp.lift_test_view, dp.DepthPrior.project, Aligner.align_features = lift0, project0, align0
             er.score_reconstruction = score0
+            dk.docking_objects = objects0
+
+    def _shape_docking(self, pool: int, objects0):
+        """``docking_objects`` choosing the n of the ``pool`` nearest in pose whose grid, mapped box to
+        box onto the test's, lies nearest to the test grid (symmetric mean nearest-point distance)."""
+        from scipy.spatial import cKDTree
+
+        from vvn.geometry.warps import box_affine
+
+        me = self
+
+        def docking_objects(net, rotation, n=10):
+            cand = objects0(net, rotation, pool)
+            if len(cand) <= n:
+                return cand[:n]
+            x, box = me.docking_view
+            score = []
+            for j in cand:
+                xv = np.asarray(net.positions[int(net.offsets[j]):int(net.offsets[j + 1])], np.float64)
+                hx = box_affine(box, net.boxes[j])(x)
+                score.append(cKDTree(xv).query(hx)[0].mean() + cKDTree(hx).query(xv)[0].mean())
+            return cand[np.sort(np.argsort(np.asarray(score), kind="stable")[:n])]  # in pose order
+        return docking_objects
 
     def _detilt(self, rec, pitch_only):
         from vvn.network.depth_prior import lift_test_view
