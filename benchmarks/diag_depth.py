@@ -31,7 +31,8 @@ object is reconstructed with the default settings, and three questions are asked
 
 Usage::
 
-    .venv/bin/python benchmarks/diag_depth.py DIR --out OUT [--max-instances N] [--png FIG]
+    .venv/bin/python benchmarks/diag_depth.py DIR --out OUT [--max-instances N] [--png FIG] \\
+        [--min-det 0.2] [--fusion 1]
 
 Prints one JSON object; ``--png`` draws the true, lifted and reconstructed depth of
 ``--png-objects`` test objects and the reconstruction's error (blue = nearer than the truth).
@@ -205,20 +206,30 @@ def matched_counterparts(rec, views: Views, c: float, alpha: float, mode: str, s
                 cost = np.linalg.norm(views.d1[cand] - views.d0[rec.index[t[i]]], axis=1) + \
                     spatial * alpha * views.scale * np.linalg.norm(views.src[cand] - pred[i], axis=1)
                 best[i] = cand[np.argmin(cost)]
-    elif mode == "epipolar":
+    elif mode in ("epipolar", "epipolar_network"):
         v = cam.s * (cam.R[:2] @ (MIRROR @ cam.R[2]))  # the counterpart's image motion per unit depth
         if np.linalg.norm(v) < 1e-9:
             return np.zeros(0, np.int64), np.zeros((0, 2)), t
         v = v / np.linalg.norm(v)
         n = np.array([-v[1], v[0]])
+        m0, m1 = views.m0[views.near][:, rec.index[t]], views.m1[views.near]
         for i in range(len(t)):
             off = views.src - pred[i]
             along = off @ v
             cand = np.flatnonzero((np.abs(off @ n) <= 0.75 * step) & (np.abs(along) <= depth_range * diag))
-            if len(cand):
+            if not len(cand):
+                continue
+            if mode == "epipolar":
                 cost = np.linalg.norm(views.d1[cand] - views.d0[rec.index[t[i]]], axis=1) + \
                     spatial * alpha * views.scale * np.abs(along[cand])
-                best[i] = cand[np.argmin(cost)]
+            else:  # the candidates' network matches against the point's
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", RuntimeWarning)
+                    cost = np.nanmedian(np.linalg.norm(m1[:, cand] - m0[:, i:i + 1], axis=2), axis=0)
+                if not np.isfinite(cost).any():
+                    continue
+                cost = np.where(np.isfinite(cost), cost, np.inf)
+            best[i] = cand[np.argmin(cost)]
     elif mode == "network":
         m0, m1 = views.m0[views.near][:, rec.index[t]], views.m1[views.near]
         for i in range(len(t)):
@@ -242,11 +253,13 @@ def s_depth(cam, X):
     return cam.s * (np.asarray(X) @ cam.R[2])
 
 
-def symmetric_snap(rec, rows, t, up, camera, c: float, max_change: float | None, width: int, min_det: float = 0.2):
+def symmetric_snap(rec, rows, t, up, camera, c: float, max_change: float | None, width: int, min_det: float = 0.2,
+                   fusion: float = 1.0):
     """The reconstruction with the depth of its target points ``t[rows]`` (seen at their grid pixels)
     replaced by their symmetric triangulation with counterparts ``up`` (up to one depth offset, the
-    median change), and each mirror point whose source is one of them moved by the mirrored change.
-    Returns (rec, number of points changed)."""
+    median change), and each mirror point whose source is one of them moved by the mirrored change;
+    ``fusion`` < 1 moves them only that share of the way. Views whose (y, z) system has |det| below
+    ``min_det`` (near front and back views) are left alone. Returns (rec, number of points changed)."""
     from scipy.spatial import cKDTree
 
     from vvn.geometry.rotations import MIRROR
@@ -259,6 +272,7 @@ def symmetric_snap(rec, rows, t, up, camera, c: float, max_change: float | None,
     if max_change is not None:
         ok = np.abs(dz) < max_change * float(np.linalg.norm(np.ptp(rec.positions[t], 0)))
         rows, u, dz = rows[ok], u[ok], dz[ok]
+    dz = fusion * dz
     R, s = rec.camera.R, rec.camera.s
     X = rec.object_points.copy()
     X[t[rows]] += (dz / s)[:, None] * R[2][None]
@@ -272,11 +286,14 @@ def symmetric_snap(rec, rows, t, up, camera, c: float, max_change: float | None,
     return replace(rec, object_points=X, points=rec.camera.to_camera_frame(X)), int(len(rows))
 
 
-SYMMETRY_VARIANTS = ("oracle", "oracle_true_camera", "oracle_grid", "window", "epipolar", "epipolar_all", "network")
+SYMMETRY_VARIANTS = ("oracle", "oracle_true_camera", "oracle_grid", "window", "epipolar", "epipolar_all", "network",
+                     "epipolar_network")
 
 
-def symmetry_variant(name: str, inst, rec, views: Views, alpha: float):
-    """One variant of the symmetric counterparts' depth (module docstring): (rec, points changed)."""
+def symmetry_variant(name: str, inst, rec, views: Views, alpha: float, min_det: float = 0.2, fusion: float = 1.0):
+    """One variant of the symmetric counterparts' depth (module docstring): (rec, points changed, and
+    for the matchers the distance in grid steps of each pair whose point's counterpart the truth
+    sees, from that true counterpart)."""
     from scipy.spatial import cKDTree
 
     t = np.flatnonzero((rec.view == 0) & np.isfinite(rec.object_points).all(1))
@@ -288,15 +305,20 @@ def symmetry_variant(name: str, inst, rec, views: Views, alpha: float):
             dist, k = cKDTree(views.src).query(up)
             rows, up = rows[dist < 0.75 * views.stride], views.src[k[dist < 0.75 * views.stride]]
         if name == "oracle_true_camera":
-            return symmetric_snap(rec, rows, t, up, inst.truth.camera, 0.0, None, views.width)
+            return (*symmetric_snap(rec, rows, t, up, inst.truth.camera, 0.0, None, views.width, min_det, fusion), None)
         c = plane_offset(rec, views)
-        return symmetric_snap(rec, rows, t, up, rec.camera, c, None, views.width) if np.isfinite(c) else (rec, 0)
+        if not np.isfinite(c):
+            return rec, 0, None
+        return (*symmetric_snap(rec, rows, t, up, rec.camera, c, None, views.width, min_det, fusion), None)
     c = plane_offset(rec, views)
     if not np.isfinite(c):
-        return rec, 0
+        return rec, 0, None
     mode = "epipolar" if name == "epipolar_all" else name
     rows, up, t = matched_counterparts(rec, views, c, alpha, mode, mutual=name != "epipolar_all")
-    return symmetric_snap(rec, rows, t, up, rec.camera, c, 0.15, views.width)
+    true_up, visible = true_counterparts(inst.truth, rec.positions[t[rows]])  # scores the matcher only
+    miss = np.linalg.norm(up - true_up, axis=1)[visible] / views.stride
+    rec2, n = symmetric_snap(rec, rows, t, up, rec.camera, c, 0.15, views.width, min_det, fusion)
+    return rec2, n, miss
 
 
 def figure(kept, path: str) -> None:
@@ -338,6 +360,8 @@ def main() -> None:
 
     ap = _diag.parser(__doc__)
     ap.add_argument("--scales", default="1,1.15,1.3,1.5,2")
+    ap.add_argument("--min-det", type=float, default=0.2, help="symmetry: views with a worse-conditioned pair system are left alone")
+    ap.add_argument("--fusion", type=float, default=1.0, help="symmetry: share of the way to the triangulated depth")
     ap.add_argument("--png", default=None)
     ap.add_argument("--png-objects", type=int, default=4, help="objects drawn, spread over the test set")
     a = ap.parse_args()
@@ -391,14 +415,23 @@ def main() -> None:
     base = [score(r, i.truth) for i, r, _, _ in kept]
     out["symmetry"]["default"] = _mean_scores(base)
     for name in SYMMETRY_VARIANTS:
-        res = [symmetry_variant(name, i, r, v, alpha) for (i, r, _, _), v in zip(kept, views)]
-        after = [score(r2, i.truth) if n else b for (r2, n), (i, _, _, _), b in zip(res, kept, base)]
-        out["symmetry"][name] = {**_mean_scores(after), "points_changed": [n for _, n in res]}
-        changed = [k for k, (_, n) in enumerate(res) if n]
+        res = [symmetry_variant(name, i, r, v, alpha, a.min_det, a.fusion) for (i, r, _, _), v in zip(kept, views)]
+        after = [score(r2, i.truth) if n else b for (r2, n, _), (i, _, _, _), b in zip(res, kept, base)]
+        out["symmetry"][name] = {**_mean_scores(after), "points_changed": [n for _, n, _ in res]}
+        miss = [m for _, _, m in res if m is not None]
+        if miss:
+            miss = np.concatenate(miss)
+            out["symmetry"][name]["pairs_scored"] = int(len(miss))
+            out["symmetry"][name]["median_miss_steps"] = float(np.median(miss)) if len(miss) else None
+            out["symmetry"][name]["share_within_1_step"] = float(np.mean(miss <= 1.0)) if len(miss) else None
+        changed = [k for k, (_, n, _) in enumerate(res) if n]
         sub = (f"{_mean_scores([base[k] for k in changed])['chamfer']:.4f} -> "
                f"{_mean_scores([after[k] for k in changed])['chamfer']:.4f}") if changed else "-"
+        hit = (f"; pairs {out['symmetry'][name]['pairs_scored']}, median miss "
+               f"{out['symmetry'][name]['median_miss_steps']:.1f} steps") if "pairs_scored" in out["symmetry"][name] \
+            and out["symmetry"][name]["pairs_scored"] else ""
         print(f"symmetry {name:18s} " + " ".join(f"{n} {v:.4f}" for n, v in _mean_scores(after).items())
-              + f"  ({len(changed)} objects changed: chamfer {sub})", file=sys.stderr, flush=True)
+              + f"  ({len(changed)} objects changed: chamfer {sub}{hit})", file=sys.stderr, flush=True)
     if a.png:
         pick = np.unique(np.linspace(0, len(kept) - 1, min(a.png_objects, len(kept))).round().astype(int))
         figure([kept[k] for k in pick], a.png)
