@@ -16,7 +16,6 @@ multinomial logistic regression (scikit-learn) on standardised descriptors is th
 from __future__ import annotations
 
 import warnings
-
 from dataclasses import dataclass
 
 import numpy as np
