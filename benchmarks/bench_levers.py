@@ -10,7 +10,7 @@ seed 0 acceptance set; the CAD classes are only ever scored).
 Usage::
 
     .venv/bin/python benchmarks/bench_levers.py DIR --out OUT [--features sift|mobilenet] [--weights W]
-        [--k 30] [--variants paper,view90] [--max-instances N]
+        [--k 30] [--variants paper,view90] [--max-instances N] [--current]
 
 Prints one JSON object: {variant: {metric: mean}} plus sizes.
 """
@@ -36,6 +36,15 @@ VARIANTS = {
     "cheap50": {"match_quantile": 0.5},
     "robust5": {"robust_scale": 5.0},
     "robust20": {"robust_scale": 20.0},
+    "robust7.5": {"robust_scale": 7.5},
+    "robust3": {"robust_scale": 3.0},
+    "robust2": {"robust_scale": 2.0},
+    "robust1": {"robust_scale": 1.0},
+    "robust3_cheap75": {"robust_scale": 3.0, "match_quantile": 0.75},
+    "robust2_cheap75": {"robust_scale": 2.0, "match_quantile": 0.75},
+    "cheap85": {"match_quantile": 0.85},
+    "robust5_cheap75": {"robust_scale": 5.0, "match_quantile": 0.75},
+    "robust5_cheap85": {"robust_scale": 5.0, "match_quantile": 0.85},
     "plain_ls": {"robust_scale": None},
     "factorize": {"solver": "factorize"},
     "target0.2": {"target_weight": 0.2},
@@ -86,6 +95,8 @@ VARIANTS = {
     "dock_depth_objects10": {"anchor_targets": True, "_prior": "depth", "_objects": 10},
     "dock_depth_fitted": {"anchor_targets": False, "_prior": "depth"},
 }
+#: Each variant's own settings, over today's defaults (``--current``).
+CURRENT_VARIANTS = dict(VARIANTS)
 # Variants from before the depth priors (docs/fidelity.md sections 2-2c) dock with the paper's box prior
 # (at its weight 1 unless they set one); their networks were built with --prior tps.
 _DEPTH_ERA = {"default"} | {k for k in VARIANTS if k.startswith("dock_depth")}
@@ -135,11 +146,16 @@ def main() -> None:
     ap.add_argument("--variants", default=",".join(VARIANTS))
     ap.add_argument("--max-instances", type=int, default=None)
     ap.add_argument("--dense", action="store_true", help="also the dense correspondence error of each variant's matches")
+    ap.add_argument("--current", action="store_true",
+                    help="each variant's own settings over today's defaults (without it, the variants from "
+                         "before the depth priors dock with the box map and fit the target rotations, as "
+                         "their docs rows were measured)")
     a = ap.parse_args()
+    table = CURRENT_VARIANTS if a.current else VARIANTS
     names = [v for v in a.variants.split(",") if v]
-    bad = [v for v in names if v not in VARIANTS]
+    bad = [v for v in names if v not in table]
     if bad:
-        raise SystemExit(f"unknown variants {bad} (choose from {', '.join(VARIANTS)})")
+        raise SystemExit(f"unknown variants {bad} (choose from {', '.join(table)})")
     t0 = time.perf_counter()
     bkw = {} if a.alpha_scale is None else {"alpha_scale": a.alpha_scale}
     if a.prior is not None:
@@ -153,8 +169,8 @@ def main() -> None:
            "variants": {}}
     dense_done: dict[str, dict] = {}
     for v in names:
-        kw = {k: x for k, x in VARIANTS[v].items() if not k.startswith("_")}
-        dock = {k[1:]: x for k, x in VARIANTS[v].items() if k.startswith("_")}
+        kw = {k: x for k, x in table[v].items() if not k.startswith("_")}
+        dock = {k[1:]: x for k, x in table[v].items() if k.startswith("_")}
         st = ReconstructionSettings(**kw)
         t1 = time.perf_counter()
         aligner = Aligner(prep.net_dir, DockSettings(**dock))
@@ -162,7 +178,7 @@ def main() -> None:
                                       max_instances=a.max_instances, progress=False)
         per = [r["full"] for r in rep["per_instance"].values()]
         out["variants"][v] = dict(rep["methods"]["full"], instances=rep["instances"], failures=len(rep["failures"]),
-                                  seconds=round(time.perf_counter() - t1, 1), settings=VARIANTS[v],
+                                  seconds=round(time.perf_counter() - t1, 1), settings=table[v],
                                   median_depth_scale=float(np.median([r["depth_scale"] for r in per])),
                                   median_rotation_deg=float(np.median([r["rotation_deg"] for r in per])),
                                   per_instance={i: {k: r["full"][k] for k in ("chamfer", "rotation_deg", "depth_scale")}

@@ -154,8 +154,11 @@ def test_min_view_angle_leaves_out_the_near_views(scene, target):
     loc = o.location.copy()
     loc[near] = o.positions[None] * 0.8
     bad = replace(al, original=replace(o, location=loc))
-    paper = reconstruct_from_alignment(net, bad, target.image, descriptors=descs)
-    cut = reconstruct_from_alignment(net, bad, target.image, ReconstructionSettings(min_view_angle=40.0),
+    # with the mild robust loss and all matches (the defaults before session 6) the near views weigh
+    # in; the defaults' tighter loss would down-weight them by itself and hide the setting's effect
+    base = ReconstructionSettings(robust_scale=10.0, match_quantile=None)
+    paper = reconstruct_from_alignment(net, bad, target.image, base, descriptors=descs)
+    cut = reconstruct_from_alignment(net, bad, target.image, replace(base, min_view_angle=40.0),
                                      descriptors=descs)
     e_paper = score_reconstruction(paper, target.truth).depth_error
     e_cut = score_reconstruction(cut, target.truth).depth_error

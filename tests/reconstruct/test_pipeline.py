@@ -134,9 +134,15 @@ def test_max_view_angle_leaves_out_far_views(setup, target):
         return replace(a, location=loc)
 
     bad = replace(al, original=spoil(al.original), mirror=spoil(al.mirror))
-    paper = score_reconstruction(reconstruct_from_alignment(net, bad, target.image, descriptors=descs), target.truth)
-    cut = score_reconstruction(reconstruct_from_alignment(net, bad, target.image, st, descriptors=descs), target.truth)
+    loose = ReconstructionSettings(robust_scale=10.0, match_quantile=None)  # the defaults before session 6
+    paper = score_reconstruction(reconstruct_from_alignment(net, bad, target.image, loose, descriptors=descs),
+                                 target.truth)
+    cut = score_reconstruction(reconstruct_from_alignment(net, bad, target.image, replace(loose, max_view_angle=90.0),
+                                                          descriptors=descs), target.truth)
     assert cut.depth_error < 1e-3 < paper.depth_error
+    # today's tighter robust loss and match quantile shrug the garbage off by themselves
+    now = score_reconstruction(reconstruct_from_alignment(net, bad, target.image, descriptors=descs), target.truth)
+    assert now.depth_error < 1e-3
     with pytest.raises(VvnError, match="max_view_angle"):
         ReconstructionSettings(max_view_angle=0.0)
 

@@ -120,7 +120,8 @@ class ReconstructionSettings:
         (:func:`vvn.reconstruct.pipeline.symmetric_hidden_side`); the mirror view still takes part
         in the factorization and locates the plane. False = the mirror view's own points (the paper).
     match_quantile : beyond the paper: keep only the cheapest share (0, 1] of a target view's matches
-        by geodesic cost (over all its points and network images); None = all (the paper).
+        by geodesic cost (over all its points and network images); None = all (the paper). Default
+        0.75, chosen with ``robust_scale`` on the tuning collections (docs/fidelity.md section 2f).
     cycle_tol : beyond the paper: drop the matches that disagree with the network's stored edges
         (:func:`vvn.reconstruct.matches.cycle_filter`): an edge from a match in image j to image k
         agrees when it lands within this many pixels (150-px frames) of the point's match in k; a
@@ -146,7 +147,9 @@ class ReconstructionSettings:
     mirror : use the mirrored target image as a second view.
     solver : "anchored" (default) or "factorize", see :func:`solve_views`.
     robust_scale : "anchored" only: scale (pixels of the 150-px frames) of the Cauchy reweighting of
-        the observations; None = plain least squares.
+        the observations; None = plain least squares. Default 2 (10 before session 6), chosen with
+        ``match_quantile`` on the three tuning collections (procedural car and chair seed 7, CAD
+        aeroplane): Chamfer -2.2%, -2.6% and -12.3% (docs/fidelity.md section 2f).
     seed : seed of the factorization's initialisation ("factorize").
     max_iter, tol : sweeps and relative-decrease stopping tolerance of the solver. For "factorize"
         the defaults (200, 1e-6) stop well within a pixel of the fully converged solution
@@ -163,7 +166,7 @@ class ReconstructionSettings:
     snapping: bool | None = None
     max_view_angle: float | None = None
     min_view_angle: float | None = None
-    match_quantile: float | None = None
+    match_quantile: float | None = 0.75
     symmetric_hidden: bool = False
     cycle_tol: float | None = None
     cycle_min_share: float = 0.5
@@ -172,7 +175,7 @@ class ReconstructionSettings:
     anisotropic_network: bool = False
     mirror: bool = True
     solver: str = "anchored"
-    robust_scale: float | None = 10.0
+    robust_scale: float | None = 2.0
     seed: int = 0
     max_iter: int | None = 200
     tol: float | None = 1e-6
