@@ -1,15 +1,16 @@
-"""The demo's reconstructions seen from new angles, before and after the depth priors (issue 13).
+"""The demo's reconstructions seen from new angles: the paper's priors, the depth priors, today (issue 13).
 
 Runs ``vvn demo``'s pipeline (:func:`vvn.demo.run_demo`, its default collection: procedural car,
-120 objects, seed 0) twice: with the paper's priors (the 2D keypoint TPS on the edges, the box map
-at docking; the default before issue 13's depth priors) and with today's defaults. For each of the
+120 objects, seed 0) three times: with the paper's priors (the 2D keypoint TPS on the edges, the box
+map at docking; the default before issue 13's depth priors), with the depth priors and session 4-5's
+reconstruction settings (robust scale 10 px, every match), and with today's defaults (session 6). For each of the
 demo's reconstructions it renders the truth (the same grid points at their true surface points, after
 the scale and translation fit of the evaluation), then each run's reconstruction, from the side
 (azimuth 90) and from above (elevation 90); blue are the image's points, red the mirror's.
 
 Usage::
 
-    .venv/bin/python benchmarks/demo_views.py --out out/demo-views --png docs/img/demo_top.png
+    .venv/bin/python benchmarks/demo_views.py --out out/demo-views --png docs/img/demo_top.png [--reuse]
 
 Prints one JSON object: each run's scores of each reconstruction.
 """
@@ -33,20 +34,27 @@ def main() -> None:
     from vvn.network.build import BuildSettings
     from vvn.network.dock import DockSettings
     from vvn.network.align import Aligner
-    from vvn.reconstruct import reconstruct_from_alignment
+    from vvn.reconstruct import ReconstructionSettings, reconstruct_from_alignment
     from vvn.viz.pointcloud import render_views
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", required=True)
     ap.add_argument("--png", required=True)
+    ap.add_argument("--reuse", action="store_true", help="reuse the runs already in --out (same settings)")
     a = ap.parse_args()
-    runs = {"before (paper priors)": DemoSettings(build=BuildSettings(prior="tps"), dock=DockSettings(prior="box")),
-            "after (depth priors, default)": DemoSettings()}
+    loose = ReconstructionSettings(robust_scale=10.0, match_quantile=None)  # the reconstruction before session 6
+    runs = {"paper's priors": DemoSettings(build=BuildSettings(prior="tps"), dock=DockSettings(prior="box"),
+                                           reconstruction=loose),
+            "depth priors": DemoSettings(reconstruction=loose),
+            "today": DemoSettings()}
     out = {}
     recs = {}
     for n, (name, st) in enumerate(runs.items()):
         d = Path(a.out) / f"run{n}"
-        summary = run_demo(d, st, overwrite=True, log=lambda s: None, progress=False)
+        if a.reuse and (d / "summary.json").exists():
+            summary = json.loads((d / "summary.json").read_text())
+        else:
+            summary = run_demo(d, st, overwrite=True, log=lambda s: None, progress=False)
         out[name] = {r["instance"]: {k: r["full"][k] for k in ("chamfer", "rotation_deg", "depth_scale")}
                      for r in summary["reconstructions"]}
         recs[name] = (d, summary)
@@ -61,7 +69,8 @@ def main() -> None:
             # the demo's reconstruction again (deterministic), to have its points' grid positions
             aligner = Aligner(d / "network", runs[name].dock)
             al, descs = aligner.align_views(inst.image, inst.mask, inst.camera.R, test_id=iid)
-            rec = reconstruct_from_alignment(aligner.network, al, inst.image, descriptors=descs, class_name=col.class_name)
+            rec = reconstruct_from_alignment(aligner.network, al, inst.image, runs[name].reconstruction,
+                                             descriptors=descs, class_name=col.class_name)
             pts, mirror, target = rec.points, rec.mirror, rec.target
             tru = true_points(rec.positions, mirror, inst.truth)
             ok = np.isfinite(tru).all(1) & np.isfinite(pts).all(1)
@@ -72,7 +81,7 @@ def main() -> None:
                                           title=f"{iid}: truth", tile_px=220))
             s = out[name][iid]
             tiles.append(render_views(sg * pts[ok] + tau, colour, azimuths=(90.0,), elevations=(90.0,),
-                                      title=f"{name.split(' (')[0]}: depth scale {s['depth_scale']:.2f}", tile_px=220))
+                                      title=f"{name}: depth scale {s['depth_scale']:.2f}", tile_px=220))
         rows.append(tiles)
     write_figure(a.png, rows)
     print(json.dumps(out, indent=1))

@@ -29,7 +29,7 @@ from .network.build import BuildSettings, build_network
 from .network.dock import DockSettings
 from .network.model import load_network
 from .parallel import DEFAULT_WORKERS
-from .reconstruct import flat_reconstruction, reconstruct_from_alignment
+from .reconstruct import ReconstructionSettings, flat_reconstruction, reconstruct_from_alignment
 from .sources.procedural import make_procedural_collection
 from .viz.alignment import alignment_figure
 from .viz.pointcloud import save_reconstruction
@@ -48,7 +48,8 @@ class DemoSettings:
     class_name : procedural class; instances : collection size; seed : every random choice.
     test_models : held-out models; reconstructions : how many of them are aligned and reconstructed.
     build : the network build (k, features, warp prior); dock : the docking settings (number of
-        objects, prior); workers : precompute processes. The paper's priors:
+        objects, prior); reconstruction : the reconstruction settings; workers : precompute
+        processes. The paper's priors:
         ``DemoSettings(build=BuildSettings(prior="tps"), dock=DockSettings(prior="box"))``.
     """
 
@@ -59,6 +60,7 @@ class DemoSettings:
     reconstructions: int = 2
     build: BuildSettings = BuildSettings()
     dock: DockSettings = DockSettings()
+    reconstruction: ReconstructionSettings = ReconstructionSettings()
     workers: int = DEFAULT_WORKERS
 
 
@@ -117,7 +119,7 @@ def _run(out: Path, st: DemoSettings, log: Callable[[str], None], progress: bool
         alignment_figure(aligned[inst.id][0], out / f"alignment_{inst.id}.png", test_image=inst.image, network=net,
                          collection=train)
 
-    summary["reconstructions"], clouds = _reconstruct(out, tests, aligner, aligned, col, log)
+    summary["reconstructions"], clouds = _reconstruct(out, tests, aligner, aligned, col, log, st.reconstruction)
     summary["seconds"] = round(time.perf_counter() - t0, 1)
     vio.write_json(out / "summary.json", summary, default=float, nonfinite_as_null=True)
     align_errs = {inst.id: _transfer_errors(aligned[inst.id][0].original, inst, net, by_id) for inst in tests}
@@ -139,14 +141,15 @@ def _transfer_errors(a, inst, net, by_id) -> dict[str, np.ndarray]:
     return {"viewpoint_deg": np.array(vp), "error_px": np.array(err)}
 
 
-def _reconstruct(out: Path, tests, aligner, aligned, col, log) -> tuple[list[dict[str, Any]], dict[str, tuple]]:
+def _reconstruct(out: Path, tests, aligner, aligned, col, log,
+                 settings: ReconstructionSettings = ReconstructionSettings()) -> tuple[list[dict[str, Any]], dict[str, tuple]]:
     """Steps 5-6: reconstruction of each held-out object from its one image (the step-4 alignments
     of it and its mirror), scored against truth; also returns {id: (points, colours, mirror flags)}."""
     log("[5/6] reconstruction by network-centred factorization (image + mirror + virtual views)")
     rows, clouds = [], {}
     for inst in tests:
         alignment, descriptors = aligned[inst.id]
-        rec = reconstruct_from_alignment(aligner.network, alignment, inst.image, descriptors=descriptors,
+        rec = reconstruct_from_alignment(aligner.network, alignment, inst.image, settings, descriptors=descriptors,
                                          class_name=col.class_name)
         files = save_reconstruction(rec, out / f"recon_{inst.id}", image=inst.image)
         full = score_reconstruction(rec, inst.truth)
