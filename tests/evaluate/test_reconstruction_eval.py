@@ -292,3 +292,32 @@ def test_eval_recon_pose_truth_docks_with_the_true_camera(tmp_path, monkeypatch)
     with pytest.raises(VvnError, match="own frame"):
         run_reconstruction_experiment(c, tmp_path / "y", BuildSettings(k=4), pose="truth", test=c)
     assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
+
+
+def test_eval_recon_cli_takes_the_reconstruction_loss(tmp_path):
+    """``vvn eval recon --robust-scale --match-quantile`` reach the reconstruction and its report
+    (``--robust-scale 10 --match-quantile 1``: the settings before session 6; 0 = least squares);
+    the defaults are the library's."""
+    import json
+
+    from click.testing import CliRunner
+
+    from vvn.cli import main
+    from vvn.collection import save_collection
+    from vvn.reconstruct import ReconstructionSettings
+    from vvn.sources.procedural import make_procedural_collection
+
+    c = save_collection(make_procedural_collection("car", 12, seed=4, progress=False), tmp_path / "C")
+    reps = {}
+    for name, extra in (("default", []), ("before", ["--robust-scale", "10", "--match-quantile", "1"]),
+                        ("ls", ["--robust-scale", "0"])):
+        r = CliRunner().invoke(main, ["eval", "recon", str(c), "--out", str(tmp_path / name), "--k", "4",
+                                      "--methods", "full", "--max-instances", "1", "-q", "--json", *extra])
+        assert r.exit_code == 0, r.output
+        reps[name] = json.loads((tmp_path / name / "report.json").read_text())["settings"]
+    d = ReconstructionSettings()
+    assert (reps["default"]["robust_scale"], reps["default"]["match_quantile"]) == (d.robust_scale, d.match_quantile)
+    assert (reps["before"]["robust_scale"], reps["before"]["match_quantile"]) == (10.0, None)
+    assert reps["ls"]["robust_scale"] is None
+    r = CliRunner().invoke(main, ["eval", "recon", str(c), "--out", str(tmp_path / "bad"), "--match-quantile", "0"])
+    assert r.exit_code == 2 and "match-quantile" in r.output

@@ -29,6 +29,8 @@ __all__ = [
     "backend_option",
     "learned_options",
     "learned_settings",
+    "match_loss_options",
+    "match_loss_settings",
     "emit",
     "json_option",
     "overwrite_option",
@@ -77,6 +79,26 @@ def backend_option(f: Callable) -> Callable:
 
     return click.option("--backend", type=LibraryChoice("vvn.features.extract", "BACKENDS"), default=DEFAULT_BACKEND,
                         show_default=True, help="Grid features.")(f)
+
+
+def match_loss_options(f: Callable) -> Callable:
+    """``--robust-scale`` and ``--match-quantile``: the reconstruction's robust loss and the share of
+    each view's matches it keeps (:class:`vvn.reconstruct.ReconstructionSettings`); the defaults are
+    the library's, ``--robust-scale 10 --match-quantile 1`` the reconstruction before session 6."""
+    from ..reconstruct import ReconstructionSettings
+
+    d = ReconstructionSettings()
+    f = click.option("--match-quantile", type=click.FloatRange(0, 1, min_open=True), default=d.match_quantile or 1.0,
+                     show_default=True,
+                     help="Share of each view's matches kept, the cheapest by geodesic cost (1: all).")(f)
+    return click.option("--robust-scale", type=click.FloatRange(min=0), default=d.robust_scale, show_default=True,
+                        help="Cauchy scale (px of the 150-px frames) of the anchored solver's robust loss "
+                             "(0: least squares).")(f)
+
+
+def match_loss_settings(robust_scale: float, match_quantile: float) -> dict:
+    """ReconstructionSettings keywords of :func:`match_loss_options`' values."""
+    return {"robust_scale": robust_scale or None, "match_quantile": None if match_quantile >= 1 else match_quantile}
 
 
 def pose_choice_options(f: Callable) -> Callable:

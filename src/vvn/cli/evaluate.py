@@ -6,8 +6,8 @@ from pathlib import Path
 
 import click
 
-from .common import (LibraryChoice, backend_option, dock_prior_option, emit, json_option, overwrite_option, prior_option,
-                     prior_settings, quiet_option)
+from .common import (LibraryChoice, backend_option, dock_prior_option, emit, json_option, match_loss_options,
+                     match_loss_settings, overwrite_option, prior_option, prior_settings, quiet_option)
 
 __all__ = ["register"]
 
@@ -109,11 +109,12 @@ def register(group: click.Group) -> None:
 @click.option("--pose", type=LibraryChoice("vvn.network.align", "POSES"), default="estimated", show_default=True,
               help="Camera that docks each test object: its keypoint-estimated one (the paper's), or the true one "
                    "(an oracle: how much of the error is the camera's).")
+@match_loss_options
 @overwrite_option("the report in --out (its training split and network are reused when they match)")
 @json_option
 @quiet_option
 def recon_cmd(path, backend, weights, out, methods, test_fraction, seed, k, max_instances, workers, docking_objects,
-              prior, hull_vote, dock_prior, test, pose, overwrite, as_json, quiet) -> None:
+              prior, hull_vote, dock_prior, test, pose, robust_scale, match_quantile, overwrite, as_json, quiet) -> None:
     """Shape error of single-image reconstructions against the true surface, with the ablations.
 
     With --test TEST the network is built on all of DIR and TEST's objects are reconstructed; test
@@ -122,13 +123,15 @@ def recon_cmd(path, backend, weights, out, methods, test_fraction, seed, k, max_
     from ..evaluate.reconstruction import run_reconstruction_experiment
     from ..features import make_config
     from ..network.build import BuildSettings
+    from ..reconstruct import ReconstructionSettings
 
     out = out or f"{Path(path).resolve()}.eval-recon-{backend}" + (f"-test-{Path(test).name}" if test else "")
     build = BuildSettings(k=k, features=make_config(backend, weights=weights), **prior_settings(prior, hull_vote))
     rep = run_reconstruction_experiment(path, out, build, test_fraction=test_fraction, seed=seed, workers=workers, max_instances=max_instances,
                                         methods=[m.strip() for m in methods.split(",") if m.strip()], test=test,
                                         progress=not quiet, dock_objects=docking_objects, dock_prior=dock_prior,
-                                        overwrite=overwrite, pose=pose)
+                                        overwrite=overwrite, pose=pose,
+                                        settings=ReconstructionSettings(**match_loss_settings(robust_scale, match_quantile)))
     emit({k: v for k, v in rep.items() if k != "per_instance"}, as_json, lambda r: [*_recon_table(r), f"report in {out}"])
 
 

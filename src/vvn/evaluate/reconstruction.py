@@ -514,6 +514,7 @@ def run_reconstruction_experiment(
     overwrite: bool = False,
     dock_prior: str | None = None,
     pose: str = "estimated",
+    settings: ReconstructionSettings | None = None,
 ) -> dict:
     """``vvn eval recon``: the paper's section 5.2 protocol on a collection with truth.
 
@@ -532,7 +533,8 @@ def run_reconstruction_experiment(
     ``dock_objects``, ``dock_prior``: docking objects and prior (default :class:`vvn.network.dock.DockSettings`'s;
     the paper's are 10 and "box"). ``pose``: "estimated" (default, the paper's setting) or "truth" (an
     oracle: every test object docked with its TRUE camera, to measure how much of the error is the
-    camera's; recorded in the report).
+    camera's; recorded in the report). ``settings``: the base reconstruction settings of every method
+    (default :class:`vvn.reconstruct.ReconstructionSettings`).
     """
     if pose not in POSES:
         raise VvnError(f"pose setting must be one of {', '.join(POSES)}, got {pose!r}")
@@ -543,11 +545,11 @@ def run_reconstruction_experiment(
     with vio.work_dir(out):
         return _run_experiment(collection, out, prepare_network, build, test_fraction, seed, workers, methods,
                                max_instances, examples, progress, dock_settings(dock_objects, dock_prior), test,
-                               pose)
+                               pose, settings)
 
 
 def _run_experiment(collection, out, prepare_network, build, test_fraction, seed, workers, methods, max_instances,
-                    examples, progress, dock, test=None, pose="estimated") -> dict:
+                    examples, progress, dock, test=None, pose="estimated", settings=None) -> dict:
     if test is None:
         prep = prepare_network(collection, out, build, test_fraction=test_fraction, seed=seed, workers=workers,
                                progress=progress)
@@ -569,7 +571,7 @@ def _run_experiment(collection, out, prepare_network, build, test_fraction, seed
             clouds[inst.id] = (rec.points, rec.colours, rec.mirror)
 
     aligner = Aligner(prep.net_dir, dock)
-    rep = evaluate_reconstruction(tcol, aligner, split=split, methods=methods,
+    rep = evaluate_reconstruction(tcol, aligner, split=split, methods=methods, settings=settings,
                                   pose=pose, max_instances=max_instances, progress=progress,
                                   on_reconstruction=keep)
     rep["pose"] = pose
