@@ -123,12 +123,19 @@ def main() -> None:
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--solver", default="anchored", choices=["anchored", "factorize"])
+    p.add_argument("--robust-scale", type=float, default=None, help="the anchored solver's Cauchy scale [default: the library's]")
+    p.add_argument("--match-quantile", type=float, default=None, help="share of matches kept [default: the library's; 1 = all]")
     a = p.parse_args()
     from vvn.evaluate.reconstruction import fit_scale_translation
     from vvn.reconstruct import ReconstructionSettings, reconstruct_from_alignment
 
     net, al, descs, image, truth = _make_problem(a.images, a.points, a.seed)
-    st = ReconstructionSettings(solver=a.solver)
+    kw = {}
+    if a.robust_scale is not None:
+        kw["robust_scale"] = a.robust_scale or None
+    if a.match_quantile is not None:
+        kw["match_quantile"] = None if a.match_quantile >= 1 else a.match_quantile
+    st = ReconstructionSettings(solver=a.solver, **kw)
     times, rec = [], None
     for _ in range(a.repeats):
         t0 = time.perf_counter()
