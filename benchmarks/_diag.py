@@ -1,6 +1,7 @@
 """The preamble the ``diag_*`` scripts share: the command line of a tuning collection and its network.
 
-Every diagnostic takes ``DIR --out OUT [--features F] [--max-instances N]`` and prepares the network
+Every diagnostic takes ``DIR --out OUT [--features F] [--max-instances N] [--robust-scale S]
+[--match-quantile Q]`` (the last two: the reconstruction settings, :func:`settings`) and prepares the network
 as ``vvn eval recon`` does (:func:`vvn.evaluate.setup.prepare_network`; an existing ``--out`` is
 reused), then opens an :class:`vvn.network.align.Aligner` on it.
 """
@@ -17,7 +18,24 @@ def parser(doc: str) -> argparse.ArgumentParser:
     ap.add_argument("--out", required=True)
     ap.add_argument("--features", default="sift")
     ap.add_argument("--max-instances", type=int, default=None)
+    ap.add_argument("--robust-scale", type=float, default=None,
+                    help="the reconstruction's Cauchy scale [default: the library's; 0 = least squares]")
+    ap.add_argument("--match-quantile", type=float, default=None,
+                    help="share of each view's matches kept [default: the library's; 1 = all]")
     return ap
+
+
+def settings(args):
+    """The :class:`vvn.reconstruct.ReconstructionSettings` of the parsed ``args`` (``--robust-scale 10
+    --match-quantile 1``: the defaults before session 6, which docs/fidelity.md section 2f used)."""
+    from vvn.reconstruct import ReconstructionSettings
+
+    kw = {}
+    if args.robust_scale is not None:
+        kw["robust_scale"] = args.robust_scale or None
+    if args.match_quantile is not None:
+        kw["match_quantile"] = None if args.match_quantile >= 1 else args.match_quantile
+    return ReconstructionSettings(**kw)
 
 
 def prepared(args):

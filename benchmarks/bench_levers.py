@@ -10,7 +10,7 @@ seed 0 acceptance set; the CAD classes are only ever scored).
 Usage::
 
     .venv/bin/python benchmarks/bench_levers.py DIR --out OUT [--features sift|mobilenet] [--weights W]
-        [--k 30] [--variants paper,view90] [--max-instances N] [--current]
+        [--k 30] [--variants paper,view90] [--max-instances N] [--current] [--base KEY=VALUE,...]
 
 Prints one JSON object: {variant: {metric: mean}} plus sizes.
 """
@@ -108,6 +108,17 @@ VARIANTS = {k: (v if k == "default" or "anchor_targets" in v else {"anchor_targe
             for k, v in VARIANTS.items()}
 
 
+def reconstruction_base(text: str) -> dict:
+    """ReconstructionSettings keywords from ``key=value,...`` (``none`` for None; numbers as floats,
+    ``true``/``false`` for booleans): the base every variant is applied over (``--base``)."""
+    out = {}
+    for item in filter(None, text.split(",")):
+        k, v = item.split("=", 1)
+        low = v.strip().lower()
+        out[k] = None if low == "none" else True if low == "true" else False if low == "false" else float(v)
+    return out
+
+
 def depth_prior_settings(text: str):
     """DepthPriorSettings from ``key=value,...`` (numbers as floats or ints, booleans as 0/1, else strings)."""
     from dataclasses import fields
@@ -150,8 +161,12 @@ def main() -> None:
                     help="each variant's own settings over today's defaults (without it, the variants from "
                          "before the depth priors dock with the box map and fit the target rotations, as "
                          "their docs rows were measured)")
+    ap.add_argument("--base", default="", metavar="KEY=VALUE,...",
+                    help="reconstruction settings every variant is applied over, e.g. "
+                         "robust_scale=10,match_quantile=none (the defaults before session 6)")
     a = ap.parse_args()
     table = CURRENT_VARIANTS if a.current else VARIANTS
+    base = reconstruction_base(a.base)
     names = [v for v in a.variants.split(",") if v]
     bad = [v for v in names if v not in table]
     if bad:
@@ -171,7 +186,7 @@ def main() -> None:
     for v in names:
         kw = {k: x for k, x in table[v].items() if not k.startswith("_")}
         dock = {k[1:]: x for k, x in table[v].items() if k.startswith("_")}
-        st = ReconstructionSettings(**kw)
+        st = ReconstructionSettings(**{**base, **kw})
         t1 = time.perf_counter()
         aligner = Aligner(prep.net_dir, DockSettings(**dock))
         rep = evaluate_reconstruction(prep.collection, aligner, split=prep.split, methods=("full",), settings=st,

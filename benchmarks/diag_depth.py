@@ -356,7 +356,6 @@ def main() -> None:
     import vvn.evaluate.reconstruction as er
     from vvn.network.align import Aligner
     from vvn.network.depth_prior import lift_test_view
-    from vvn.reconstruct import ReconstructionSettings
 
     ap = _diag.parser(__doc__)
     ap.add_argument("--scales", default="1,1.15,1.3,1.5,2")
@@ -399,7 +398,7 @@ def main() -> None:
     Aligner.align_features, er.reconstruct_from_alignment = align_features, reconstruct
     try:
         er.evaluate_reconstruction(prep.collection, al, split=prep.split, methods=("full",),
-                                   settings=ReconstructionSettings(), max_instances=a.max_instances, progress=False,
+                                   settings=_diag.settings(a), max_instances=a.max_instances, progress=False,
                                    on_reconstruction=keep)
     finally:
         Aligner.align_features, er.reconstruct_from_alignment = align0, recon0

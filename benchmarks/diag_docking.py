@@ -328,7 +328,6 @@ class _TwoPassTransfer:
 
 def main() -> None:
     from vvn.evaluate.reconstruction import evaluate_reconstruction
-    from vvn.reconstruct import ReconstructionSettings
 
     ap = _diag.parser(__doc__)
     ap.add_argument("--levers", default="dock_vote=0.7,blend=0.5,transfer,aspect_fit,model_hull,learned,box_norm=0.5")
@@ -339,7 +338,7 @@ def main() -> None:
     for lever in ["default", *filter(None, a.levers.split(","))]:
         with lv.patched(lever):
             rep = evaluate_reconstruction(prep.collection, al, split=prep.split, methods=("full",),
-                                          settings=ReconstructionSettings(), max_instances=a.max_instances,
+                                          settings=_diag.settings(a), max_instances=a.max_instances,
                                           progress=False)
         m = rep["methods"]["full"]
         out["levers"][lever] = {k: m[k] for k in ("chamfer", "rotation_deg", "depth_scale", "depth_correlation",

@@ -28,7 +28,7 @@ def main() -> None:
     from scipy.spatial.transform import Rotation
 
     from vvn.evaluate.reconstruction import score_reconstruction
-    from vvn.reconstruct import ReconstructionSettings, reconstruct_from_alignment
+    from vvn.reconstruct import reconstruct_from_alignment
 
     ap = _diag.parser(__doc__)
     ap.add_argument("--degrees", type=float, default=8.0)
@@ -46,7 +46,7 @@ def main() -> None:
         for w in turns:
             R = Rotation.from_rotvec(np.deg2rad(w)).as_matrix() @ inst.camera.R  # turned in the camera frame
             alignment, descs = al.align_views(inst.image, inst.mask, R, test_id=iid)
-            rec = reconstruct_from_alignment(al.network, alignment, inst.image, ReconstructionSettings(),
+            rec = reconstruct_from_alignment(al.network, alignment, inst.image, _diag.settings(a),
                                              descriptors=descs, class_name=col.class_name)
             sc = score_reconstruction(rec, inst.truth)
             res.append((rec.residual, sc.chamfer, sc.rotation_deg, sc.depth_scale))

@@ -27,7 +27,7 @@ def main() -> None:
     a = _diag.parser(__doc__).parse_args()
     prep, al = _diag.prepared(a)
     rep = evaluate_reconstruction(prep.collection, al, split=prep.split, methods=("full",),
-                                  max_instances=a.max_instances, progress=False)
+                                  settings=_diag.settings(a), max_instances=a.max_instances, progress=False)
     by = {i.id: i for i in prep.collection.instances}
     rows = []
     for iid, r in rep["per_instance"].items():
