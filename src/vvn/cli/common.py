@@ -11,6 +11,8 @@
 - ``--learned/--no-learned``, ``--learned-dim``, ``--learned-from``: the descriptor learned on the
   truth of the training renders (:mod:`vvn.features.learned`); :func:`learned_settings` turns them
   into the build's settings.
+- ``--robust-scale``, ``--match-quantile``: the reconstruction's robust loss and the share of each
+  view's matches it keeps (``vvn reconstruct``, ``vvn eval recon``); :func:`match_loss_settings`.
 
 Choices are the library's own tuples (:class:`LibraryChoice` imports them when first needed, so
 ``vvn`` starts fast).
