@@ -28,14 +28,10 @@ def parser(doc: str) -> argparse.ArgumentParser:
 def settings(args):
     """The :class:`vvn.reconstruct.ReconstructionSettings` of the parsed ``args`` (``--robust-scale 10
     --match-quantile 1``: the defaults before session 6, which docs/fidelity.md section 2f used)."""
+    from vvn.cli.common import match_loss_settings
     from vvn.reconstruct import ReconstructionSettings
 
-    kw = {}
-    if args.robust_scale is not None:
-        kw["robust_scale"] = args.robust_scale or None
-    if args.match_quantile is not None:
-        kw["match_quantile"] = None if args.match_quantile >= 1 else args.match_quantile
-    return ReconstructionSettings(**kw)
+    return ReconstructionSettings(**match_loss_settings(args.robust_scale, args.match_quantile))
 
 
 def prepared(args):

@@ -130,12 +130,9 @@ def main() -> None:
     from vvn.reconstruct import ReconstructionSettings, reconstruct_from_alignment
 
     net, al, descs, image, truth = _make_problem(a.images, a.points, a.seed)
-    kw = {}
-    if a.robust_scale is not None:
-        kw["robust_scale"] = a.robust_scale or None
-    if a.match_quantile is not None:
-        kw["match_quantile"] = None if a.match_quantile >= 1 else a.match_quantile
-    st = ReconstructionSettings(solver=a.solver, **kw)
+    from vvn.cli.common import match_loss_settings
+
+    st = ReconstructionSettings(solver=a.solver, **match_loss_settings(a.robust_scale, a.match_quantile))
     times, rec = [], None
     for _ in range(a.repeats):
         t0 = time.perf_counter()

@@ -136,7 +136,7 @@ def symmetric_depth(camera, u: np.ndarray, up: np.ndarray, c: float = 0.0) -> np
     yz = np.linalg.solve(R[:2, 1:3], ((((u + up) / 2 - t) / s) - c * R[:2, 0]).T).T
     e = R[:2, 0]
     x = (((u - up) / (2 * s)) @ e) / (e @ e) + c
-    return s * (np.c_[x, yz] @ R[2])
+    return s * camera.depth(np.c_[x, yz])
 
 
 class Views:
@@ -198,7 +198,7 @@ def matched_counterparts(rec, views: Views, c: float, alpha: float, mode: str, s
     best = np.full(len(t), -1)
     if mode == "window":
         dn, kn = tree_u.query(pred)
-        visible = (dn < 1.5 * step) & (s_depth(cam, MX) <= z[kn] + 0.05 * diag)
+        visible = (dn < 1.5 * step) & (cam.s * cam.depth(MX) <= z[kn] + 0.05 * diag)
         tree_s = cKDTree(views.src)
         for i in np.flatnonzero(visible):
             cand = np.asarray(tree_s.query_ball_point(pred[i], window * step), np.int64)
@@ -247,10 +247,6 @@ def matched_counterparts(rec, views: Views, c: float, alpha: float, mode: str, s
             keep[i] = dj < step and best[j] >= 0 and np.linalg.norm(views.src[best[j]] - u[i]) <= 1.5 * step
     sel = np.flatnonzero(keep)
     return sel, views.src[best[sel]], t
-
-
-def s_depth(cam, X):
-    return cam.s * (np.asarray(X) @ cam.R[2])
 
 
 def symmetric_snap(rec, rows, t, up, camera, c: float, max_change: float | None, width: int, min_det: float = 0.2,

@@ -98,9 +98,16 @@ def match_loss_options(f: Callable) -> Callable:
                              "(0: least squares).")(f)
 
 
-def match_loss_settings(robust_scale: float, match_quantile: float) -> dict:
-    """ReconstructionSettings keywords of :func:`match_loss_options`' values."""
-    return {"robust_scale": robust_scale or None, "match_quantile": None if match_quantile >= 1 else match_quantile}
+def match_loss_settings(robust_scale: float | None = None, match_quantile: float | None = None) -> dict:
+    """ReconstructionSettings keywords of :func:`match_loss_options`' values: ``robust_scale`` 0 is
+    least squares (None), ``match_quantile`` 1 keeps every match (None); an argument left None is
+    left out (the library's default)."""
+    kw = {}
+    if robust_scale is not None:
+        kw["robust_scale"] = robust_scale or None
+    if match_quantile is not None:
+        kw["match_quantile"] = None if match_quantile >= 1 else match_quantile
+    return kw
 
 
 def pose_choice_options(f: Callable) -> Callable:

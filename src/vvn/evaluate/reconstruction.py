@@ -379,6 +379,11 @@ def _mean_scores(rows: list[dict]) -> dict:
     return out
 
 
+def _check_pose(pose: str) -> None:
+    if pose not in POSES:
+        raise VvnError(f"pose setting must be one of {', '.join(POSES)}, got {pose!r}")
+
+
 def evaluate_reconstruction(
     collection: str | os.PathLike | Collection,
     net: str | os.PathLike | object,
@@ -422,8 +427,7 @@ def evaluate_reconstruction(
     bad = [m for m in methods if m not in METHODS]
     if bad or not methods:
         raise VvnError(f"unknown reconstruction method(s) {bad} (choose from {', '.join(METHODS)})")
-    if pose not in POSES:
-        raise VvnError(f"pose setting must be one of {', '.join(POSES)}, got {pose!r}")
+    _check_pose(pose)
     base = settings if settings is not None else ReconstructionSettings()
     col = collection if isinstance(collection, Collection) else load_collection(collection, with_truth=True)
     aligner = net if isinstance(net, Aligner) else Aligner(net)
@@ -536,8 +540,7 @@ def run_reconstruction_experiment(
     camera's; recorded in the report). ``settings``: the base reconstruction settings of every method
     (default :class:`vvn.reconstruct.ReconstructionSettings`).
     """
-    if pose not in POSES:
-        raise VvnError(f"pose setting must be one of {', '.join(POSES)}, got {pose!r}")
+    _check_pose(pose)
     if pose == "truth" and test is not None:
         raise VvnError(f"{test}: a separate test collection's true cameras are in its own frame, not the "
                        "network's: --pose truth needs the test objects in DIR")
