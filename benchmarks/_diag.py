@@ -11,13 +11,9 @@ from __future__ import annotations
 import argparse
 
 
-def parser(doc: str) -> argparse.ArgumentParser:
-    """An argument parser with the shared arguments; the script adds its own."""
-    ap = argparse.ArgumentParser(description=doc.split("\n\n")[0])
-    ap.add_argument("collection")
-    ap.add_argument("--out", required=True)
-    ap.add_argument("--features", default="sift")
-    ap.add_argument("--max-instances", type=int, default=None)
+def add_loss_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """``--robust-scale`` and ``--match-quantile`` (the reconstruction's loss, :func:`settings`) on ``ap``;
+    also used by the benchmarks that have their own command line."""
     ap.add_argument("--robust-scale", type=float, default=None,
                     help="the reconstruction's Cauchy scale [default: the library's; 0 = least squares]")
     ap.add_argument("--match-quantile", type=float, default=None,
@@ -25,13 +21,24 @@ def parser(doc: str) -> argparse.ArgumentParser:
     return ap
 
 
-def settings(args):
-    """The :class:`vvn.reconstruct.ReconstructionSettings` of the parsed ``args`` (``--robust-scale 10
-    --match-quantile 1``: the defaults before session 6, which docs/fidelity.md section 2f used)."""
+def parser(doc: str) -> argparse.ArgumentParser:
+    """An argument parser with the shared arguments; the script adds its own."""
+    ap = argparse.ArgumentParser(description=doc.split("\n\n")[0])
+    ap.add_argument("collection")
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--features", default="sift")
+    ap.add_argument("--max-instances", type=int, default=None)
+    return add_loss_arguments(ap)
+
+
+def settings(args, **kw):
+    """The :class:`vvn.reconstruct.ReconstructionSettings` of the parsed ``args``, the keywords ``kw``
+    taking precedence (``--robust-scale 10 --match-quantile 1``: the defaults before session 6, which docs/fidelity.md
+    sections 2-2e used)."""
     from vvn.cli.common import match_loss_settings
     from vvn.reconstruct import ReconstructionSettings
 
-    return ReconstructionSettings(**match_loss_settings(args.robust_scale, args.match_quantile))
+    return ReconstructionSettings(**{**match_loss_settings(args.robust_scale, args.match_quantile), **kw})
 
 
 def prepared(args):

@@ -38,6 +38,8 @@ from pathlib import Path
 
 import numpy as np
 
+import _diag  # noqa: E402  (benchmarks/, on the path when run as a script)
+
 
 def _fmt(xs):
     return " ".join("-" if v is None else f"{v:.1f}" for v in xs)
@@ -207,7 +209,7 @@ def full(a) -> dict:
     if not a.skip_recon:
         t1 = time.perf_counter()
         rep = evaluate_reconstruction(prep.collection, aligner, split=prep.split, methods=("full",),
-                                      max_instances=a.max_instances, progress=False)
+                                      settings=_diag.settings(a), max_instances=a.max_instances, progress=False)
         per = [r["full"] for r in rep["per_instance"].values()]
         out["recon"] = dict(rep["methods"]["full"], instances=rep["instances"], failures=len(rep["failures"]),
                             median_depth_scale=float(np.median([r["depth_scale"] for r in per])),
@@ -246,7 +248,7 @@ def main() -> None:
                     help="(--quick) the 2D prior: the network edges' keypoint TPS, or docking's box map")
     ap.add_argument("--skip-recon", action="store_true")
     ap.add_argument("--max-instances", type=int, default=None)
-    a = ap.parse_args()
+    a = _diag.add_loss_arguments(ap).parse_args()
     Path(a.out).mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     res = quick(a) if a.quick else full(a)

@@ -23,7 +23,28 @@ matches for the duration of its run:
 * ``shape_dock=P``: the docking objects are the n (5) of the P nearest in pose whose grids, mapped
   box to box onto the test grid, lie nearest to it (a silhouette match) instead of the n nearest;
 * ``detilt`` / ``detilt_pitch``: after the reconstruction, the target points' linear depth gradient
-  (along x and y, or y only) replaced by that of the test grid's hull lift.
+  (along x and y, or y only) replaced by that of the test grid's hull lift;
+* ``soft=TAU`` / ``soft=TAU/K`` (session 7): soft assignment. Each match becomes the mean of the
+  end points of every docking path of its test point into that network object, weighted by
+  ``exp(-(c - c_min) / TAU)`` of the paths' geodesic costs c (``index`` and ``cost`` stay the exact
+  minimum's). With ``/K`` each test point gets the K cheapest candidates in every docking object
+  (instead of the docking rule's one), each a path;
+* ``dock_refine=LAM`` / ``dock_refine=LAM/A0`` (session 7): the docking prior refined by the data.
+  Each docking object is matched once (with ``A0`` times the docking weight, default 1), a smooth
+  thin-plate spline (smoothing ``LAM`` x the number of points) is fitted to the offsets of the
+  cheaper half of those matches from the prior's prediction, and the object is matched again with
+  the prediction moved by that field (at the docking weight);
+* ``kp_dock=W`` / ``kp_dock=W/B`` (session 7): docking through the test image's keypoints as the
+  network itself predicts them. A first alignment (the default) transfers every keypoint of the 15
+  network objects nearest in pose to the test grid point whose match lies nearest to it (within 1.5
+  grid steps); a keypoint seen so by at least 5 of them is put at the median. The test is then
+  docked again with the paper's edge cost: a thin-plate spline from those keypoints to each docking
+  object's (the prior's prediction where fewer than 3 are shared), blended ``B`` of the way from
+  the prior's prediction (default 1), at ``W`` times the network's alpha;
+* ``kp_lift`` (session 7): the test lift placed by those predicted keypoints instead of the mask
+  box: its scale, translation and axis proportions fitted to them (as a network object's lift is
+  to its annotated keypoints; ``kp_lift=box``: the scale and translation only), then the test is
+  docked again.
 
 Usage::
 
@@ -93,6 +114,8 @@ class Levers:
             raise SystemExit("the network's objects are not the training split's")
         self.by_id = {i.id: i for i in col.instances}
         self.descriptors = None  # the current test view's (set while aligning)
+        self.inner, self.test_keypoints = False, None  # kp_dock: the second alignment and its keypoints
+        self.kp_errors = []  # kp_dock: (predicted, true) keypoint distances of the test images (scored only)
 
     # ---------------------------------------------------------------- the swaps
     @contextlib.contextmanager
@@ -101,6 +124,8 @@ class Levers:
         from vvn.network.align import Aligner
 
         dk = sys.modules["vvn.network.dock"]  # the module (vvn.network re-exports a function of that name)
+        va = sys.modules["vvn.network.align"]
+        dock0 = va.dock
         name, _, arg = lever.partition("=")
         lift0, project0, align0 = dp.lift_test_view, dp.DepthPrior.project, Aligner.align_features
         objects0 = dk.docking_objects
@@ -113,8 +138,18 @@ class Levers:
             if not kw.get("mirrored"):
                 me.view = (np.asarray(positions, np.float64), box, np.asarray(rotation, np.float64),
                            int(a.docking.objects[0]))
+            if name in ("kp_dock", "kp_lift") and not me.inner:
+                me.inner = True
+                try:
+                    me.test_keypoints = me._predict_keypoints(a, rotation)
+                    a = align0(al, positions, descriptors, box, rotation, **kw)
+                finally:
+                    me.inner, me.test_keypoints = False, None
             if name == "blend":
                 a = me._blend(a, positions, box, rotation, float(arg))
+            if name == "soft":
+                tau, _, k = arg.partition("/")
+                a = me._soft(a, positions, descriptors, box, rotation, float(tau), int(k or 1))
             return a
 
         Aligner.align_features = align_features
@@ -139,7 +174,15 @@ class Levers:
             dp.DepthPrior.project = project
         elif name == "shape_dock":
             dk.docking_objects = self._shape_docking(int(arg), objects0)
-        elif name not in ("default", "blend", "detilt", "detilt_pitch"):
+        elif name == "kp_dock":
+            w, _, b = arg.partition("/")
+            va.dock = _keypoint_dock(self, dock0, float(w), float(b or 1.0))
+        elif name == "kp_lift":
+            dp.lift_test_view = self._keypoint_lift(lift0, arg != "box")
+        elif name == "dock_refine":
+            lam, _, a0 = arg.partition("/")
+            va.dock = _refined_dock(float(lam), float(a0 or 1.0))
+        elif name not in ("default", "blend", "detilt", "detilt_pitch", "soft", "kp_dock"):
             raise SystemExit(f"unknown lever {lever!r}")
         try:
             yield
@@ -147,6 +190,118 @@ class Levers:
             dp.lift_test_view, dp.DepthPrior.project, Aligner.align_features = lift0, project0, align0
             er.score_reconstruction = score0
             dk.docking_objects = objects0
+            va.dock = dock0
+
+    def _predict_keypoints(self, a, rotation, near: int = 15, votes: int = 5, reach: float = 1.5 * CELL):
+        """(Z, 2) test keypoints (resized frame, NaN where unknown) transferred from the alignment ``a``."""
+        from vvn.network.dock import docking_objects
+
+        net = self.al.network
+        K = np.asarray(net.keypoints, np.float64)
+        est = np.full((near, K.shape[1], 2), np.nan)
+        for n, j in enumerate(docking_objects(net, rotation, near).tolist()):
+            loc = a.location[j]
+            ok = np.isfinite(loc).all(1)
+            if not ok.any():
+                continue
+            for z in np.flatnonzero(np.isfinite(K[j]).all(1)).tolist():
+                dist = np.linalg.norm(loc[ok] - K[j, z], axis=1)
+                if dist.min() <= reach:
+                    est[n, z] = a.positions[np.flatnonzero(ok)[int(np.argmin(dist))]]
+        seen = np.isfinite(est).all(2).sum(0)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            kp = np.nanmedian(est, axis=0)
+        kp[seen < votes] = np.nan
+        inst = self.by_id.get(a.test_id.removesuffix("~m")) if not a.mirrored else None
+        if inst is not None and inst.keypoints is not None:  # scored only: never fed back
+            true = (np.asarray(inst.keypoints, np.float64) - a.feature_offset) * a.feature_scale
+            d = np.linalg.norm(kp - true, axis=1)
+            self.kp_errors.extend(d[np.isfinite(d)].tolist())
+        return kp
+
+    def _keypoint_lift(self, lift0, proportions: bool = True):
+        """``kp_lift``: ``lift_test_view`` with the camera and proportions fitted to ``self.test_keypoints``."""
+        from vvn.network.depth_prior import fit_aspect, lift_points
+
+        me = self
+
+        def lift(prior, rotation, positions, nearest, box=None):
+            kp = me.test_keypoints
+            ok = None if kp is None else np.isfinite(kp).all(1) & np.isfinite(prior.shape).all(1)
+            if ok is None or ok.sum() < 3:
+                return lift0(prior, rotation, positions, nearest, box)
+            R, a = np.asarray(rotation, np.float64), np.ones(3)
+            for _ in range(3):  # scale and translation of the shape in proportions a, then a
+                q = (prior.shape[ok] * a) @ R[:2].T
+                qc, kc = q - q.mean(0), kp[ok] - kp[ok].mean(0)
+                s = float((qc * kc).sum() / max((qc * qc).sum(), 1e-12))
+                t = kp[ok].mean(0) - s * q.mean(0)
+                if proportions:
+                    a = fit_aspect(R, s, t, kp, prior.shape, prior.settings)
+            P = lift_points(R, s, t, kp, prior.shape * a, np.asarray(positions, np.float64), where="test object",
+                            hull=prior.hull, aspect=a, behind=prior.settings.surface == "hull_keypoints")
+            return P / a  # in the mean shape's proportions, as lift_test_view's
+        return lift
+
+    def _soft(self, a, positions, descriptors, box, rotation, tau: float, k: int):
+        """``soft``: the alignment ``a`` with every match the cost-weighted mean of its paths' end points."""
+        from vvn.network.edges import MIN_COST
+
+        al, net = self.al, self.al.network
+        d = a.docking
+        src, dst, cost = d.src, d.dst, d.cost
+        if k > 1:  # the k cheapest candidates of every test point in every docking object
+            x = np.asarray(positions, np.float64)
+            D = np.asarray(descriptors, np.float64)
+            alpha = net.alpha * al.dock_settings.weight
+            P = None
+            if al.dock_settings.prior == "depth":
+                from vvn.network.depth_prior import lift_test_view
+
+                P = lift_test_view(al.depth_prior, rotation, x, int(d.objects[0]), box=box)
+            S, V, C = [src], [dst], [cost]
+            for j in d.objects.tolist():
+                lo, hi = int(net.offsets[j]), int(net.offsets[j + 1])
+                xv = np.asarray(net.positions[lo:hi], np.float64)
+                dv = np.asarray(net.descriptors[lo:hi], np.float64)
+                if P is None:
+                    from vvn.geometry.warps import box_affine
+
+                    hx = box_affine(box, net.boxes[j])(x)
+                else:
+                    hx = al.depth_prior.project(j, P)
+                E = np.sqrt(np.maximum((D * D).sum(1)[:, None] + (dv * dv).sum(1)[None] - 2 * D @ dv.T, 0)) \
+                    + alpha * np.linalg.norm(hx[:, None] - xv[None], axis=2)
+                top = np.argsort(E, axis=1, kind="stable")[:, :k]
+                t = np.repeat(np.arange(len(x)), top.shape[1])
+                S.append(t)
+                V.append(lo + top.ravel())
+                C.append(np.maximum(E[t, top.ravel()], MIN_COST))
+            src, dst, cost = np.concatenate(S), np.concatenate(V), np.concatenate(C)
+            _, first = np.unique(src * (net.num_nodes + 1) + dst, return_index=True)
+            src, dst, cost = src[first], dst[first], cost[first]
+        tab = al.table
+        offsets = np.asarray(tab.offsets)
+        N, T = a.index.shape
+        obj = np.searchsorted(offsets, dst, side="right") - 1
+        Dm, Pm = np.empty((len(dst), N)), np.empty((len(dst), N), np.int64)
+        for i in np.unique(obj).tolist():
+            Dr, Pr = tab.rows(i)
+            sel = obj == i
+            Dm[sel], Pm[sel] = np.asarray(Dr)[dst[sel] - offsets[i]], np.asarray(Pr)[dst[sel] - offsets[i]]
+        total = cost[:, None] + Dm  # (E, N) geodesic cost of each path
+        best = np.full((T, N), np.inf)
+        np.minimum.at(best, src, total)
+        with np.errstate(invalid="ignore"):
+            w = np.where(np.isfinite(total), np.exp(-(total - best[src]) / tau), 0.0)
+        xy = np.asarray(net.positions, np.float64)[offsets[None, :N] + np.maximum(Pm, 0)]  # (E, N, 2)
+        W, XY = np.zeros((T, N)), np.zeros((T, N, 2))
+        np.add.at(W, src, w)
+        np.add.at(XY, src, w[..., None] * xy)
+        loc = (XY / np.maximum(W, 1e-300)[..., None]).transpose(1, 0, 2)
+        loc[~np.isfinite(a.location).all(2)] = np.nan
+        return replace(a, location=loc)
 
     def _shape_docking(self, pool: int, objects0):
         """``docking_objects`` choosing the n of the ``pool`` nearest in pose whose grid, mapped box to
@@ -290,6 +445,105 @@ class Levers:
         return lift
 
 
+def _keypoint_dock(levers: Levers, dock0, w: float, blend: float):
+    """``kp_dock``: :func:`vvn.network.dock.dock` whose prior is the thin-plate spline from the test's
+    predicted keypoints (``levers.test_keypoints``) to each docking object's; ``dock0`` while none."""
+    dk = sys.modules["vvn.network.dock"]
+    from vvn.geometry.warps import box_affine, usable_control_points, ThinPlateSplineWarp
+    from vvn.network.edges import MIN_COST
+
+    def dock(net, positions, descriptors, box, rotation, settings=dk.DockSettings(), prior=None):
+        kp = levers.test_keypoints
+        if kp is None:
+            return dock0(net, positions, descriptors, box, rotation, settings, prior=prior)
+        settings = dk.resolve_dock_settings(settings, net.settings)
+        x, d = np.asarray(positions, np.float64), np.asarray(descriptors, np.float64)
+        T = len(x)
+        objs = dk.docking_objects(net, rotation, settings.objects)
+        P = None
+        if settings.prior == "depth":
+            from vvn.network.depth_prior import lift_test_view, network_depth_prior
+
+            prior = network_depth_prior(net) if prior is None else prior
+            P = lift_test_view(prior, rotation, x, int(objs[0]), box=box)
+        d2 = (d * d).sum(1)
+        S, V, C = [], [], []
+        for j in objs.tolist():
+            lo, hi = int(net.offsets[j]), int(net.offsets[j + 1])
+            xv = np.ascontiguousarray(net.positions[lo:hi], np.float64)
+            dv = np.asarray(net.descriptors[lo:hi], np.float64)
+            hx = box_affine(box, net.boxes[j])(x) if P is None else prior.project(j, P)
+            alpha = net.alpha * settings.weight
+            idx = usable_control_points(kp, np.asarray(net.keypoints[j], np.float64))
+            if idx is not None:
+                g = ThinPlateSplineWarp(kp[idx], np.asarray(net.keypoints[j], np.float64)[idx])(x)
+                hx, alpha = (1 - blend) * hx + blend * g, net.alpha * w
+            hx = np.ascontiguousarray(hx)
+            v = dk._row_argmin(d @ dv.T, d2, (dv * dv).sum(1), hx, xv, float(alpha))
+            S.append(np.arange(T))
+            V.append(lo + v)
+            C.append(np.maximum(np.linalg.norm(d - dv[v], axis=1) + alpha * np.linalg.norm(hx - xv[v], axis=1), MIN_COST))
+        src, dst, cost = np.concatenate(S), np.concatenate(V), np.concatenate(C)
+        if settings.rule == "cheapest_incoming":
+            order = np.lexsort((src, cost, dst))
+            first = np.ones(len(order), bool)
+            first[1:] = dst[order][1:] != dst[order][:-1]
+            keep = np.sort(order[first])
+            src, dst, cost = src[keep], dst[keep], cost[keep]
+        return dk.Docking(objects=objs, src=src, dst=dst, cost=cost, num_points=T, rule=settings.rule)
+    return dock
+
+
+def _refined_dock(lam: float, a0: float):
+    """``dock_refine``: :func:`vvn.network.dock.dock` with each docking object matched twice, the
+    second time around the prior moved by a smooth fit of the first matches' offsets."""
+    from scipy.interpolate import RBFInterpolator
+
+    dk = sys.modules["vvn.network.dock"]
+    from vvn.geometry.warps import box_affine
+    from vvn.network.edges import MIN_COST
+
+    def dock(net, positions, descriptors, box, rotation, settings=dk.DockSettings(), prior=None):
+        settings = dk.resolve_dock_settings(settings, net.settings)
+        alpha = net.alpha * settings.weight
+        x, d = np.asarray(positions, np.float64), np.asarray(descriptors, np.float64)
+        T = len(x)
+        objs = dk.docking_objects(net, rotation, settings.objects)
+        P = None
+        if settings.prior == "depth":
+            from vvn.network.depth_prior import lift_test_view, network_depth_prior
+
+            prior = network_depth_prior(net) if prior is None else prior
+            P = lift_test_view(prior, rotation, x, int(objs[0]), box=box)
+        d2, scale = (d * d).sum(1), float(np.ptp(x, 0).mean())
+        S, V, C = [], [], []
+        for j in objs.tolist():
+            lo, hi = int(net.offsets[j]), int(net.offsets[j + 1])
+            xv = np.ascontiguousarray(net.positions[lo:hi], np.float64)
+            dv = np.asarray(net.descriptors[lo:hi], np.float64)
+            hx = np.ascontiguousarray(box_affine(box, net.boxes[j])(x) if P is None else prior.project(j, P))
+            G, b2 = d @ dv.T, (dv * dv).sum(1)
+            v0 = dk._row_argmin(G, d2, b2, hx, xv, float(alpha * a0))
+            c0 = np.linalg.norm(d - dv[v0], axis=1) + alpha * a0 * np.linalg.norm(hx - xv[v0], axis=1)
+            keep = c0 <= np.median(c0)
+            field = RBFInterpolator(x[keep] / scale, (xv[v0] - hx)[keep], kernel="thin_plate_spline",
+                                    smoothing=lam * keep.sum())(x / scale)
+            h = np.ascontiguousarray(hx + field)
+            v = dk._row_argmin(G, d2, b2, h, xv, float(alpha))
+            S.append(np.arange(T))
+            V.append(lo + v)
+            C.append(np.maximum(np.linalg.norm(d - dv[v], axis=1) + alpha * np.linalg.norm(h - xv[v], axis=1), MIN_COST))
+        src, dst, cost = np.concatenate(S), np.concatenate(V), np.concatenate(C)
+        if settings.rule == "cheapest_incoming":  # as dock(): each docking node keeps its cheapest edge
+            order = np.lexsort((src, cost, dst))
+            first = np.ones(len(order), bool)
+            first[1:] = dst[order][1:] != dst[order][:-1]
+            keep = np.sort(order[first])
+            src, dst, cost = src[keep], dst[keep], cost[keep]
+        return dk.Docking(objects=objs, src=src, dst=dst, cost=cost, num_points=T, rule=settings.rule)
+    return dock
+
+
 class _TwoPassTransfer:
     """``transfer``: the aligner docks once with the hull lift; the test depth is then read from the
     docking objects' own lifts at those matches, and the test is docked again with it."""
@@ -343,6 +597,9 @@ def main() -> None:
         m = rep["methods"]["full"]
         out["levers"][lever] = {k: m[k] for k in ("chamfer", "rotation_deg", "depth_scale", "depth_correlation",
                                                                  "tilt_x_deg")}
+        if lv.kp_errors:  # kp_dock: how far the predicted test keypoints lie from the true ones
+            out["levers"][lever]["keypoint_error_px"] = float(np.median(lv.kp_errors))
+            lv.kp_errors = []
         print(f"{lever:16s} " + " ".join(f"{k} {v:.4f}" for k, v in out["levers"][lever].items()), file=sys.stderr,
               flush=True)
     print(json.dumps(out, indent=1))

@@ -33,6 +33,8 @@ from dataclasses import replace
 
 import numpy as np
 
+import _diag  # noqa: E402  (benchmarks/, on the path when run as a script)
+
 VARIANTS = ("network", "oracle", "oracle_visible", "network_visible", "oracle_visible_network_hidden",
             "oracle_warp0.4", "oracle_noise", "network_debias_true_warp0.4", "network_debias_true_warp0.25",
             "oracle_docking", "oracle_docking_nearest", "local_affine1.5", "local_affine2.5",
@@ -117,7 +119,7 @@ def main() -> None:
     from vvn.features import make_config
     from vvn.network.align import Aligner
     from vvn.network.build import BuildSettings
-    from vvn.reconstruct import ReconstructionSettings, reconstruct_from_alignment
+    from vvn.reconstruct import reconstruct_from_alignment
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("collection")
@@ -126,7 +128,7 @@ def main() -> None:
     ap.add_argument("--anchor-targets", action="store_true")
     ap.add_argument("--max-instances", type=int, default=None)
     ap.add_argument("--prior", default="tps", help="network build: the edges' warp prior (tps or depth)")
-    a = ap.parse_args()
+    a = _diag.add_loss_arguments(ap).parse_args()
     prep = prepare_network(a.collection, a.out, BuildSettings(k=a.k, features=make_config("sift"), prior=a.prior),
                            progress=False)
     aligner = Aligner(prep.net_dir)
@@ -135,7 +137,7 @@ def main() -> None:
     by_id = {i.id: i for i in col.instances}
     surfaces = {j: VisibleSurface(col.mirrored(by_id[iid]) if net.mirrored[j] else by_id[iid])
                 for j, iid in enumerate(net.instance_ids)}
-    st = ReconstructionSettings(anchor_targets=a.anchor_targets)
+    st = _diag.settings(a, anchor_targets=a.anchor_targets)
     rows = {v: [] for v in VARIANTS}
     tests = list(prep.split.test)[: a.max_instances]
     for iid in tests:

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _diag  # noqa: E402
 from bench_levers import VARIANTS  # noqa: E402
 
 
@@ -29,7 +30,7 @@ def main() -> None:
     from vvn.features import make_config
     from vvn.network.align import Aligner
     from vvn.network.build import BuildSettings
-    from vvn.reconstruct import ReconstructionSettings, reconstruct_from_alignment
+    from vvn.reconstruct import reconstruct_from_alignment
     from vvn.viz.pointcloud import render_views
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -40,7 +41,7 @@ def main() -> None:
     ap.add_argument("--objects", type=int, default=2)
     ap.add_argument("--features", default="sift")
     ap.add_argument("--weights", default=None)
-    a = ap.parse_args()
+    a = _diag.add_loss_arguments(ap).parse_args()
     prep = prepare_network(a.collection, a.out, BuildSettings(features=make_config(a.features, weights=a.weights)),
                            progress=False)
     from vvn.network.dock import DockSettings
@@ -53,7 +54,7 @@ def main() -> None:
             dock = {k[1:]: x for k, x in VARIANTS[v].items() if k.startswith("_")}
             aligner = Aligner(prep.net_dir, DockSettings(**dock))
             al, descs = aligner.align_views(inst.image, inst.mask, inst.camera.R, test_id=iid)
-            st = ReconstructionSettings(**{k: x for k, x in VARIANTS[v].items() if not k.startswith("_")})
+            st = _diag.settings(a, **{k: x for k, x in VARIANTS[v].items() if not k.startswith("_")})
             rec = reconstruct_from_alignment(aligner.network, al, inst.image, st, descriptors=descs,
                                              class_name=prep.collection.class_name, method=v)
             tru = true_points(rec.positions, rec.mirror, inst.truth)
