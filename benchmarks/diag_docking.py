@@ -44,7 +44,11 @@ matches for the duration of its run:
 * ``kp_lift`` (session 7): the test lift placed by those predicted keypoints instead of the mask
   box: its scale, translation and axis proportions fitted to them (as a network object's lift is
   to its annotated keypoints; ``kp_lift=box``: the scale and translation only), then the test is
-  docked again.
+  docked again;
+* ``true_lift`` / ``true_lift=W`` (session 7): an ORACLE, the test lift's depth replaced by ``W``
+  (default 1) of the way to the test view's TRUE depth (its visible surface at each grid point, in
+  the lift's units, about the lift's median depth); x and y stay the lift's. Truth as an input:
+  it measures what a better test lift could give, never a method.
 
 Usage::
 
@@ -114,6 +118,7 @@ class Levers:
             raise SystemExit("the network's objects are not the training split's")
         self.by_id = {i.id: i for i in col.instances}
         self.descriptors = None  # the current test view's (set while aligning)
+        self.view_meta = (None, False, 1.0, np.zeros(2))  # the view being aligned: id, mirrored, feature frame
         self.inner, self.test_keypoints = False, None  # kp_dock: the second alignment and its keypoints
         self.kp_errors = []  # kp_dock: (predicted, true) keypoint distances of the test images (scored only)
 
@@ -133,6 +138,8 @@ class Levers:
 
         def align_features(al, positions, descriptors, box, rotation, **kw):
             me.descriptors = np.asarray(descriptors, np.float64)
+            me.view_meta = (kw.get("test_id"), bool(kw.get("mirrored")), float(kw.get("feature_scale", 1.0)),
+                            np.asarray(kw.get("feature_offset", np.zeros(2)), np.float64))
             me.docking_view = (np.asarray(positions, np.float64), np.asarray(box, np.float64))
             a = align0(al, positions, descriptors, box, rotation, **kw)
             if not kw.get("mirrored"):
@@ -177,6 +184,8 @@ class Levers:
         elif name == "kp_dock":
             w, _, b = arg.partition("/")
             va.dock = _keypoint_dock(self, dock0, float(w), float(b or 1.0))
+        elif name == "true_lift":
+            dp.lift_test_view = self._true_lift(lift0, float(arg or 1.0))
         elif name == "kp_lift":
             dp.lift_test_view = self._keypoint_lift(lift0, arg != "box")
         elif name == "dock_refine":
@@ -219,6 +228,31 @@ class Levers:
             d = np.linalg.norm(kp - true, axis=1)
             self.kp_errors.extend(d[np.isfinite(d)].tolist())
         return kp
+
+    def _true_lift(self, lift0, w: float):
+        """``true_lift``: ``lift_test_view`` with its depth moved ``w`` of the way to the view's true depth."""
+        from vvn.evaluate.reconstruction import _surface_at
+
+        me, col = self, self.prep.collection
+
+        def lift(prior, rotation, positions, nearest, box=None):
+            P = lift0(prior, rotation, positions, nearest, box)
+            test_id, mirrored, fs, fo = me.view_meta
+            inst = me.by_id.get(str(test_id).removesuffix("~m"))
+            if inst is None or inst.truth is None:
+                return P
+            if mirrored:
+                inst = col.mirrored(inst)
+            R, x = np.asarray(rotation, np.float64), np.asarray(positions, np.float64)
+            X = _surface_at(np.asarray(inst.truth.visible_points, np.float64), x / fs + fo)
+            ok = np.isfinite(X).all(1)
+            s, _ = _box_camera(prior, R, nearest, box)
+            cam = P @ R.T  # object units of the lift
+            z = inst.truth.camera.s * inst.truth.camera.depth(X[ok]) * fs / s  # true depth, the lift's units
+            zt = z - np.median(z) + np.median(cam[ok, 2])
+            cam[ok, 2] = (1 - w) * cam[ok, 2] + w * zt
+            return cam @ R
+        return lift
 
     def _keypoint_lift(self, lift0, proportions: bool = True):
         """``kp_lift``: ``lift_test_view`` with the camera and proportions fitted to ``self.test_keypoints``."""
