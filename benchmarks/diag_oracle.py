@@ -17,7 +17,10 @@ network's matches moved away from that true-keypoint warp by ``C / (1 - C)`` of 
 
 ``oracle_docking`` (the network's own geodesics, but every test point docked by one edge per
 docking object to the grid point nearest its truth match there, instead of the box-prior docking
-match; ``oracle_docking_nearest``: to the nearest docking object only).
+match; ``oracle_docking_nearest``: to the nearest docking object only). ``truth_edges`` (session 7:
+the converse, the method's own docking followed by EXACT edges: each test point's cheapest docking
+match carried into every other network object by the truth correspondence, as if the network's
+edges were perfect).
 
 Usage::
 
@@ -37,7 +40,7 @@ import _diag  # noqa: E402  (benchmarks/, on the path when run as a script)
 
 VARIANTS = ("network", "oracle", "oracle_visible", "network_visible", "oracle_visible_network_hidden",
             "oracle_warp0.4", "oracle_noise", "network_debias_true_warp0.4", "network_debias_true_warp0.25",
-            "oracle_docking", "oracle_docking_nearest", "local_affine1.5", "local_affine2.5",
+            "oracle_docking", "oracle_docking_nearest", "truth_edges", "local_affine1.5", "local_affine2.5",
             *[f"network_only_{b}" for b in range(0, 180, 30)], *[f"oracle_only_{b}" for b in range(0, 180, 30)])
 
 
@@ -90,6 +93,42 @@ def local_affine(positions, m, radius):
     return out
 
 
+def truth_edges(ia, network, surfaces, views):
+    """(N, T, 2) matches through EXACT network edges from the method's own docking: each test point's
+    cheapest docking match, carried into every other network object by the truth correspondence of
+    ``vvn eval dense`` (3D keypoint fit, nearest visible surface point); NaN where not scored.
+    ``views`` maps a network object index to its (possibly mirrored) collection instance."""
+    from vvn.evaluate.correspondence import fit_keypoints_3d
+    from vvn.evaluate.reconstruction import _surface_at
+
+    N, T = ia.location.shape[:2]
+    out = np.full((N, T, 2), np.nan)
+    d = ia.docking
+    order = np.lexsort((d.cost, d.src))
+    first = np.ones(len(order), bool)
+    first[1:] = d.src[order][1:] != d.src[order][:-1]
+    src, dst = d.src[order[first]], d.dst[order[first]]
+    pos = np.asarray(network.positions, np.float64)
+    owner = np.searchsorted(np.asarray(network.offsets), dst, side="right") - 1
+    scales, offsets = np.asarray(network.feature_scales, np.float64), np.asarray(network.feature_offsets, np.float64)
+    for k in np.unique(owner).tolist():
+        sel = owner == k
+        t, xy = src[sel], pos[dst[sel]]
+        inst = views[k]
+        X = _surface_at(np.asarray(inst.truth.visible_points, np.float64), xy / scales[k] + offsets[k])
+        ok = np.isfinite(X).all(1)
+        out[k, t] = xy
+        for j, surf in surfaces.items():
+            if j == k:
+                continue
+            fit = fit_keypoints_3d(inst.truth.keypoints_3d, surf.keypoints_3d)
+            if fit is None or not ok.any():
+                continue
+            pix, _ = surf.nearest(fit(X[ok]))
+            out[j, t[ok]] = (pix - offsets[j]) * scales[j]
+    return out
+
+
 def oracle_docking(aligner, ia, G, objects):
     """(N, T, 2) geodesic matches from docking edges to the grid points nearest the truth matches."""
     from scipy.spatial import cKDTree
@@ -135,8 +174,8 @@ def main() -> None:
     net = aligner.network
     col = prep.collection
     by_id = {i.id: i for i in col.instances}
-    surfaces = {j: VisibleSurface(col.mirrored(by_id[iid]) if net.mirrored[j] else by_id[iid])
-                for j, iid in enumerate(net.instance_ids)}
+    views = {j: col.mirrored(by_id[iid]) if net.mirrored[j] else by_id[iid] for j, iid in enumerate(net.instance_ids)}
+    surfaces = {j: VisibleSurface(v) for j, v in views.items()}
     st = _diag.settings(a, anchor_targets=a.anchor_targets)
     rows = {v: [] for v in VARIANTS}
     tests = list(prep.split.test)[: a.max_instances]
@@ -163,6 +202,8 @@ def main() -> None:
             loc["oracle_noise"] = np.where(scored[..., None], G + sig[:, None, None] * rng.normal(size=G.shape), m)
             for c in (0.4, 0.25):
                 loc[f"network_debias_true_warp{c}"] = np.where(scored[..., None], m + c / (1 - c) * (m - Wp), m)
+            E = truth_edges(ia, net, surfaces, views)
+            loc["truth_edges"] = np.where(np.isfinite(E).all(2)[..., None], E, m)
             for v, objs in (("oracle_docking", ia.docking.objects), ("oracle_docking_nearest", ia.docking.objects[:1])):
                 loc[v] = oracle_docking(aligner, ia, G, objs)
             from vvn.geometry.rotations import rotation_angle_deg
