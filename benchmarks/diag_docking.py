@@ -120,7 +120,7 @@ class Levers:
         self.descriptors = None  # the current test view's (set while aligning)
         self.view_meta = (None, False, 1.0, np.zeros(2))  # the view being aligned: id, mirrored, feature frame
         self.inner, self.test_keypoints = False, None  # kp_dock: the second alignment and its keypoints
-        self.kp_errors = []  # kp_dock: (predicted, true) keypoint distances of the test images (scored only)
+        self.kp_errors = []  # kp_dock, kp_lift: predicted-to-true keypoint distances of the test images (scored only)
 
     # ---------------------------------------------------------------- the swaps
     @contextlib.contextmanager
@@ -191,7 +191,7 @@ class Levers:
         elif name == "dock_refine":
             lam, _, a0 = arg.partition("/")
             va.dock = _refined_dock(float(lam), float(a0 or 1.0))
-        elif name not in ("default", "blend", "detilt", "detilt_pitch", "soft", "kp_dock"):
+        elif name not in ("default", "blend", "detilt", "detilt_pitch", "soft"):
             raise SystemExit(f"unknown lever {lever!r}")
         try:
             yield
