@@ -1,0 +1,189 @@
+"""How good the docking matches are, and whether anything in the docking cost could pick better ones.
+
+DIAGNOSTIC, for TUNING collections only (docs/fidelity.md section 2g): every test object of DIR is
+docked as the default aligner docks it (its estimated camera, the depth prior's lift, the 5 objects
+nearest in pose), and each docking object's candidates are scored against the truth match of
+``vvn eval dense`` (the true surface point carried into that model by the 3D keypoint fit, then the
+nearest visible surface point; truth only scores here, except where said):
+
+* ``recall``: how often the grid point nearest the truth match is among the K cheapest candidates
+  of the docking cost ``||d_t - d_v|| + alpha_d ||x_v - h(x_t)||``;
+* ``argmin``: the error of the cost's choice (the method's docking match, before the docking rule);
+* ``smooth``: the choice with a truncated-L1 smoothness between the offsets (from the prior's
+  prediction) of 4-neighbouring test grid points added, iterated conditional modes, per ``--betas``;
+* ``learned``: the top ``--top`` candidates reranked by a gradient-boosted classifier of their cost
+  terms (descriptor distance and its margin, prior distance, rank, offset, positions in the two
+  boxes) trained to find the truth candidate on the TRAINING objects, each docked to the 5 objects
+  nearest in pose of OTHER models (truth of training models only, as ``vvn.features.learned``);
+* ``best_of_top``: the truth's own pick among the top candidates (the ceiling of any reranking).
+
+Usage::
+
+    .venv/bin/python benchmarks/diag_dock_match.py DIR --out OUT [--top 10] [--betas 0.01,0.04]
+
+Prints one JSON object: for each choice the median and mean error (px, 150-px frames) over the
+visible, scored (test point, docking object) pairs, and the share within one grid step (8 px); the
+recall; the median descriptor distance of the cost's choice and of the truth's grid point.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from types import SimpleNamespace
+
+import numpy as np
+
+import _diag
+
+STEP = 8.0  # the grid stride (px of the resized frame)
+FEATURES = ("descriptor_distance", "descriptor_margin", "prior_distance", "cost_margin", "rank", "offset_x",
+            "offset_y", "test_x", "test_y", "candidate_x", "candidate_y", "second_best_gap")
+
+
+class DockCandidates:
+    """The docking candidates of one view in each of its docking objects (the aligner's docking cost)."""
+
+    def __init__(self, aligner, inst, rotation, objects, top):
+        from vvn.network.align import feature_box
+        from vvn.network.depth_prior import lift_test_view
+
+        net, self.top = aligner.network, top
+        f = aligner.features(inst.image, inst.mask)
+        self.features = f
+        x, D = f.positions, np.asarray(f.descriptors, np.float64)
+        box = feature_box(f, inst.mask)
+        alpha = net.alpha * aligner.dock_settings.weight
+        P = lift_test_view(aligner.depth_prior, rotation, x, int(objects[0]), box=box)
+        self.per_object = []
+        for j in objects:
+            lo, hi = int(net.offsets[j]), int(net.offsets[j + 1])
+            xv = np.asarray(net.positions[lo:hi], np.float64)
+            dv = np.asarray(net.descriptors[lo:hi], np.float64)
+            hx = aligner.depth_prior.project(int(j), P)
+            dd = np.sqrt(np.maximum((D * D).sum(1)[:, None] + (dv * dv).sum(1)[None] - 2 * D @ dv.T, 0))
+            off = xv[None] - hx[:, None]  # (T, M, 2) offset of every candidate from the prior's prediction
+            E = dd + alpha * np.linalg.norm(off, axis=2)
+            self.per_object.append((int(j), xv, E, off, dd, self._features(x, box, xv, np.asarray(net.boxes[j]), dd, off, E)))
+
+    def _features(self, x, box, xv, jbox, dd, off, E):
+        T, K = len(x), self.top
+        top = np.argsort(E, 1, kind="stable")[:, :K]
+        t, v = np.repeat(np.arange(T), K), top.ravel()
+        bw, jw = np.maximum(box[2:] - box[:2], 1), np.maximum(jbox[2:] - jbox[:2], 1)
+        dsort = np.sort(dd, 1)
+        F = np.c_[dd[t, v], dd[t, v] - dsort[t, 0], np.linalg.norm(off[t, v], axis=1), E[t, v] - E.min(1)[t],
+                  np.tile(np.arange(K), T), off[t, v] / jw, (x[t] - box[:2]) / bw, (xv[v] - jbox[:2]) / jw,
+                  dsort[t, 1] - dsort[t, 0]]
+        return top, F
+
+
+def truth(inst, f, net, surfaces):
+    """(N, T, 2) truth matches and (N, T) hidden flags of one view (``diag_oracle.truth_matches``)."""
+    from diag_oracle import truth_matches
+
+    a = SimpleNamespace(location=np.zeros((net.num_objects, len(f.positions), 2)), feature_offset=f.offset,
+                        feature_scale=f.scale, positions=f.positions, test_original=lambda: f.positions / f.scale + f.offset)
+    G, H, _ = truth_matches(inst, a, net, surfaces)
+    return G, H
+
+
+def smooth_choice(x, E, off, beta, tau=2 * STEP, sweeps=8):
+    """(T,) candidates minimising the cost plus ``beta`` x the truncated-L1 offset differences of
+    4-neighbouring grid points (iterated conditional modes from the cost's argmin)."""
+    from scipy.spatial import cKDTree
+
+    v = np.argmin(E, 1)
+    if beta <= 0:
+        return v
+    pairs = cKDTree(x).query_pairs(1.05 * STEP, output_type="ndarray")
+    for _ in range(sweeps):
+        cur = off[np.arange(len(x)), v]
+        S = np.zeros_like(E)
+        for p, q in ((pairs[:, 0], pairs[:, 1]), (pairs[:, 1], pairs[:, 0])):
+            np.add.at(S, p, np.minimum(np.abs(off[p] - cur[q][:, None]).sum(2), tau))
+        nv = np.argmin(E + beta * S, 1)
+        if np.array_equal(nv, v):
+            break
+        v = nv
+    return v
+
+
+def main() -> None:
+    from sklearn.ensemble import HistGradientBoostingClassifier
+
+    from vvn.evaluate.correspondence import VisibleSurface
+    from vvn.geometry.rotations import pairwise_pose_distance
+    from vvn.network.dock import docking_objects
+
+    ap = _diag.parser(__doc__)
+    ap.add_argument("--top", type=int, default=10, help="candidates per test point and docking object")
+    ap.add_argument("--betas", default="0.01,0.04", help="smoothness weights of the 'smooth' choice")
+    ap.add_argument("--train-max", type=int, default=64, help="training objects the reranker learns from")
+    a = ap.parse_args()
+    prep, al = _diag.prepared(a)
+    net, col = al.network, prep.collection
+    by = {i.id: i for i in col.instances}
+    views = {j: col.mirrored(by[iid]) if net.mirrored[j] else by[iid] for j, iid in enumerate(net.instance_ids)}
+    surfaces = {j: VisibleSurface(v) for j, v in views.items()}
+    model_of = np.array([by[iid].source_id for iid in net.instance_ids])
+    n_dock = al.dock_settings.objects
+
+    def labelled(inst, objects):
+        """[(candidates' features (T*K, F), truth label (T*K,), errors (T, K), visible & scored (T,),
+        the cost (T, M), offsets, positions)] per docking object."""
+        c = DockCandidates(al, inst, inst.camera.R, objects, a.top)
+        G, H = truth(inst, c.features, net, surfaces)
+        out = []
+        for j, xv, E, off, dd, (top, F) in c.per_object:
+            ok = np.isfinite(G[j]).all(1) & ~H[j]
+            nearest = np.argmin(np.linalg.norm(G[j][:, None] - xv[None], axis=2), 1)
+            T = np.arange(len(ok))
+            dists = np.c_[dd[T, np.argmin(E, 1)], dd[T, nearest]]  # descriptor distance of the choice, of the truth
+            out.append((F, (top == nearest[:, None]).ravel(), np.linalg.norm(xv[top] - G[j][:, None], axis=2), ok,
+                        E, off, c.features.positions, xv, G[j], dists))
+        return out
+
+    # the reranker: TRAINING objects docked to other models' objects, labelled with their truth
+    Xs, ys = [], []
+    for iid in [i for i in prep.split.train][: a.train_max]:
+        inst = by[iid]
+        d = pairwise_pose_distance(inst.camera.R[None], np.asarray(net.rotations))[0]
+        objs = [int(j) for j in np.argsort(d, kind="stable") if model_of[j] != inst.source_id][:n_dock]
+        for F, lab, _, ok, *_ in labelled(inst, objs):
+            keep = np.repeat(ok, a.top)
+            Xs.append(F[keep])
+            ys.append(lab[keep])
+    clf = HistGradientBoostingClassifier(max_iter=300, learning_rate=0.1, random_state=0).fit(
+        np.concatenate(Xs), np.concatenate(ys))
+    betas = [float(b) for b in a.betas.split(",") if b]
+    errors = {k: [] for k in ("argmin", *[f"smooth_{b:g}" for b in betas], "learned", "best_of_top")}
+    ranks, dists = [], []
+    for iid in prep.split.test[: a.max_instances]:
+        inst = by[iid]
+        for F, lab, err, ok, E, off, x, xv, Gj, dd in labelled(inst, docking_objects(net, inst.camera.R, n_dock)):
+            T = len(ok)
+            dists.append(dd[ok])
+            ranks.extend(np.where(lab.reshape(T, -1).any(1), lab.reshape(T, -1).argmax(1), a.top)[ok].tolist())
+            errors["argmin"].extend(err[ok, 0].tolist())
+            for b in betas:
+                v = smooth_choice(x, E, off, b)
+                errors[f"smooth_{b:g}"].extend(np.linalg.norm(xv[v] - Gj, axis=1)[ok].tolist())
+            p = clf.predict_proba(F)[:, 1].reshape(T, -1)
+            errors["learned"].extend(err[np.arange(T), np.argmax(p, 1)][ok].tolist())
+            errors["best_of_top"].extend(err[ok].min(1).tolist())
+    ranks = np.asarray(ranks)
+    out = {"collection": a.collection, "pairs": int(len(ranks)), "top": a.top, "train_candidates": int(sum(map(len, ys))),
+           "features": FEATURES,
+           "recall": {f"top{k}": float(np.mean(ranks < k)) for k in (1, 3, 5, a.top) if k <= a.top},
+           "descriptor_distance": dict(zip(("argmin", "truth"), np.median(np.concatenate(dists), 0).tolist())),
+           "errors": {k: {"median_px": float(np.median(e)), "mean_px": float(np.mean(e)),
+                          "within_step": float(np.mean(np.asarray(e) < STEP))} for k, e in errors.items()}}
+    for k, e in out["errors"].items():
+        print(f"{k:14s} median {e['median_px']:.2f} px  mean {e['mean_px']:.2f}  within a step {e['within_step']:.2f}",
+              file=sys.stderr)
+    print(json.dumps(out, indent=1))
+
+
+if __name__ == "__main__":
+    main()
