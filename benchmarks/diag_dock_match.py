@@ -17,6 +17,11 @@ nearest visible surface point; truth only scores here, except where said):
   nearest in pose of OTHER models (truth of training models only, as ``vvn.features.learned``);
 * ``best_of_top``: the truth's own pick among the top candidates (the ceiling of any reranking).
 
+With ``--extra mobilenet --weights W`` a second descriptor (the same grid, extracted from the same
+images: the test view's and every network object's, mirrored ones from the mirrored image) adds
+``with_extra_<w>``, the argmin of the cost with ``w`` x its descriptor distance added, for each of
+``--extra-weights``, and its distance becomes one more feature of the reranker.
+
 Usage::
 
     .venv/bin/python benchmarks/diag_dock_match.py DIR --out OUT [--top 10] [--betas 0.01,0.04]
@@ -44,7 +49,7 @@ FEATURES = ("descriptor_distance", "descriptor_margin", "prior_distance", "cost_
 class DockCandidates:
     """The docking candidates of one view in each of its docking objects (the aligner's docking cost)."""
 
-    def __init__(self, aligner, inst, rotation, objects, top):
+    def __init__(self, aligner, inst, rotation, objects, top, extra=None):
         from vvn.network.align import feature_box
         from vvn.network.depth_prior import lift_test_view
 
@@ -56,6 +61,7 @@ class DockCandidates:
         alpha = net.alpha * aligner.dock_settings.weight
         P = lift_test_view(aligner.depth_prior, rotation, x, int(objects[0]), box=box)
         self.per_object = []
+        De = None if extra is None else extra.view(inst)
         for j in objects:
             lo, hi = int(net.offsets[j]), int(net.offsets[j + 1])
             xv = np.asarray(net.positions[lo:hi], np.float64)
@@ -64,9 +70,11 @@ class DockCandidates:
             dd = np.sqrt(np.maximum((D * D).sum(1)[:, None] + (dv * dv).sum(1)[None] - 2 * D @ dv.T, 0))
             off = xv[None] - hx[:, None]  # (T, M, 2) offset of every candidate from the prior's prediction
             E = dd + alpha * np.linalg.norm(off, axis=2)
-            self.per_object.append((int(j), xv, E, off, dd, self._features(x, box, xv, np.asarray(net.boxes[j]), dd, off, E)))
+            de = None if De is None else _distances(De, extra.network(int(j)))
+            self.per_object.append((int(j), xv, E, off, dd, de,
+                                    self._features(x, box, xv, np.asarray(net.boxes[j]), dd, off, E, de)))
 
-    def _features(self, x, box, xv, jbox, dd, off, E):
+    def _features(self, x, box, xv, jbox, dd, off, E, de=None):
         T, K = len(x), self.top
         top = np.argsort(E, 1, kind="stable")[:, :K]
         t, v = np.repeat(np.arange(T), K), top.ravel()
@@ -75,7 +83,36 @@ class DockCandidates:
         F = np.c_[dd[t, v], dd[t, v] - dsort[t, 0], np.linalg.norm(off[t, v], axis=1), E[t, v] - E.min(1)[t],
                   np.tile(np.arange(K), T), off[t, v] / jw, (x[t] - box[:2]) / bw, (xv[v] - jbox[:2]) / jw,
                   dsort[t, 1] - dsort[t, 0]]
+        if de is not None:
+            F = np.c_[F, de[t, v], de[t, v] - de.min(1)[t]]
         return top, F
+
+
+def _distances(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """(T, M) Euclidean distances between the rows of A (T, D) and B (M, D)."""
+    return np.sqrt(np.maximum((A * A).sum(1)[:, None] + (B * B).sum(1)[None] - 2 * A @ B.T, 0))
+
+
+class ExtraDescriptors:
+    """A second descriptor on the same grid, for test views and (cached) network objects."""
+
+    def __init__(self, backend: str, weights: str | None, net, views):
+        from vvn.features import make_config
+
+        self.config = make_config(backend, weights=weights)
+        self.net, self.views, self.cache = net, views, {}
+
+    def view(self, inst) -> np.ndarray:
+        return np.asarray(self.config.extract(inst.image, inst.mask).descriptors, np.float64)
+
+    def network(self, j: int) -> np.ndarray:
+        if j not in self.cache:
+            f = self.config.extract(self.views[j].image, self.views[j].mask)
+            lo, hi = int(self.net.offsets[j]), int(self.net.offsets[j + 1])
+            if not np.allclose(f.positions, np.asarray(self.net.positions[lo:hi])):
+                raise SystemExit(f"network object {j}: the {self.config.backend} grid differs from the network's")
+            self.cache[j] = np.asarray(f.descriptors, np.float64)
+        return self.cache[j]
 
 
 def truth(inst, f, net, surfaces):
@@ -120,6 +157,9 @@ def main() -> None:
     ap.add_argument("--top", type=int, default=10, help="candidates per test point and docking object")
     ap.add_argument("--betas", default="0.01,0.04", help="smoothness weights of the 'smooth' choice")
     ap.add_argument("--train-max", type=int, default=64, help="training objects the reranker learns from")
+    ap.add_argument("--extra", default=None, help="a second descriptor backend (e.g. mobilenet)")
+    ap.add_argument("--weights", default=None, help="the second backend's weights")
+    ap.add_argument("--extra-weights", default="0.5,1,2", help="weights of the second descriptor's distance")
     a = ap.parse_args()
     prep, al = _diag.prepared(a)
     net, col = al.network, prep.collection
@@ -127,21 +167,23 @@ def main() -> None:
     views = {j: col.mirrored(by[iid]) if net.mirrored[j] else by[iid] for j, iid in enumerate(net.instance_ids)}
     surfaces = {j: VisibleSurface(v) for j, v in views.items()}
     model_of = np.array([by[iid].source_id for iid in net.instance_ids])
+    extra = None if a.extra is None else ExtraDescriptors(a.extra, a.weights, net, views)
+    ew = [float(w) for w in a.extra_weights.split(",") if w] if extra is not None else []
     n_dock = al.dock_settings.objects
 
     def labelled(inst, objects):
         """[(candidates' features (T*K, F), truth label (T*K,), errors (T, K), visible & scored (T,),
         the cost (T, M), offsets, positions)] per docking object."""
-        c = DockCandidates(al, inst, inst.camera.R, objects, a.top)
+        c = DockCandidates(al, inst, inst.camera.R, objects, a.top, extra)
         G, H = truth(inst, c.features, net, surfaces)
         out = []
-        for j, xv, E, off, dd, (top, F) in c.per_object:
+        for j, xv, E, off, dd, de, (top, F) in c.per_object:
             ok = np.isfinite(G[j]).all(1) & ~H[j]
             nearest = np.argmin(np.linalg.norm(G[j][:, None] - xv[None], axis=2), 1)
             T = np.arange(len(ok))
             dists = np.c_[dd[T, np.argmin(E, 1)], dd[T, nearest]]  # descriptor distance of the choice, of the truth
             out.append((F, (top == nearest[:, None]).ravel(), np.linalg.norm(xv[top] - G[j][:, None], axis=2), ok,
-                        E, off, c.features.positions, xv, G[j], dists))
+                        E, off, c.features.positions, xv, G[j], dists, de))
         return out
 
     # the reranker: TRAINING objects docked to other models' objects, labelled with their truth
@@ -157,13 +199,17 @@ def main() -> None:
     clf = HistGradientBoostingClassifier(max_iter=300, learning_rate=0.1, random_state=0).fit(
         np.concatenate(Xs), np.concatenate(ys))
     betas = [float(b) for b in a.betas.split(",") if b]
-    errors = {k: [] for k in ("argmin", *[f"smooth_{b:g}" for b in betas], "learned", "best_of_top")}
+    errors = {k: [] for k in ("argmin", *[f"smooth_{b:g}" for b in betas], *[f"with_extra_{w:g}" for w in ew],
+                              "learned", "best_of_top")}
     ranks, dists = [], []
     for iid in prep.split.test[: a.max_instances]:
         inst = by[iid]
-        for F, lab, err, ok, E, off, x, xv, Gj, dd in labelled(inst, docking_objects(net, inst.camera.R, n_dock)):
+        for F, lab, err, ok, E, off, x, xv, Gj, dd, de in labelled(inst, docking_objects(net, inst.camera.R, n_dock)):
             T = len(ok)
             dists.append(dd[ok])
+            for w in ew:
+                v = np.argmin(E + w * de, 1)
+                errors[f"with_extra_{w:g}"].extend(np.linalg.norm(xv[v] - Gj, axis=1)[ok].tolist())
             ranks.extend(np.where(lab.reshape(T, -1).any(1), lab.reshape(T, -1).argmax(1), a.top)[ok].tolist())
             errors["argmin"].extend(err[ok, 0].tolist())
             for b in betas:
@@ -174,7 +220,8 @@ def main() -> None:
             errors["best_of_top"].extend(err[ok].min(1).tolist())
     ranks = np.asarray(ranks)
     out = {"collection": a.collection, "pairs": int(len(ranks)), "top": a.top, "train_candidates": int(sum(map(len, ys))),
-           "features": FEATURES,
+           "features": FEATURES + (("extra_distance", "extra_margin") if extra is not None else ()),
+           "extra": a.extra,
            "recall": {f"top{k}": float(np.mean(ranks < k)) for k in (1, 3, 5, a.top) if k <= a.top},
            "descriptor_distance": dict(zip(("argmin", "truth"), np.median(np.concatenate(dists), 0).tolist())),
            "errors": {k: {"median_px": float(np.median(e)), "mean_px": float(np.mean(e)),
