@@ -20,7 +20,9 @@ nearest visible surface point; truth only scores here, except where said):
 With ``--extra mobilenet --weights W`` a second descriptor (the same grid, extracted from the same
 images: the test view's and every network object's, mirrored ones from the mirrored image) adds
 ``with_extra_<w>``, the argmin of the cost with ``w`` x its descriptor distance added, for each of
-``--extra-weights``, and its distance becomes one more feature of the reranker.
+``--extra-weights``, and its distance becomes one more feature of the reranker. With ``--raw`` the
+reranker also sees the element-wise absolute differences of the two points' descriptors (a learned
+metric, non-linear).
 
 Usage::
 
@@ -49,7 +51,7 @@ FEATURES = ("descriptor_distance", "descriptor_margin", "prior_distance", "cost_
 class DockCandidates:
     """The docking candidates of one view in each of its docking objects (the aligner's docking cost)."""
 
-    def __init__(self, aligner, inst, rotation, objects, top, extra=None):
+    def __init__(self, aligner, inst, rotation, objects, top, extra=None, raw=False):
         from vvn.network.align import feature_box
         from vvn.network.depth_prior import lift_test_view
 
@@ -71,8 +73,14 @@ class DockCandidates:
             off = xv[None] - hx[:, None]  # (T, M, 2) offset of every candidate from the prior's prediction
             E = dd + alpha * np.linalg.norm(off, axis=2)
             de = None if De is None else _distances(De, extra.network(int(j)))
-            self.per_object.append((int(j), xv, E, off, dd, de,
-                                    self._features(x, box, xv, np.asarray(net.boxes[j]), dd, off, E, de)))
+            top, F = self._features(x, box, xv, np.asarray(net.boxes[j]), dd, off, E, de)
+            if raw:  # the descriptors' element-wise differences (and the second descriptor's)
+                t, v = np.repeat(np.arange(len(x)), top.shape[1]), top.ravel()
+                parts = [F, np.abs(D[t] - dv[v])]
+                if De is not None:
+                    parts.append(np.abs(De[t] - extra.network(int(j))[v]))
+                F = np.concatenate(parts, axis=1).astype(np.float32)
+            self.per_object.append((int(j), xv, E, off, dd, de, (top, F)))
 
     def _features(self, x, box, xv, jbox, dd, off, E, de=None):
         T, K = len(x), self.top
@@ -160,6 +168,7 @@ def main() -> None:
     ap.add_argument("--extra", default=None, help="a second descriptor backend (e.g. mobilenet)")
     ap.add_argument("--weights", default=None, help="the second backend's weights")
     ap.add_argument("--extra-weights", default="0.5,1,2", help="weights of the second descriptor's distance")
+    ap.add_argument("--raw", action="store_true", help="the reranker also sees the descriptors' element-wise differences")
     a = ap.parse_args()
     prep, al = _diag.prepared(a)
     net, col = al.network, prep.collection
@@ -174,7 +183,7 @@ def main() -> None:
     def labelled(inst, objects):
         """[(candidates' features (T*K, F), truth label (T*K,), errors (T, K), visible & scored (T,),
         the cost (T, M), offsets, positions)] per docking object."""
-        c = DockCandidates(al, inst, inst.camera.R, objects, a.top, extra)
+        c = DockCandidates(al, inst, inst.camera.R, objects, a.top, extra, a.raw)
         G, H = truth(inst, c.features, net, surfaces)
         out = []
         for j, xv, E, off, dd, de, (top, F) in c.per_object:
