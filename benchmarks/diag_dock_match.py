@@ -15,7 +15,13 @@ nearest visible surface point; truth only scores here, except where said):
   terms (descriptor distance and its margin, prior distance, rank, offset, positions in the two
   boxes) trained to find the truth candidate on the TRAINING objects, each docked to the 5 objects
   nearest in pose of OTHER models (truth of training models only, as ``vvn.features.learned``);
-* ``best_of_top``: the truth's own pick among the top candidates (the ceiling of any reranking).
+* ``best_of_top``: the truth's own pick among the top candidates (the ceiling of any reranking);
+* ``prior``: the depth prior's prediction itself (no descriptor);
+* ``silhouette_<lam>`` / ``silhouette_prior_<lam>``: the argmin, and the prediction, with the
+  prediction first corrected by the masks: the test mask's boundary, carried into the docking
+  object by the same prior, is fitted onto that object's mask boundary by a smoothing thin-plate
+  spline (smoothing ``lam`` x points; iterated closest points both ways, 10 rounds), and the map is
+  applied to the grid's predictions (``--silhouette 0.01,1``).
 
 With ``--extra mobilenet --weights W`` a second descriptor (the same grid, extracted from the same
 images: the test view's and every network object's, mirrored ones from the mirrored image) adds
@@ -80,7 +86,8 @@ class DockCandidates:
                 if De is not None:
                     parts.append(np.abs(De[t] - extra.network(int(j))[v]))
                 F = np.concatenate(parts, axis=1).astype(np.float32)
-            self.per_object.append((int(j), xv, E, off, dd, de, (top, F)))
+            self.per_object.append((int(j), xv, E, off, dd, de, (top, F), hx))
+        self.box, self.inst, self.P, self.alpha, self.aligner = box, inst, P, alpha, aligner
 
     def _features(self, x, box, xv, jbox, dd, off, E, de=None):
         T, K = len(x), self.top
@@ -94,6 +101,29 @@ class DockCandidates:
         if de is not None:
             F = np.c_[F, de[t, v], de[t, v] - de.min(1)[t]]
         return top, F
+
+
+def _boundary(mask: np.ndarray) -> np.ndarray:
+    """(K, 2) (x, y) of a mask's boundary pixels (4-neighbourhood), every second one."""
+    inner = mask & np.roll(mask, 1, 0) & np.roll(mask, -1, 0) & np.roll(mask, 1, 1) & np.roll(mask, -1, 1)
+    y, x = np.nonzero(mask & ~inner)
+    return np.c_[x, y].astype(np.float64)[::2]
+
+
+def silhouette_map(c: np.ndarray, B: np.ndarray, lam: float, rounds: int = 10):
+    """A smooth map f (a function of (K, 2) points) with f(c) on the boundary B: a thin-plate spline
+    with smoothing ``lam`` x points, refitted ``rounds`` times to the closest points both ways."""
+    from scipy.interpolate import RBFInterpolator
+    from scipy.spatial import cKDTree
+
+    tb, cur, sc = cKDTree(B), c.copy(), float(np.ptp(c, 0).mean()) or 1.0
+    for _ in range(rounds):
+        i1 = tb.query(cur)[1]
+        i2 = cKDTree(cur).query(B)[1]
+        src, dst = np.r_[c, c[i2]], np.r_[B[i1], B]
+        f = RBFInterpolator(src / sc, dst, kernel="thin_plate_spline", smoothing=lam * len(src))
+        cur = f(c / sc)
+    return lambda p: f(p / sc)
 
 
 def _distances(A: np.ndarray, B: np.ndarray) -> np.ndarray:
@@ -169,6 +199,7 @@ def main() -> None:
     ap.add_argument("--weights", default=None, help="the second backend's weights")
     ap.add_argument("--extra-weights", default="0.5,1,2", help="weights of the second descriptor's distance")
     ap.add_argument("--raw", action="store_true", help="the reranker also sees the descriptors' element-wise differences")
+    ap.add_argument("--silhouette", default="", help="smoothing of the silhouette-corrected prior (e.g. 0.01,1)")
     a = ap.parse_args()
     prep, al = _diag.prepared(a)
     net, col = al.network, prep.collection
@@ -186,13 +217,31 @@ def main() -> None:
         c = DockCandidates(al, inst, inst.camera.R, objects, a.top, extra, a.raw)
         G, H = truth(inst, c.features, net, surfaces)
         out = []
-        for j, xv, E, off, dd, de, (top, F) in c.per_object:
+        for j, xv, E, off, dd, de, (top, F), hx in c.per_object:
             ok = np.isfinite(G[j]).all(1) & ~H[j]
             nearest = np.argmin(np.linalg.norm(G[j][:, None] - xv[None], axis=2), 1)
             T = np.arange(len(ok))
             dists = np.c_[dd[T, np.argmin(E, 1)], dd[T, nearest]]  # descriptor distance of the choice, of the truth
             out.append((F, (top == nearest[:, None]).ravel(), np.linalg.norm(xv[top] - G[j][:, None], axis=2), ok,
-                        E, off, c.features.positions, xv, G[j], dists, de))
+                        E, off, c.features.positions, xv, G[j], dists, de, (c, j, hx, dd)))
+        return out
+
+    def silhouette_errors(c, j, hx, dd, xv, Gj, ok):
+        """{name: errors} of the silhouette-corrected prior and its argmin, for each smoothing."""
+        from vvn.network.depth_prior import lift_test_view, resized_mask
+
+        f = c.features
+        cb = _boundary(resized_mask(c.inst.mask, f.scale, f.offset, f.size))
+        hc = al.depth_prior.project(j, lift_test_view(al.depth_prior, c.inst.camera.R, cb, int(c.per_object[0][0]),
+                                                      box=c.box))
+        B = _boundary(resized_mask(views[j].mask, float(net.feature_scales[j]), np.asarray(net.feature_offsets[j]),
+                                   net.sizes[j]))
+        out = {}
+        for lam in lams:
+            h = silhouette_map(hc, B, lam)(hx)
+            v = np.argmin(dd + c.alpha * np.linalg.norm(h[:, None] - xv[None], axis=2), 1)
+            out[f"silhouette_prior_{lam:g}"] = np.linalg.norm(h - Gj, axis=1)[ok]
+            out[f"silhouette_{lam:g}"] = np.linalg.norm(xv[v] - Gj, axis=1)[ok]
         return out
 
     # the reranker: TRAINING objects docked to other models' objects, labelled with their truth
@@ -208,14 +257,20 @@ def main() -> None:
     clf = HistGradientBoostingClassifier(max_iter=300, learning_rate=0.1, random_state=0).fit(
         np.concatenate(Xs), np.concatenate(ys))
     betas = [float(b) for b in a.betas.split(",") if b]
+    lams = [float(x) for x in a.silhouette.split(",") if x]
     errors = {k: [] for k in ("argmin", *[f"smooth_{b:g}" for b in betas], *[f"with_extra_{w:g}" for w in ew],
-                              "learned", "best_of_top")}
+                              "learned", "best_of_top", "prior", *[f"silhouette_prior_{x:g}" for x in lams],
+                              *[f"silhouette_{x:g}" for x in lams])}
     ranks, dists = [], []
     for iid in prep.split.test[: a.max_instances]:
         inst = by[iid]
-        for F, lab, err, ok, E, off, x, xv, Gj, dd, de in labelled(inst, docking_objects(net, inst.camera.R, n_dock)):
+        for F, lab, err, ok, E, off, x, xv, Gj, dd, de, (c, j, hx, dmat) in labelled(
+                inst, docking_objects(net, inst.camera.R, n_dock)):
             T = len(ok)
             dists.append(dd[ok])
+            errors["prior"].extend(np.linalg.norm(hx - Gj, axis=1)[ok].tolist())
+            for k, e in (silhouette_errors(c, j, hx, dmat, xv, Gj, ok) if lams else {}).items():
+                errors[k].extend(e.tolist())
             for w in ew:
                 v = np.argmin(E + w * de, 1)
                 errors[f"with_extra_{w:g}"].extend(np.linalg.norm(xv[v] - Gj, axis=1)[ok].tolist())
