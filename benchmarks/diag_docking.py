@@ -479,17 +479,15 @@ class Levers:
         return lift
 
 
-def _keypoint_dock(levers: Levers, dock0, w: float, blend: float):
-    """``kp_dock``: :func:`vvn.network.dock.dock` whose prior is the thin-plate spline from the test's
-    predicted keypoints (``levers.test_keypoints``) to each docking object's; ``dock0`` while none."""
+def _object_dock(match):
+    """A :func:`vvn.network.dock.dock` whose per-object matching is ``match(j, x, hx, G, d2, b2, xv, alpha)``
+    -> ``(v (T,) candidate indices, cost (T,))``, ``hx`` (T, 2) being the prior's prediction in object
+    j, ``G = d @ dv.T``; the rest (docking objects, the prior, the docking rule) as dock() does it."""
     dk = sys.modules["vvn.network.dock"]
-    from vvn.geometry.warps import box_affine, usable_control_points, ThinPlateSplineWarp
+    from vvn.geometry.warps import box_affine
     from vvn.network.edges import MIN_COST
 
     def dock(net, positions, descriptors, box, rotation, settings=dk.DockSettings(), prior=None):
-        kp = levers.test_keypoints
-        if kp is None:
-            return dock0(net, positions, descriptors, box, rotation, settings, prior=prior)
         settings = dk.resolve_dock_settings(settings, net.settings)
         x, d = np.asarray(positions, np.float64), np.asarray(descriptors, np.float64)
         T = len(x)
@@ -506,25 +504,40 @@ def _keypoint_dock(levers: Levers, dock0, w: float, blend: float):
             lo, hi = int(net.offsets[j]), int(net.offsets[j + 1])
             xv = np.ascontiguousarray(net.positions[lo:hi], np.float64)
             dv = np.asarray(net.descriptors[lo:hi], np.float64)
-            hx = box_affine(box, net.boxes[j])(x) if P is None else prior.project(j, P)
-            alpha = net.alpha * settings.weight
-            idx = usable_control_points(kp, np.asarray(net.keypoints[j], np.float64))
-            if idx is not None:
-                g = ThinPlateSplineWarp(kp[idx], np.asarray(net.keypoints[j], np.float64)[idx])(x)
-                hx, alpha = (1 - blend) * hx + blend * g, net.alpha * w
-            hx = np.ascontiguousarray(hx)
-            v = dk._row_argmin(d @ dv.T, d2, (dv * dv).sum(1), hx, xv, float(alpha))
+            hx = np.ascontiguousarray(box_affine(box, net.boxes[j])(x) if P is None else prior.project(j, P))
+            v, c = match(j, x, hx, d @ dv.T, d2, (dv * dv).sum(1), xv, net.alpha * settings.weight,
+                         lambda v, h, alpha: np.linalg.norm(d - dv[v], axis=1) + alpha * np.linalg.norm(h - xv[v], axis=1))
             S.append(np.arange(T))
             V.append(lo + v)
-            C.append(np.maximum(np.linalg.norm(d - dv[v], axis=1) + alpha * np.linalg.norm(hx - xv[v], axis=1), MIN_COST))
+            C.append(np.maximum(c, MIN_COST))
         src, dst, cost = np.concatenate(S), np.concatenate(V), np.concatenate(C)
         if settings.rule == "cheapest_incoming":
-            order = np.lexsort((src, cost, dst))
-            first = np.ones(len(order), bool)
-            first[1:] = dst[order][1:] != dst[order][:-1]
-            keep = np.sort(order[first])
-            src, dst, cost = src[keep], dst[keep], cost[keep]
+            src, dst, cost = dk.cheapest_incoming(src, dst, cost)
         return dk.Docking(objects=objs, src=src, dst=dst, cost=cost, num_points=T, rule=settings.rule)
+    return dock
+
+
+def _keypoint_dock(levers: Levers, dock0, w: float, blend: float):
+    """``kp_dock``: :func:`vvn.network.dock.dock` whose prior is the thin-plate spline from the test's
+    predicted keypoints (``levers.test_keypoints``) to each docking object's; ``dock0`` while none."""
+    from vvn.geometry.warps import ThinPlateSplineWarp, usable_control_points
+
+    def match(j, x, hx, G, d2, b2, xv, alpha, cost):
+        kp, kj = levers.test_keypoints, np.asarray(levers.al.network.keypoints[j], np.float64)
+        idx = usable_control_points(kp, kj)
+        if idx is not None:
+            g = ThinPlateSplineWarp(kp[idx], kj[idx])(x)
+            hx, alpha = np.ascontiguousarray((1 - blend) * hx + blend * g), levers.al.network.alpha * w
+        v = sys.modules["vvn.network.dock"]._row_argmin(G, d2, b2, hx, xv, float(alpha))
+        return v, cost(v, hx, alpha)
+
+    inner = _object_dock(match)
+
+    def dock(net, positions, descriptors, box, rotation, settings=None, prior=None):
+        settings = sys.modules["vvn.network.dock"].DockSettings() if settings is None else settings
+        if levers.test_keypoints is None:  # the first alignment: the default docking
+            return dock0(net, positions, descriptors, box, rotation, settings, prior=prior)
+        return inner(net, positions, descriptors, box, rotation, settings, prior=prior)
     return dock
 
 
@@ -533,49 +546,19 @@ def _refined_dock(lam: float, a0: float):
     second time around the prior moved by a smooth fit of the first matches' offsets."""
     from scipy.interpolate import RBFInterpolator
 
-    dk = sys.modules["vvn.network.dock"]
-    from vvn.geometry.warps import box_affine
-    from vvn.network.edges import MIN_COST
+    def match(j, x, hx, G, d2, b2, xv, alpha, cost):
+        row_argmin = sys.modules["vvn.network.dock"]._row_argmin
+        v0 = row_argmin(G, d2, b2, hx, xv, float(alpha * a0))
+        c0 = cost(v0, hx, alpha * a0)
+        keep = c0 <= np.median(c0)
+        scale = float(np.ptp(x, 0).mean())
+        field = RBFInterpolator(x[keep] / scale, (xv[v0] - hx)[keep], kernel="thin_plate_spline",
+                                smoothing=lam * keep.sum())(x / scale)
+        h = np.ascontiguousarray(hx + field)
+        v = row_argmin(G, d2, b2, h, xv, float(alpha))
+        return v, cost(v, h, alpha)
 
-    def dock(net, positions, descriptors, box, rotation, settings=dk.DockSettings(), prior=None):
-        settings = dk.resolve_dock_settings(settings, net.settings)
-        alpha = net.alpha * settings.weight
-        x, d = np.asarray(positions, np.float64), np.asarray(descriptors, np.float64)
-        T = len(x)
-        objs = dk.docking_objects(net, rotation, settings.objects)
-        P = None
-        if settings.prior == "depth":
-            from vvn.network.depth_prior import lift_test_view, network_depth_prior
-
-            prior = network_depth_prior(net) if prior is None else prior
-            P = lift_test_view(prior, rotation, x, int(objs[0]), box=box)
-        d2, scale = (d * d).sum(1), float(np.ptp(x, 0).mean())
-        S, V, C = [], [], []
-        for j in objs.tolist():
-            lo, hi = int(net.offsets[j]), int(net.offsets[j + 1])
-            xv = np.ascontiguousarray(net.positions[lo:hi], np.float64)
-            dv = np.asarray(net.descriptors[lo:hi], np.float64)
-            hx = np.ascontiguousarray(box_affine(box, net.boxes[j])(x) if P is None else prior.project(j, P))
-            G, b2 = d @ dv.T, (dv * dv).sum(1)
-            v0 = dk._row_argmin(G, d2, b2, hx, xv, float(alpha * a0))
-            c0 = np.linalg.norm(d - dv[v0], axis=1) + alpha * a0 * np.linalg.norm(hx - xv[v0], axis=1)
-            keep = c0 <= np.median(c0)
-            field = RBFInterpolator(x[keep] / scale, (xv[v0] - hx)[keep], kernel="thin_plate_spline",
-                                    smoothing=lam * keep.sum())(x / scale)
-            h = np.ascontiguousarray(hx + field)
-            v = dk._row_argmin(G, d2, b2, h, xv, float(alpha))
-            S.append(np.arange(T))
-            V.append(lo + v)
-            C.append(np.maximum(np.linalg.norm(d - dv[v], axis=1) + alpha * np.linalg.norm(h - xv[v], axis=1), MIN_COST))
-        src, dst, cost = np.concatenate(S), np.concatenate(V), np.concatenate(C)
-        if settings.rule == "cheapest_incoming":  # as dock(): each docking node keeps its cheapest edge
-            order = np.lexsort((src, cost, dst))
-            first = np.ones(len(order), bool)
-            first[1:] = dst[order][1:] != dst[order][:-1]
-            keep = np.sort(order[first])
-            src, dst, cost = src[keep], dst[keep], cost[keep]
-        return dk.Docking(objects=objs, src=src, dst=dst, cost=cost, num_points=T, rule=settings.rule)
-    return dock
+    return _object_dock(match)
 
 
 class _TwoPassTransfer:

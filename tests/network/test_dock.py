@@ -10,7 +10,7 @@ from vvn.errors import VvnError
 from vvn.geometry.rotations import mirror_rotation, pairwise_pose_distance, random_rotations, viewpoint_to_rotation
 from vvn.geometry.warps import box_affine
 from vvn.network.build import BuildSettings, build_graph
-from vvn.network.dock import DockSettings, dock, docking_objects
+from vvn.network.dock import DockSettings, cheapest_incoming, dock, docking_objects
 from vvn.network.edges import MIN_COST
 from vvn.network.model import NetworkObject
 
@@ -84,6 +84,18 @@ def test_cheapest_incoming_keeps_one_edge_per_docking_node():
     # 60 test points into 3 x 30 docking nodes: some test points must lose every edge
     assert kept.unmatched().any()
     assert not every.unmatched().any()
+
+
+def test_cheapest_incoming_rule_on_plain_edges():
+    # node 7: costs 2, 1, 1 from test points 3, 4, 2 -> the tie goes to the lowest test point (2);
+    # node 5: one edge; the kept edges stay in their original order
+    src = np.array([3, 0, 4, 2])
+    dst = np.array([7, 5, 7, 7])
+    cost = np.array([2.0, 0.5, 1.0, 1.0])
+    s, d, c = cheapest_incoming(src, dst, cost)
+    assert s.tolist() == [0, 2] and d.tolist() == [5, 7] and c.tolist() == [0.5, 1.0]
+    empty = cheapest_incoming(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
+    assert all(len(a) == 0 for a in empty)
 
 
 def test_single_docking_node_leaves_points_unmatched():

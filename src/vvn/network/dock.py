@@ -45,7 +45,7 @@ from .edges import MIN_COST
 from .model import Network
 
 __all__ = ["DOCK_RULES", "DOCK_PRIORS", "DockSettings", "dock_settings", "resolve_dock_settings", "Docking",
-           "docking_objects", "dock"]
+           "docking_objects", "dock", "cheapest_incoming"]
 
 DOCK_RULES = ("cheapest_incoming", "all")
 DOCK_PRIORS = ("auto", "box", "depth")
@@ -248,11 +248,21 @@ def dock(
     dst = np.concatenate(dst_l)
     cost = np.concatenate(cost_l)
     if settings.rule == "cheapest_incoming":
-        # sort by (dst, cost, src) and keep the first edge of every dst
-        order = np.lexsort((src, cost, dst))
-        dsts = dst[order]
-        first = np.ones(len(order), dtype=bool)
-        first[1:] = dsts[1:] != dsts[:-1]
-        keep = np.sort(order[first])
-        src, dst, cost = src[keep], dst[keep], cost[keep]
+        src, dst, cost = cheapest_incoming(src, dst, cost)
     return Docking(objects=objs, src=src, dst=dst, cost=cost, num_points=T, rule=settings.rule)
+
+
+def cheapest_incoming(src: np.ndarray, dst: np.ndarray, cost: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The paper's docking rule on candidate edges (E,) ``src -> dst`` with ``cost``: each ``dst`` node
+    keeps only its cheapest incoming edge (ties to the lowest ``src``); the kept edges in their
+    original order.
+
+    >>> [a.tolist() for a in cheapest_incoming(np.array([0, 1, 2]), np.array([5, 5, 6]), np.array([2.0, 1.0, 3.0]))]
+    [[1, 2], [5, 6], [1.0, 3.0]]
+    """
+    order = np.lexsort((src, cost, dst))  # by (dst, cost, src): the first edge of every dst is kept
+    dsts = dst[order]
+    first = np.ones(len(order), dtype=bool)
+    first[1:] = dsts[1:] != dsts[:-1]
+    keep = np.sort(order[first])
+    return src[keep], dst[keep], cost[keep]
