@@ -9,16 +9,19 @@ candidates, where SIFT, MobileNet and rerankers over them could not (``diag_dock
   each (grid point, docking object) whose truth grid point (``vvn eval dense``'s truth match, nearest
   grid point) is among the cost's ``--top`` cheapest candidates is one training group;
 * the descriptor: grey patches of ``--patch`` px of the 150-px-tall feature frame around each grid
-  point, three 3x3/5x5 convolution + max-pool layers and a linear layer to 64 unit-norm dimensions;
+  point (``--zoom Z``: of that frame downscaled by Z, so a patch covers Z times as much), three 3x3/5x5 convolution + max-pool layers and a linear layer to 64 unit-norm dimensions;
   trained (Adam, seeded) with the cross-entropy of the group's candidates under the score
   ``-beta ||e_t - e_v||^2 - gamma E_cost`` (beta, gamma learned);
 * on the TEST objects (their docking as the aligner docks them), the docking match is scored
   against the truth: the cost's argmin; the cost plus ``w ||e_t - e_v||^2`` over every candidate
   (``--weights-w``); the learned score over the top candidates.
 
+With ``--recon W`` the test objects are also reconstructed with the default docking and with the
+docking cost plus ``W`` x the learned distance (the network's edges unchanged), and scored.
+
 Usage::
 
-    .venv/bin/python benchmarks/diag_dock_cnn.py DIR --out OUT [--epochs 3] [--patch 40]
+    .venv/bin/python benchmarks/diag_dock_cnn.py DIR --out OUT [--epochs 3] [--patch 40] [--zoom 2] [--recon 0.5]
 
 Prints one JSON object (errors as ``diag_dock_match.py``'s, and the training curve).
 """
@@ -47,10 +50,14 @@ def main() -> None:
 
     ap = _diag.parser(__doc__)
     ap.add_argument("--epochs", type=int, default=3)
-    ap.add_argument("--patch", type=int, default=40, help="patch side (px of the 150-px frame), a multiple of 8")
+    ap.add_argument("--patch", type=int, default=40, help="patch side (px), a multiple of 8")
+    ap.add_argument("--zoom", type=float, default=1.0,
+                    help="the patch covers zoom x patch px of the 150-px frame (the image downscaled by it)")
     ap.add_argument("--top", type=int, default=10, help="candidates per training group")
     ap.add_argument("--weights-w", default="0.5,1,2,4", help="weights of the learned distance added to the cost")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--recon", type=float, default=None,
+                    help="also reconstruct the test objects docked with the cost plus this weight x the learned distance")
     a = ap.parse_args()
     torch.manual_seed(a.seed)
     rng = np.random.default_rng(a.seed)
@@ -63,9 +70,15 @@ def main() -> None:
     P, half = a.patch, a.patch // 2
 
     def patches(inst, pos):
-        """(K, P, P) float32 grey patches of the feature frame around the grid points ``pos`` (K, 2)."""
-        img = np.pad(preprocess(inst.image, inst.mask, 150).image.astype(np.float32) / 255.0, half)
-        xy = np.rint(pos).astype(int) + half
+        """(K, P, P) float32 grey patches of the feature frame (downscaled by ``--zoom``) around the
+        grid points ``pos`` (K, 2)."""
+        img = preprocess(inst.image, inst.mask, 150).image.astype(np.float32) / 255.0
+        if a.zoom != 1:
+            import cv2
+
+            img = cv2.resize(img, None, fx=1 / a.zoom, fy=1 / a.zoom, interpolation=cv2.INTER_AREA)
+        img = np.pad(img, half)
+        xy = np.rint(np.asarray(pos) / a.zoom).astype(int) + half
         return np.stack([img[y - half:y + half, x - half:x + half] for x, y in xy])
 
     cache: dict[int, np.ndarray] = {}
@@ -152,14 +165,63 @@ def main() -> None:
                 T = np.arange(len(ok))[:, None]
                 score = -model.beta.item() * D2[T, top] - model.gamma.item() * E[T, top]
                 errors["learned_score"].extend(err(top[T[:, 0], score.argmax(1)]))
+    recon = None
+    if a.recon is not None:
+        recon = reconstruct_with(al, prep, model, patches, object_patches, a, torch)
     out = {"collection": a.collection, "groups": len(train), "cost_train_top1": cost_top1, "curve": curve,
-           "patch": P, "epochs": a.epochs,
+           "recon": recon,
+           "patch": P, "zoom": a.zoom, "epochs": a.epochs,
            "errors": {k: {"median_px": float(np.median(e)), "mean_px": float(np.mean(e)),
                           "within_step": float(np.mean(np.asarray(e) < STEP))} for k, e in errors.items()}}
     for k, e in out["errors"].items():
         print(f"{k:14s} median {e['median_px']:.2f} px  mean {e['mean_px']:.2f}  within a step {e['within_step']:.2f}",
               file=sys.stderr)
     print(json.dumps(out, indent=1))
+
+
+def reconstruct_with(al, prep, model, patches, object_patches, a, torch) -> dict:
+    """{"default": metrics, "cnn": metrics}: the test objects reconstructed with the default docking and
+    with the docking cost plus ``a.recon`` x the learned distance (the network's edges unchanged)."""
+    from diag_docking import _object_dock
+
+    from vvn.evaluate.reconstruction import evaluate_reconstruction
+    from vvn.network.align import Aligner
+
+    va = sys.modules["vvn.network.align"]
+    state = {}
+
+    def match(j, x, hx, G, d2, b2, xv, alpha, cost):
+        with torch.no_grad():
+            if j not in state:
+                state[j] = model(torch.from_numpy(object_patches(j))).numpy()
+            et = state["view"]
+        D2 = ((et[:, None] - state[j][None]) ** 2).sum(2)
+        E = np.sqrt(np.maximum(d2[:, None] + b2[None] - 2 * G, 0)) + alpha * np.linalg.norm(hx[:, None] - xv[None], axis=2)
+        v = np.argmin(E + a.recon * D2, 1)
+        return v, cost(v, hx, alpha) + a.recon * D2[np.arange(len(v)), v]
+
+    align_one0, dock0 = Aligner._align_one, va.dock
+
+    def align_one(self, image, mask, rotation, test_id, mirrored):
+        f = self.features(image, np.asarray(mask, bool))
+        view = type("View", (), {"image": image, "mask": np.asarray(mask, bool)})
+        with torch.no_grad():
+            state["view"] = model(torch.from_numpy(patches(view, f.positions))).numpy()
+        return align_one0(self, image, mask, rotation, test_id, mirrored)
+
+    out = {}
+    for name in ("default", "cnn"):
+        if name == "cnn":
+            Aligner._align_one, va.dock = align_one, _object_dock(match)
+        try:
+            rep = evaluate_reconstruction(prep.collection, al, split=prep.split, methods=("full",),
+                                          settings=_diag.settings(a), max_instances=a.max_instances, progress=False)
+        finally:
+            Aligner._align_one, va.dock = align_one0, dock0
+        m = rep["methods"]["full"]
+        out[name] = {k: m[k] for k in ("chamfer", "rotation_deg", "depth_scale", "depth_correlation")}
+        print(name, json.dumps(out[name]), file=sys.stderr, flush=True)
+    return out
 
 
 if __name__ == "__main__":
