@@ -35,7 +35,7 @@ import time
 import numpy as np
 
 import _diag
-from diag_dock_match import STEP, DockCandidates, truth
+from diag_dock_match import STEP, DockCandidates, network_views, truth
 
 
 def main() -> None:
@@ -43,7 +43,6 @@ def main() -> None:
         import torch
     except ImportError:
         raise SystemExit("diag_dock_cnn.py needs PyTorch: .venv/bin/pip install torch==2.13.0") from None
-    from vvn.evaluate.correspondence import VisibleSurface
     from vvn.features.grid import preprocess
     from vvn.geometry.rotations import pairwise_pose_distance
     from vvn.network.dock import docking_objects
@@ -62,11 +61,8 @@ def main() -> None:
     torch.manual_seed(a.seed)
     rng = np.random.default_rng(a.seed)
     prep, al = _diag.prepared(a)
-    net, col = al.network, prep.collection
-    by = {i.id: i for i in col.instances}
-    views = {j: col.mirrored(by[iid]) if net.mirrored[j] else by[iid] for j, iid in enumerate(net.instance_ids)}
-    surfaces = {j: VisibleSurface(v) for j, v in views.items()}
-    model_of = np.array([by[iid].source_id for iid in net.instance_ids])
+    net = al.network
+    by, views, surfaces, model_of = network_views(prep, net)
     P, half = a.patch, a.patch // 2
 
     def patches(inst, pos):

@@ -184,10 +184,22 @@ def smooth_choice(x, E, off, beta, tau=2 * STEP, sweeps=8):
     return v
 
 
+def network_views(prep, net):
+    """``(by_id, views, surfaces, model_of)``: the collection's instances by id; each network object's
+    view (its instance, mirrored for a mirrored object) and its :class:`VisibleSurface`; (N,) the
+    model (source) of each network object."""
+    from vvn.evaluate.correspondence import VisibleSurface
+
+    col = prep.collection
+    by = {i.id: i for i in col.instances}
+    views = {j: col.mirrored(by[iid]) if net.mirrored[j] else by[iid] for j, iid in enumerate(net.instance_ids)}
+    surfaces = {j: VisibleSurface(v) for j, v in views.items()}
+    return by, views, surfaces, np.array([by[iid].source_id for iid in net.instance_ids])
+
+
 def main() -> None:
     from sklearn.ensemble import HistGradientBoostingClassifier
 
-    from vvn.evaluate.correspondence import VisibleSurface
     from vvn.geometry.rotations import pairwise_pose_distance
     from vvn.network.dock import docking_objects
 
@@ -202,11 +214,8 @@ def main() -> None:
     ap.add_argument("--silhouette", default="", help="smoothing of the silhouette-corrected prior (e.g. 0.01,1)")
     a = ap.parse_args()
     prep, al = _diag.prepared(a)
-    net, col = al.network, prep.collection
-    by = {i.id: i for i in col.instances}
-    views = {j: col.mirrored(by[iid]) if net.mirrored[j] else by[iid] for j, iid in enumerate(net.instance_ids)}
-    surfaces = {j: VisibleSurface(v) for j, v in views.items()}
-    model_of = np.array([by[iid].source_id for iid in net.instance_ids])
+    net = al.network
+    by, views, surfaces, model_of = network_views(prep, net)
     extra = None if a.extra is None else ExtraDescriptors(a.extra, a.weights, net, views)
     ew = [float(w) for w in a.extra_weights.split(",") if w] if extra is not None else []
     n_dock = al.dock_settings.objects
