@@ -35,7 +35,7 @@ import time
 import numpy as np
 
 import _diag
-from diag_dock_match import STEP, DockCandidates, network_views, truth
+from diag_dock_match import DockCandidates, error_summary, network_views, report, truth
 
 
 def main() -> None:
@@ -167,12 +167,8 @@ def main() -> None:
     out = {"collection": a.collection, "groups": len(train), "cost_train_top1": cost_top1, "curve": curve,
            "recon": recon,
            "patch": P, "zoom": a.zoom, "epochs": a.epochs,
-           "errors": {k: {"median_px": float(np.median(e)), "mean_px": float(np.mean(e)),
-                          "within_step": float(np.mean(np.asarray(e) < STEP))} for k, e in errors.items()}}
-    for k, e in out["errors"].items():
-        print(f"{k:14s} median {e['median_px']:.2f} px  mean {e['mean_px']:.2f}  within a step {e['within_step']:.2f}",
-              file=sys.stderr)
-    print(json.dumps(out, indent=1))
+           "errors": error_summary(errors)}
+    report(out)
 
 
 def reconstruct_with(al, prep, model, patches, object_patches, a, torch) -> dict:

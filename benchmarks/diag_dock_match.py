@@ -184,6 +184,20 @@ def smooth_choice(x, E, off, beta, tau=2 * STEP, sweeps=8):
     return v
 
 
+def error_summary(errors: dict) -> dict:
+    """{choice: {median_px, mean_px, within_step}} of lists of match errors (px)."""
+    return {k: {"median_px": float(np.median(e)), "mean_px": float(np.mean(e)),
+                "within_step": float(np.mean(np.asarray(e) < STEP))} for k, e in errors.items()}
+
+
+def report(out: dict) -> None:
+    """The errors one line each on stderr, then ``out`` as JSON on stdout."""
+    for k, e in out["errors"].items():
+        print(f"{k:14s} median {e['median_px']:.2f} px  mean {e['mean_px']:.2f}  within a step {e['within_step']:.2f}",
+              file=sys.stderr)
+    print(json.dumps(out, indent=1))
+
+
 def network_views(prep, net):
     """``(by_id, views, surfaces, model_of)``: the collection's instances by id; each network object's
     view (its instance, mirrored for a mirrored object) and its :class:`VisibleSurface`; (N,) the
@@ -297,12 +311,8 @@ def main() -> None:
            "extra": a.extra,
            "recall": {f"top{k}": float(np.mean(ranks < k)) for k in (1, 3, 5, a.top) if k <= a.top},
            "descriptor_distance": dict(zip(("argmin", "truth"), np.median(np.concatenate(dists), 0).tolist())),
-           "errors": {k: {"median_px": float(np.median(e)), "mean_px": float(np.mean(e)),
-                          "within_step": float(np.mean(np.asarray(e) < STEP))} for k, e in errors.items()}}
-    for k, e in out["errors"].items():
-        print(f"{k:14s} median {e['median_px']:.2f} px  mean {e['mean_px']:.2f}  within a step {e['within_step']:.2f}",
-              file=sys.stderr)
-    print(json.dumps(out, indent=1))
+           "errors": error_summary(errors)}
+    report(out)
 
 
 if __name__ == "__main__":
