@@ -75,7 +75,7 @@ class DockCandidates:
             xv = np.asarray(net.positions[lo:hi], np.float64)
             dv = np.asarray(net.descriptors[lo:hi], np.float64)
             hx = aligner.depth_prior.project(int(j), P)
-            dd = np.sqrt(np.maximum((D * D).sum(1)[:, None] + (dv * dv).sum(1)[None] - 2 * D @ dv.T, 0))
+            dd = _distances(D, dv)
             off = xv[None] - hx[:, None]  # (T, M, 2) offset of every candidate from the prior's prediction
             E = dd + alpha * np.linalg.norm(off, axis=2)
             de = None if De is None else _distances(De, extra.network(int(j)))
@@ -87,7 +87,7 @@ class DockCandidates:
                     parts.append(np.abs(De[t] - extra.network(int(j))[v]))
                 F = np.concatenate(parts, axis=1).astype(np.float32)
             self.per_object.append((int(j), xv, E, off, dd, de, (top, F), hx))
-        self.box, self.inst, self.P, self.alpha, self.aligner = box, inst, P, alpha, aligner
+        self.box, self.inst, self.alpha = box, inst, alpha
 
     def _features(self, x, box, xv, jbox, dd, off, E, de=None):
         T, K = len(x), self.top

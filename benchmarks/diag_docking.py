@@ -480,9 +480,10 @@ class Levers:
 
 
 def _object_dock(match):
-    """A :func:`vvn.network.dock.dock` whose per-object matching is ``match(j, x, hx, G, d2, b2, xv, alpha)``
-    -> ``(v (T,) candidate indices, cost (T,))``, ``hx`` (T, 2) being the prior's prediction in object
-    j, ``G = d @ dv.T``; the rest (docking objects, the prior, the docking rule) as dock() does it."""
+    """A :func:`vvn.network.dock.dock` whose per-object matching is ``match(j, x, hx, G, d2, b2, xv,
+    alpha, cost)`` -> ``(v (T,) candidate indices, cost (T,))``, ``hx`` (T, 2) being the prior's
+    prediction in object j, ``G = d @ dv.T``, ``cost(v, h, alpha)`` the docking cost of candidates v
+    around the prediction h; the rest (docking objects, the prior, the docking rule) as dock() does it."""
     dk = sys.modules["vvn.network.dock"]
     from vvn.geometry.warps import box_affine
     from vvn.network.edges import MIN_COST
