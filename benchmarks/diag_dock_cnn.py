@@ -5,7 +5,7 @@ package does not depend on (``.venv/bin/pip install torch==2.13.0``, the CPU bui
 a descriptor trained for the docking decision itself can pick the truth among the docking
 candidates, where SIFT, MobileNet and rerankers over them could not (``diag_dock_match.py``):
 
-* every TRAINING object is docked, as a test view, to the 5 objects nearest in pose of OTHER models;
+* every TRAINING object (and with ``--mirrors`` its mirrored view) is docked, as a test view, to the 5 objects nearest in pose of OTHER models;
   each (grid point, docking object) whose truth grid point (``vvn eval dense``'s truth match, nearest
   grid point) is among the cost's ``--top`` cheapest candidates is one training group;
 * the descriptor: grey patches of ``--patch`` px of the 150-px-tall feature frame around each grid
@@ -22,6 +22,7 @@ docking cost plus ``W`` x the learned distance (the network's edges unchanged), 
 Usage::
 
     .venv/bin/python benchmarks/diag_dock_cnn.py DIR --out OUT [--epochs 3] [--patch 40] [--zoom 2] [--recon 0.5]
+        [--mirrors] [--jitter 0.2]
 
 Prints one JSON object (errors as ``diag_dock_match.py``'s, and the training curve).
 """
@@ -55,6 +56,10 @@ def main() -> None:
     ap.add_argument("--top", type=int, default=10, help="candidates per training group")
     ap.add_argument("--weights-w", default="0.5,1,2,4", help="weights of the learned distance added to the cost")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--mirrors", action="store_true",
+                    help="train on the training objects' mirrored views too (twice the groups)")
+    ap.add_argument("--jitter", type=float, default=0.0,
+                    help="training augmentation: each patch's contrast and brightness scaled/shifted by up to this")
     ap.add_argument("--recon", type=float, default=None,
                     help="also reconstruct the test objects docked with the cost plus this weight x the learned distance")
     a = ap.parse_args()
@@ -95,8 +100,10 @@ def main() -> None:
 
     t0 = time.perf_counter()
     train = []  # (test patch, object, candidates (top,), truth's place among them, their costs)
-    for iid in prep.split.train:
-        inst = by[iid]
+    train_views = [by[i] for i in prep.split.train]
+    if a.mirrors:
+        train_views += [prep.collection.mirrored(by[i]) for i in prep.split.train]
+    for inst in train_views:
         d = pairwise_pose_distance(inst.camera.R[None], np.asarray(net.rotations))[0]
         objs = [int(j) for j in np.argsort(d, kind="stable") if model_of[j] != inst.source_id][: al.dock_settings.objects]
         for j, tp, top, ok, nearest, E, _, _ in groups(inst, objs):
@@ -118,6 +125,13 @@ def main() -> None:
         def forward(self, x):
             return torch.nn.functional.normalize(self.f(x[:, None]), dim=1)
 
+    def jitter(x):
+        """Patches (K, P, P) with a random contrast gain in [1 - j, 1 + j] and shift in [-j/2, j/2] each."""
+        k = len(x)
+        g = rng.uniform(1 - a.jitter, 1 + a.jitter, k).astype(np.float32)[:, None, None]
+        b = rng.uniform(-a.jitter / 2, a.jitter / 2, k).astype(np.float32)[:, None, None]
+        return np.clip(x * g + b, 0, 1).astype(np.float32)
+
     model = Descriptor()
     opt = torch.optim.Adam(model.parameters(), 1e-3)
     curve, order, B = [], np.arange(len(train)), 128
@@ -127,8 +141,12 @@ def main() -> None:
         loss_sum = hits = 0.0
         for s in range(0, len(order), B):
             bt = [train[i] for i in order[s:s + B]]
-            ea = model(torch.from_numpy(np.stack([b[0] for b in bt])))
-            ec = model(torch.from_numpy(np.stack([object_patches(b[1])[b[2]] for b in bt]).reshape(-1, P, P)))
+            xa = np.stack([b[0] for b in bt])
+            xc = np.stack([object_patches(b[1])[b[2]] for b in bt]).reshape(-1, P, P)
+            if a.jitter > 0:
+                xa, xc = jitter(xa), jitter(xc)
+            ea = model(torch.from_numpy(xa))
+            ec = model(torch.from_numpy(xc))
             d2 = ((ea[:, None] - ec.reshape(len(bt), -1, ea.shape[1])) ** 2).sum(2)
             logits = -model.beta * d2 - model.gamma * torch.from_numpy(np.stack([b[4] for b in bt]))
             lab = torch.tensor([b[3] for b in bt])
@@ -166,7 +184,7 @@ def main() -> None:
         recon = reconstruct_with(al, prep, model, patches, object_patches, a, torch)
     out = {"collection": a.collection, "groups": len(train), "cost_train_top1": cost_top1, "curve": curve,
            "recon": recon,
-           "patch": P, "zoom": a.zoom, "epochs": a.epochs,
+           "patch": P, "zoom": a.zoom, "epochs": a.epochs, "mirrors": a.mirrors, "jitter": a.jitter,
            "errors": error_summary(errors)}
     report(out)
 

@@ -131,13 +131,22 @@ def _distances(A: np.ndarray, B: np.ndarray) -> np.ndarray:
     return np.sqrt(np.maximum((A * A).sum(1)[:, None] + (B * B).sum(1)[None] - 2 * A @ B.T, 0))
 
 
+def _number(v: str):
+    try:
+        return float(v)
+    except ValueError:
+        return v
+
+
 class ExtraDescriptors:
     """A second descriptor on the same grid, for test views and (cached) network objects."""
 
     def __init__(self, backend: str, weights: str | None, net, views):
         from vvn.features import make_config
 
-        self.config = make_config(backend, weights=weights)
+        backend, _, opts = backend.partition(":")  # e.g. "sift:size=24" (settings as numbers or words)
+        settings = {k: _number(v) for k, v in (o.split("=", 1) for o in opts.split(",") if o)}
+        self.config = make_config(backend, weights=weights, **settings)
         self.net, self.views, self.cache = net, views, {}
 
     def view(self, inst) -> np.ndarray:
@@ -221,7 +230,7 @@ def main() -> None:
     ap.add_argument("--top", type=int, default=10, help="candidates per test point and docking object")
     ap.add_argument("--betas", default="0.01,0.04", help="smoothness weights of the 'smooth' choice")
     ap.add_argument("--train-max", type=int, default=64, help="training objects the reranker learns from")
-    ap.add_argument("--extra", default=None, help="a second descriptor backend (e.g. mobilenet)")
+    ap.add_argument("--extra", default=None, help="a second descriptor backend and its settings (mobilenet, sift:size=24)")
     ap.add_argument("--weights", default=None, help="the second backend's weights")
     ap.add_argument("--extra-weights", default="0.5,1,2", help="weights of the second descriptor's distance")
     ap.add_argument("--raw", action="store_true", help="the reranker also sees the descriptors' element-wise differences")

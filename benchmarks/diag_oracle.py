@@ -20,11 +20,13 @@ docking object to the grid point nearest its truth match there, instead of the b
 match; ``oracle_docking_nearest``: to the nearest docking object only). ``truth_edges`` (session 7:
 the converse, the method's own docking followed by EXACT edges: each test point's cheapest docking
 match carried into every other network object by the truth correspondence, as if the network's
-edges were perfect).
+edges were perfect). ``--true-camera`` (session 8, ORACLE): the test view docked and anchored with
+its true camera instead of the keypoint-estimated one, for any variant.
 
 Usage::
 
     .venv/bin/python benchmarks/diag_oracle.py DIR --out OUT [--anchor-targets] [--max-instances N] [--prior depth]
+        [--variants network,oracle,...] [--true-camera]
 """
 
 from __future__ import annotations
@@ -167,7 +169,14 @@ def main() -> None:
     ap.add_argument("--anchor-targets", action="store_true")
     ap.add_argument("--max-instances", type=int, default=None)
     ap.add_argument("--prior", default="tps", help="network build: the edges' warp prior (tps or depth)")
+    ap.add_argument("--true-camera", action="store_true",
+                    help="ORACLE: dock (and anchor) the test view with its TRUE camera instead of the estimated one")
+    ap.add_argument("--variants", default=",".join(VARIANTS), help="comma-separated subset of the variants")
     a = _diag.add_loss_arguments(ap).parse_args()
+    variants = [v for v in a.variants.split(",") if v]
+    unknown = sorted(set(variants) - set(VARIANTS))
+    if unknown:
+        raise SystemExit(f"unknown variant(s) {', '.join(unknown)} (known: {', '.join(VARIANTS)})")
     prep = prepare_network(a.collection, a.out, BuildSettings(k=a.k, features=make_config("sift"), prior=a.prior),
                            progress=False)
     aligner = Aligner(prep.net_dir)
@@ -177,11 +186,12 @@ def main() -> None:
     views = {j: col.mirrored(by_id[iid]) if net.mirrored[j] else by_id[iid] for j, iid in enumerate(net.instance_ids)}
     surfaces = {j: VisibleSurface(v) for j, v in views.items()}
     st = _diag.settings(a, anchor_targets=a.anchor_targets)
-    rows = {v: [] for v in VARIANTS}
+    rows = {v: [] for v in variants}
     tests = list(prep.split.test)[: a.max_instances]
     for iid in tests:
         inst = by_id[iid]
-        al, descs = aligner.align_views(inst.image, inst.mask, inst.camera.R, test_id=iid)
+        R = (inst.truth.camera if a.true_camera else inst.camera).R
+        al, descs = aligner.align_views(inst.image, inst.mask, R, test_id=iid)
         parts = {}
         for name, view_inst, ia in (("original", inst, al.original), ("mirror", col.mirrored(inst), al.mirror)):
             G, H, Wp = truth_matches(view_inst, ia, net, surfaces)
@@ -216,13 +226,14 @@ def main() -> None:
             for r in (1.5, 2.5):
                 loc[f"local_affine{r}"] = local_affine(ia.positions, m, r * 8.0)
             parts[name] = {v: replace(ia, location=x) for v, x in loc.items()}
-        for v in VARIANTS:
+        for v in variants:
             alv = replace(al, original=parts["original"][v], mirror=parts["mirror"][v])
             rec = reconstruct_from_alignment(net, alv, inst.image, st, descriptors=descs)
             sc = score_reconstruction(rec, inst.truth)
             rows[v].append({"chamfer": sc.chamfer, "rotation_deg": sc.rotation_deg, "depth_scale": sc.depth_scale,
                             "depth_error": sc.depth_error, "tilt_x_deg": sc.tilt_x_deg, "tilt_y_deg": sc.tilt_y_deg})
-    out = {"collection": a.collection, "anchor_targets": a.anchor_targets, "instances": len(tests), "variants": {}}
+    out = {"collection": a.collection, "anchor_targets": a.anchor_targets, "true_camera": a.true_camera,
+           "instances": len(tests), "variants": {}}
     for v, rs in rows.items():
         m = {k: float(np.mean([r[k] for r in rs])) for k in rs[0]}
         m.update({f"median_{k}": float(np.median([r[k] for r in rs])) for k in ("rotation_deg", "depth_scale")})
