@@ -20,7 +20,17 @@ docking object to the grid point nearest its truth match there, instead of the b
 match; ``oracle_docking_nearest``: to the nearest docking object only). ``truth_edges`` (session 7:
 the converse, the method's own docking followed by EXACT edges: each test point's cheapest docking
 match carried into every other network object by the truth correspondence, as if the network's
-edges were perfect). ``--true-camera`` (session 8, ORACLE): the test view docked and anchored with
+edges were perfect). ``oracle_plus_affine`` / ``oracle_plus_nonaffine`` (session 8): the truth plus
+only the smooth part of the network's errors (their affine field over the test grid, per network
+object), or plus only the rest; ``oracle_plus_smooth<s>`` / ``oracle_plus_rough<s>``: the same with
+the smooth part a Gaussian-weighted mean of the errors (sigma s px: 16, 40);
+``oracle_plus_common`` / ``oracle_plus_specific``: the truth plus only the part of the errors common
+to all network objects (their mean over the objects, per test point) or plus only the rest
+(``oracle_plus_rough40_common`` / ``_specific``: the same split of the rough part);
+``oracle_plus_depthlike`` / ``oracle_plus_nondepth``: the truth plus only the part of the errors that
+one depth change per test point explains (its least-squares fit over the network objects, each
+moving the point along its image of the test camera's viewing direction), or plus only the rest.
+``--true-camera`` (session 8, ORACLE): the test view docked and anchored with
 its true camera instead of the keypoint-estimated one, for any variant.
 
 Usage::
@@ -43,6 +53,10 @@ import _diag  # noqa: E402  (benchmarks/, on the path when run as a script)
 VARIANTS = ("network", "oracle", "oracle_visible", "network_visible", "oracle_visible_network_hidden",
             "oracle_warp0.4", "oracle_noise", "network_debias_true_warp0.4", "network_debias_true_warp0.25",
             "oracle_docking", "oracle_docking_nearest", "truth_edges", "local_affine1.5", "local_affine2.5",
+            "oracle_plus_affine", "oracle_plus_nonaffine", "oracle_plus_smooth16", "oracle_plus_rough16",
+            "oracle_plus_smooth40", "oracle_plus_rough40", "oracle_plus_common", "oracle_plus_specific",
+            "oracle_plus_rough40_common", "oracle_plus_rough40_specific", "oracle_plus_depthlike",
+            "oracle_plus_nondepth",
             *[f"network_only_{b}" for b in range(0, 180, 30)], *[f"oracle_only_{b}" for b in range(0, 180, 30)])
 
 
@@ -93,6 +107,56 @@ def local_affine(positions, m, radius):
             coef, *_ = np.linalg.lstsq(X[ok], y[ok], rcond=None)
             out[j, t] = np.r_[positions[t], 1.0] @ coef
     return out
+
+
+def error_parts(positions, e, kind):
+    """(N, T, 2) the smooth part of the match errors ``e`` (N, T, 2; NaN where not scored) over the
+    test grid ``positions`` (T, 2), per network object: ``"affine"`` the least-squares affine field
+    of the object's scored errors, a float ``sigma`` their Gaussian-weighted mean (sigma px)."""
+    ok = np.isfinite(e).all(2)
+    ez = np.where(ok[..., None], e, 0.0)
+    if kind == "affine":
+        X = np.c_[positions, np.ones(len(positions))]
+        out = np.zeros_like(ez)
+        for j in range(len(e)):
+            if ok[j].sum() >= 6:
+                coef, *_ = np.linalg.lstsq(X[ok[j]], ez[j, ok[j]], rcond=None)
+                out[j] = X @ coef
+        return out
+    d2 = ((positions[:, None] - positions[None]) ** 2).sum(2)
+    W = np.exp(-d2 / (2 * float(kind) ** 2))  # (T, T)
+    num = np.einsum("st,jtc->jsc", W, ez)
+    den = ok.astype(float) @ W.T  # (N, T)
+    return num / np.maximum(den, 1e-9)[..., None]
+
+
+def common_specific(G, e, m):
+    """The truth plus only the part of the errors ``e`` (N, T, 2; NaN where not scored) common to all
+    network objects (their mean over the objects, per test point), and plus only the rest; ``m``
+    where not scored."""
+    ok = np.isfinite(e).all(2)
+    cnt = ok.sum(0)[:, None]
+    mean = np.where(cnt > 0, np.nansum(np.where(ok[..., None], e, 0.0), 0) / np.maximum(cnt, 1), 0.0)  # (T, 2)
+    return np.where(ok[..., None], G + mean[None], m), np.where(ok[..., None], G + e - mean[None], m)
+
+
+def depth_directions(prior, rotation):
+    """(N, 2) where a test point moves in each network object's frame per unit of its depth along
+    the test camera's viewing direction (``rotation[2]`` in the object frame; the depth prior's
+    cameras, the test view in the mean proportions)."""
+    v = prior.views
+    return np.stack([v.s[j] * (rotation[2] * prior.aspects[j]) @ v.R[j][:2].T for j in range(len(v.s))])
+
+
+def depth_like(G, e, m, A):
+    """The truth plus only the part of the errors ``e`` (N, T, 2; NaN where not scored) that one
+    change of each test point's depth explains (least squares over the network objects, directions
+    ``A`` (N, 2)), and plus only the rest; ``m`` where not scored."""
+    ok = np.isfinite(e).all(2)
+    ez = np.where(ok[..., None], e, 0.0)
+    dz = np.einsum("jtc,jc->t", ez, A) / np.maximum((ok * (A * A).sum(1)[:, None]).sum(0), 1e-9)  # (T,)
+    part = A[:, None, :] * dz[None, :, None]  # (N, T, 2)
+    return np.where(ok[..., None], G + part, m), np.where(ok[..., None], G + e - part, m)
 
 
 def truth_edges(ia, network, surfaces, views):
@@ -187,6 +251,7 @@ def main() -> None:
     surfaces = {j: VisibleSurface(v) for j, v in views.items()}
     st = _diag.settings(a, anchor_targets=a.anchor_targets)
     rows = {v: [] for v in variants}
+    sizes = {"total": [], "depthlike": [], "nondepth": []}  # |error| of the network's scored matches, and of its parts (px)
     tests = list(prep.split.test)[: a.max_instances]
     for iid in tests:
         inst = by_id[iid]
@@ -224,7 +289,25 @@ def main() -> None:
                 loc[f"network_only_{b}"] = np.where(inb | ~scored[..., None], m, G)
                 loc[f"oracle_only_{b}"] = np.where(inb & scored[..., None], G, m)
             for r in (1.5, 2.5):
-                loc[f"local_affine{r}"] = local_affine(ia.positions, m, r * 8.0)
+                if f"local_affine{r}" in variants:
+                    loc[f"local_affine{r}"] = local_affine(ia.positions, m, r * 8.0)
+            e = np.where(scored[..., None], m - G, np.nan)
+            for kind, smooth, rough in (("affine", "oracle_plus_affine", "oracle_plus_nonaffine"),
+                                        (16.0, "oracle_plus_smooth16", "oracle_plus_rough16"),
+                                        (40.0, "oracle_plus_smooth40", "oracle_plus_rough40")):
+                sm = error_parts(np.asarray(ia.positions, np.float64), e, kind)
+                loc[smooth] = np.where(scored[..., None], G + sm, m)
+                loc[rough] = np.where(scored[..., None], m - sm, m)
+                if kind == 40.0:
+                    r = e - sm  # the rough part (NaN where not scored)
+                    loc["oracle_plus_rough40_common"], loc["oracle_plus_rough40_specific"] = common_specific(G, r, m)
+            loc["oracle_plus_common"], loc["oracle_plus_specific"] = common_specific(G, e, m)
+            loc["oracle_plus_depthlike"], loc["oracle_plus_nondepth"] = depth_like(
+                G, e, m, depth_directions(aligner.depth_prior, np.asarray(ia.rotation, np.float64)))
+            ok = np.isfinite(e).all(2)
+            sizes["total"].extend(np.linalg.norm(e[ok], axis=1).tolist())
+            sizes["depthlike"].extend(np.linalg.norm((loc["oracle_plus_depthlike"] - G)[ok], axis=1).tolist())
+            sizes["nondepth"].extend(np.linalg.norm((loc["oracle_plus_nondepth"] - G)[ok], axis=1).tolist())
             parts[name] = {v: replace(ia, location=x) for v, x in loc.items()}
         for v in variants:
             alv = replace(al, original=parts["original"][v], mirror=parts["mirror"][v])
@@ -233,7 +316,10 @@ def main() -> None:
             rows[v].append({"chamfer": sc.chamfer, "rotation_deg": sc.rotation_deg, "depth_scale": sc.depth_scale,
                             "depth_error": sc.depth_error, "tilt_x_deg": sc.tilt_x_deg, "tilt_y_deg": sc.tilt_y_deg})
     out = {"collection": a.collection, "anchor_targets": a.anchor_targets, "true_camera": a.true_camera,
-           "instances": len(tests), "variants": {}}
+           "instances": len(tests), "variants": {},
+           "error_px": {k: {"median": float(np.median(x)), "mean": float(np.mean(x))} for k, x in sizes.items()}}
+    print("error (px, median / mean): " + ", ".join(f"{k} {np.median(x):.2f} / {np.mean(x):.2f}" for k, x in sizes.items()),
+          file=sys.stderr)
     for v, rs in rows.items():
         m = {k: float(np.mean([r[k] for r in rs])) for k in rs[0]}
         m.update({f"median_{k}": float(np.median([r[k] for r in rs])) for k in ("rotation_deg", "depth_scale")})
