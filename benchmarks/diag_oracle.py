@@ -302,10 +302,11 @@ def main() -> None:
                     r = e - sm  # the rough part (NaN where not scored)
                     loc["oracle_plus_rough40_common"], loc["oracle_plus_rough40_specific"] = common_specific(G, r, m)
             loc["oracle_plus_common"], loc["oracle_plus_specific"] = common_specific(G, e, m)
-            loc["oracle_plus_depthlike"], loc["oracle_plus_nondepth"] = depth_like(
-                G, e, m, depth_directions(aligner.depth_prior, np.asarray(ia.rotation, np.float64)))
             ok = np.isfinite(e).all(2)
             sizes["total"].extend(np.linalg.norm(e[ok], axis=1).tolist())
+            # the depth prior's cameras (a tps network's aligner has the keypoint-surface prior's)
+            loc["oracle_plus_depthlike"], loc["oracle_plus_nondepth"] = depth_like(
+                G, e, m, depth_directions(aligner.depth_prior, np.asarray(ia.rotation, np.float64)))
             sizes["depthlike"].extend(np.linalg.norm((loc["oracle_plus_depthlike"] - G)[ok], axis=1).tolist())
             sizes["nondepth"].extend(np.linalg.norm((loc["oracle_plus_nondepth"] - G)[ok], axis=1).tolist())
             parts[name] = {v: replace(ia, location=x) for v, x in loc.items()}
