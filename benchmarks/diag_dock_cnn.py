@@ -5,7 +5,8 @@ package does not depend on (``.venv/bin/pip install torch==2.13.0``, the CPU bui
 a descriptor trained for the docking decision itself can pick the truth among the docking
 candidates, where SIFT, MobileNet and rerankers over them could not (``diag_dock_match.py``):
 
-* every TRAINING object (and with ``--mirrors`` its mirrored view) is docked, as a test view, to the 5 objects nearest in pose of OTHER models;
+* every TRAINING object (with ``--mirrors`` also its mirrored view) is docked, as a test view, to the
+  5 objects nearest in pose of OTHER models;
   each (grid point, docking object) whose truth grid point (``vvn eval dense``'s truth match, nearest
   grid point) is among the cost's ``--top`` cheapest candidates is one training group;
 * the descriptor: grey patches of ``--patch`` px of the 150-px-tall feature frame around each grid
@@ -126,7 +127,8 @@ def main() -> None:
             return torch.nn.functional.normalize(self.f(x[:, None]), dim=1)
 
     def jitter(x):
-        """Patches (K, P, P) with a random contrast gain in [1 - j, 1 + j] and shift in [-j/2, j/2] each."""
+        """Patches (K, P, P), each with a random contrast gain in [1 - J, 1 + J] and shift in [-J/2, J/2]
+        (J = ``--jitter``), clipped to [0, 1]."""
         k = len(x)
         g = rng.uniform(1 - a.jitter, 1 + a.jitter, k).astype(np.float32)[:, None, None]
         b = rng.uniform(-a.jitter / 2, a.jitter / 2, k).astype(np.float32)[:, None, None]

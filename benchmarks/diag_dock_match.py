@@ -23,8 +23,9 @@ nearest visible surface point; truth only scores here, except where said):
   spline (smoothing ``lam`` x points; iterated closest points both ways, 10 rounds), and the map is
   applied to the grid's predictions (``--silhouette 0.01,1``).
 
-With ``--extra mobilenet --weights W`` a second descriptor (the same grid, extracted from the same
-images: the test view's and every network object's, mirrored ones from the mirrored image) adds
+With ``--extra mobilenet --weights W`` (or another backend with its settings: ``--extra
+sift:size=24``) a second descriptor (the same grid, extracted from the same images: the test
+view's and every network object's, mirrored ones from the mirrored image) adds
 ``with_extra_<w>``, the argmin of the cost with ``w`` x its descriptor distance added, for each of
 ``--extra-weights``, and its distance becomes one more feature of the reranker. With ``--raw`` the
 reranker also sees the element-wise absolute differences of the two points' descriptors (a learned
@@ -145,7 +146,10 @@ class ExtraDescriptors:
         from vvn.features import make_config
 
         backend, _, opts = backend.partition(":")  # e.g. "sift:size=24" (settings as numbers or words)
-        settings = {k: _number(v) for k, v in (o.split("=", 1) for o in opts.split(",") if o)}
+        pairs = [o.split("=", 1) for o in opts.split(",") if o]
+        if any(len(kv) != 2 for kv in pairs):
+            raise SystemExit(f"--extra {backend}:{opts}: settings must be name=value, comma-separated")
+        settings = {k: _number(v) for k, v in pairs}
         self.config = make_config(backend, weights=weights, **settings)
         self.net, self.views, self.cache = net, views, {}
 
