@@ -36,7 +36,7 @@ its true camera instead of the keypoint-estimated one, for any variant.
 Usage::
 
     .venv/bin/python benchmarks/diag_oracle.py DIR --out OUT [--anchor-targets] [--max-instances N] [--prior depth]
-        [--variants network,oracle,...] [--true-camera]
+        [--variants network,oracle,...] [--true-camera] [--depth-figure PNG]
 """
 
 from __future__ import annotations
@@ -151,12 +151,13 @@ def depth_directions(prior, rotation):
 def depth_like(G, e, m, A):
     """The truth plus only the part of the errors ``e`` (N, T, 2; NaN where not scored) that one
     change of each test point's depth explains (least squares over the network objects, directions
-    ``A`` (N, 2)), and plus only the rest; ``m`` where not scored."""
+    ``A`` (N, 2)), and plus only the rest; ``m`` where not scored; and (T,) that depth change of each
+    point (in units of ``A``: resized-frame px of the mean shape's scale)."""
     ok = np.isfinite(e).all(2)
     ez = np.where(ok[..., None], e, 0.0)
     dz = np.einsum("jtc,jc->t", ez, A) / np.maximum((ok * (A * A).sum(1)[:, None]).sum(0), 1e-9)  # (T,)
     part = A[:, None, :] * dz[None, :, None]  # (N, T, 2)
-    return np.where(ok[..., None], G + part, m), np.where(ok[..., None], G + e - part, m)
+    return np.where(ok[..., None], G + part, m), np.where(ok[..., None], G + e - part, m), dz
 
 
 def truth_edges(ia, network, surfaces, views):
@@ -236,6 +237,8 @@ def main() -> None:
     ap.add_argument("--true-camera", action="store_true",
                     help="ORACLE: dock (and anchor) the test view with its TRUE camera instead of the estimated one")
     ap.add_argument("--variants", default=",".join(VARIANTS), help="comma-separated subset of the variants")
+    ap.add_argument("--depth-figure", default=None,
+                    help="PNG: the first 8 test images, each grid point coloured by the depth change its matches' errors imply")
     a = _diag.add_loss_arguments(ap).parse_args()
     variants = [v for v in a.variants.split(",") if v]
     unknown = sorted(set(variants) - set(VARIANTS))
@@ -251,6 +254,7 @@ def main() -> None:
     surfaces = {j: VisibleSurface(v) for j, v in views.items()}
     st = _diag.settings(a, anchor_targets=a.anchor_targets)
     rows = {v: [] for v in variants}
+    panels = []  # (id, image, test grid (T, 2) original px, depth change (T,), scored (T,)) for --depth-figure
     sizes = {"total": [], "depthlike": [], "nondepth": []}  # |error| of the network's scored matches, and of its parts (px)
     tests = list(prep.split.test)[: a.max_instances]
     for iid in tests:
@@ -305,8 +309,14 @@ def main() -> None:
             ok = np.isfinite(e).all(2)
             sizes["total"].extend(np.linalg.norm(e[ok], axis=1).tolist())
             # the depth prior's cameras (a tps network's aligner has the keypoint-surface prior's)
-            loc["oracle_plus_depthlike"], loc["oracle_plus_nondepth"] = depth_like(
+            loc["oracle_plus_depthlike"], loc["oracle_plus_nondepth"], dz = depth_like(
                 G, e, m, depth_directions(aligner.depth_prior, np.asarray(ia.rotation, np.float64)))
+            if name == "original" and a.depth_figure and len(panels) < 8:  # in px: the network views' median scale
+                xo = ia.test_original()
+                H, W = inst.truth.depth.shape
+                px = np.clip(np.rint(xo).astype(int), 0, [W - 1, H - 1])
+                panels.append((iid, view_inst.image, xo, dz * float(np.median(aligner.depth_prior.views.s)),
+                               ok.any(0), inst.truth.depth[px[:, 1], px[:, 0]].astype(np.float64)))
             sizes["depthlike"].extend(np.linalg.norm((loc["oracle_plus_depthlike"] - G)[ok], axis=1).tolist())
             sizes["nondepth"].extend(np.linalg.norm((loc["oracle_plus_nondepth"] - G)[ok], axis=1).tolist())
             parts[name] = {v: replace(ia, location=x) for v, x in loc.items()}
@@ -328,7 +338,49 @@ def main() -> None:
         print(f"{v:30s} chamfer {m['chamfer']:.4f} rot {m['rotation_deg']:.1f} (median {m['median_rotation_deg']:.1f}) "
               f"depth_scale {m['depth_scale']:.2f} (median {m['median_depth_scale']:.2f}) "
               f"pitch {m['tilt_x_deg']:+.1f} yaw {m['tilt_y_deg']:+.1f}", file=sys.stderr, flush=True)
+    if a.depth_figure:
+        depth_figure(panels, a.depth_figure)
     print(json.dumps(out, indent=1))
+
+
+def depth_figure(panels, path):
+    """Save the test images with each scored grid point coloured by the depth change (the
+    ``oracle_plus_depthlike`` fit of its matches' errors less its median over the object, in px of a
+    network view at their median scale; red: the errors place the point farther from the camera than the truth, blue: nearer), with
+    the correlation of that change with the point's true depth in the title (negative: the errors
+    compress the depth)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    # each object's depth change relative to its median (a common shift of the depth is no error of the shape)
+    panels = [(iid, img, x, dz - np.median(dz[ok]), ok, depth) for iid, img, x, dz, ok, depth in panels]
+    lim = float(np.nanpercentile(np.abs(np.concatenate([p[3][p[4]] for p in panels])), 95)) or 1.0
+    corr = []
+    cols = 4
+    rows = -(-len(panels) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.8 * rows), squeeze=False)
+    for ax in axes.ravel():
+        ax.axis("off")
+    for ax, (iid, img, x, dz, ok, depth) in zip(axes.ravel(), panels):
+        ax.imshow(img)
+        sc = ax.scatter(x[ok, 0], x[ok, 1], c=dz[ok], cmap="coolwarm", vmin=-lim, vmax=lim, s=9)
+        k = ok & np.isfinite(depth)
+        r = float(np.corrcoef(dz[k], depth[k])[0, 1]) if k.sum() > 2 else float("nan")
+        corr.append(r)
+        ax.set_title(f"{iid}\n|dz| {np.median(np.abs(dz[ok])):.1f} px, r {r:+.2f}", fontsize=7)
+    fig.suptitle("depth change each point's match errors imply (|dz|: median; r: its correlation with the true depth)",
+                 fontsize=8)
+    fig.colorbar(sc, ax=axes.ravel().tolist(), shrink=0.8, label="depth change the errors imply, less its median (px of a 150-px view)")
+    tmp = f"{path}.tmp.png"
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    import os
+
+    os.replace(tmp, path)
+    print(f"wrote {path}; correlation of the implied depth change with the true depth: "
+          + " ".join(f"{r:+.2f}" for r in corr), file=sys.stderr)
 
 
 if __name__ == "__main__":
