@@ -64,7 +64,6 @@ def truth_matches(view_inst, a, network, surfaces):
     """(N, T, 2) truth matches, (N, T) hidden flags and (N, T, 2) the true-keypoint 2D warp's
     predictions of one target view (NaN where not scored)."""
     from vvn.geometry.warps import fit_keypoint_warp
-    from vvn.network.align import feature_box
     from vvn.evaluate.correspondence import fit_keypoints_3d
     from vvn.evaluate.reconstruction import _surface_at
 
