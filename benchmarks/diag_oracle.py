@@ -218,7 +218,8 @@ def oracle_docking(aligner, ia, G, objects):
 
 
 def main() -> None:
-    from vvn.evaluate.correspondence import VisibleSurface
+    from diag_dock_match import network_views
+
     from vvn.evaluate.reconstruction import score_reconstruction
     from vvn.evaluate.setup import prepare_network
     from vvn.features import make_config
@@ -248,12 +249,10 @@ def main() -> None:
     aligner = Aligner(prep.net_dir)
     net = aligner.network
     col = prep.collection
-    by_id = {i.id: i for i in col.instances}
-    views = {j: col.mirrored(by_id[iid]) if net.mirrored[j] else by_id[iid] for j, iid in enumerate(net.instance_ids)}
-    surfaces = {j: VisibleSurface(v) for j, v in views.items()}
+    by_id, views, surfaces, _ = network_views(prep, net)
     st = _diag.settings(a, anchor_targets=a.anchor_targets)
     rows = {v: [] for v in variants}
-    panels = []  # (id, image, test grid (T, 2) original px, depth change (T,), scored (T,)) for --depth-figure
+    panels = []  # --depth-figure: (id, image, test grid (T, 2) original px, depth change (T,) px, scored (T,), true depth (T,))
     sizes = {"total": [], "depthlike": [], "nondepth": []}  # |error| of the network's scored matches, and of its parts (px)
     tests = list(prep.split.test)[: a.max_instances]
     for iid in tests:
@@ -310,14 +309,14 @@ def main() -> None:
             # the depth prior's cameras (a tps network's aligner has the keypoint-surface prior's)
             loc["oracle_plus_depthlike"], loc["oracle_plus_nondepth"], dz = depth_like(
                 G, e, m, depth_directions(aligner.depth_prior, np.asarray(ia.rotation, np.float64)))
+            sizes["depthlike"].extend(np.linalg.norm((loc["oracle_plus_depthlike"] - G)[ok], axis=1).tolist())
+            sizes["nondepth"].extend(np.linalg.norm((loc["oracle_plus_nondepth"] - G)[ok], axis=1).tolist())
             if name == "original" and a.depth_figure and len(panels) < 8:  # in px: the network views' median scale
                 xo = ia.test_original()
                 H, W = inst.truth.depth.shape
                 px = np.clip(np.rint(xo).astype(int), 0, [W - 1, H - 1])
                 panels.append((iid, view_inst.image, xo, dz * float(np.median(aligner.depth_prior.views.s)),
                                ok.any(0), inst.truth.depth[px[:, 1], px[:, 0]].astype(np.float64)))
-            sizes["depthlike"].extend(np.linalg.norm((loc["oracle_plus_depthlike"] - G)[ok], axis=1).tolist())
-            sizes["nondepth"].extend(np.linalg.norm((loc["oracle_plus_nondepth"] - G)[ok], axis=1).tolist())
             parts[name] = {v: replace(ia, location=x) for v, x in loc.items()}
         for v in variants:
             alv = replace(al, original=parts["original"][v], mirror=parts["mirror"][v])
@@ -345,10 +344,12 @@ def main() -> None:
 def depth_figure(panels, path):
     """Save the test images with each scored grid point coloured by the depth change (the
     ``oracle_plus_depthlike`` fit of its matches' errors less its median over the object, in px of a
-    network view at their median scale; red: the errors place the point farther from the camera than the truth, blue: nearer), with
-    the correlation of that change with the point's true depth in the title (negative: the errors
-    compress the depth)."""
+    network view at their median scale; red: the errors place the point farther from the camera
+    than the truth, blue: nearer), with the correlation of that change with the point's true depth
+    in the title (negative: the errors compress the depth). Written via a temporary sibling."""
     import matplotlib
+
+    from vvn.io import atomic_write
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -371,13 +372,13 @@ def depth_figure(panels, path):
         ax.set_title(f"{iid}\n|dz| {np.median(np.abs(dz[ok])):.1f} px, r {r:+.2f}", fontsize=7)
     fig.suptitle("depth change each point's match errors imply (|dz|: median; r: its correlation with the true depth)",
                  fontsize=8)
-    fig.colorbar(sc, ax=axes.ravel().tolist(), shrink=0.8, label="depth change the errors imply, less its median (px of a 150-px view)")
-    tmp = f"{path}.tmp.png"
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    import os
-
-    os.replace(tmp, path)
+    fig.colorbar(sc, ax=axes.ravel().tolist(), shrink=0.8,
+                 label="depth change the errors imply, less its median (px of a 150-px view)")
+    try:
+        with atomic_write(path) as f:
+            fig.savefig(f, format="png", dpi=110)
+    finally:
+        plt.close(fig)
     print(f"wrote {path}; correlation of the implied depth change with the true depth: "
           + " ".join(f"{r:+.2f}" for r in corr), file=sys.stderr)
 
