@@ -27,6 +27,7 @@ import numpy as np
 VARIANTS = {
     "default": {},  # the current defaults (5 docking objects, target rotations held at the docking camera)
     "paper": {"_objects": 10, "anchor_targets": False},  # the paper's 10 docking objects, fitted target rotations
+    "no_silhouette": {"silhouette": False},  # the points as solved (the default before session 9; use --current)
     "inliers8": {"inliers_per_pair": 8, "anchor_targets": False},  # the layout before issue 13 (8 new points per pair)
     "view60": {"max_view_angle": 60.0},
     "view90": {"max_view_angle": 90.0},

@@ -1,18 +1,22 @@
 """The demo's reconstructions seen from new angles: the paper's priors, the depth priors, today (issue 13).
 
 Runs ``vvn demo``'s pipeline (:func:`vvn.demo.run_demo`, its default collection: procedural car,
-120 objects, seed 0) three times: with the paper's priors (the 2D keypoint TPS on the edges, the box
-map at docking; the default before issue 13's depth priors), with the depth priors and session 4-5's
-reconstruction settings (robust scale 10 px, every match), and with today's defaults (session 6). For each of the
-demo's reconstructions it renders the truth (the same grid points at their true surface points, after
-the scale and translation fit of the evaluation), then each run's reconstruction, from the side
-(azimuth 90) and from above (elevation 90); blue are the image's points, red the mirror's.
+120 objects, seed 0) twice: with the paper's priors (the 2D keypoint TPS on the edges, the box map at
+docking; the default before issue 13's depth priors) and with today's defaults (the depth priors).
+Each of the demo's test objects is then reconstructed again (deterministic) in five ways: the paper's
+priors and the depth priors with session 4-5's reconstruction settings (robust scale 10 px, every
+match), session 6-8's (robust scale 2 px, the cheapest 75% of the matches, no silhouette), today's
+(session 9: the points held in the mask), and today's docked and anchored with the TRUE test camera
+instead of the keypoint-estimated one (ORACLE, ``--true-camera``). For each it renders the truth
+(the same grid points at their true surface points, after the scale and translation fit of the
+evaluation), then each reconstruction, from the side (azimuth 90) and from above (elevation 90);
+blue are the image's points, red the mirror's.
 
 Usage::
 
-    .venv/bin/python benchmarks/demo_views.py --out out/demo-views --png docs/img/demo_top.png [--reuse]
+    .venv/bin/python benchmarks/demo_views.py --out out/demo-views --png docs/img/demo_top.png [--reuse] [--true-camera]
 
-Prints one JSON object: each run's scores of each reconstruction.
+Prints one JSON object: the scores of each reconstruction.
 """
 
 from __future__ import annotations
@@ -28,7 +32,7 @@ import numpy as np
 def main() -> None:
     from vvn.collection import load_collection
     from vvn.demo import DemoSettings, run_demo
-    from vvn.evaluate.reconstruction import fit_scale_translation, true_points
+    from vvn.evaluate.reconstruction import fit_scale_translation, score_reconstruction, true_points
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     from fidelity_figure import write_figure
     from vvn.network.build import BuildSettings
@@ -41,36 +45,41 @@ def main() -> None:
     ap.add_argument("--out", required=True)
     ap.add_argument("--png", required=True)
     ap.add_argument("--reuse", action="store_true", help="reuse the runs already in --out (same settings)")
+    ap.add_argument("--true-camera", action="store_true",
+                    help="add today's reconstruction docked with the TRUE test camera (ORACLE)")
     a = ap.parse_args()
-    loose = ReconstructionSettings(robust_scale=10.0, match_quantile=None)  # the reconstruction before session 6
-    runs = {"paper's priors": DemoSettings(build=BuildSettings(prior="tps"), dock=DockSettings(prior="box"),
-                                           reconstruction=loose),
-            "depth priors": DemoSettings(reconstruction=loose),
-            "today": DemoSettings()}
-    out = {}
-    recs = {}
+    loose = ReconstructionSettings(robust_scale=10.0, match_quantile=None, silhouette=False)  # before session 6
+    runs = {"paper": DemoSettings(build=BuildSettings(prior="tps"), dock=DockSettings(prior="box"), reconstruction=loose),
+            "depth": DemoSettings()}
+    dirs = {}
     for n, (name, st) in enumerate(runs.items()):
         d = Path(a.out) / f"run{n}"
-        if a.reuse and (d / "summary.json").exists():
-            summary = json.loads((d / "summary.json").read_text())
-        else:
-            summary = run_demo(d, st, overwrite=True, log=lambda s: None, progress=False)
-        out[name] = {r["instance"]: {k: r["full"][k] for k in ("chamfer", "rotation_deg", "depth_scale")}
-                     for r in summary["reconstructions"]}
-        recs[name] = (d, summary)
+        if not (a.reuse and (d / "summary.json").exists()):
+            run_demo(d, st, overwrite=True, log=lambda s: None, progress=False)
+        dirs[name] = d
+    # (label, network run, reconstruction settings, dock with the true camera)
+    columns = [("paper's priors", "paper", loose, False), ("depth priors", "depth", loose, False),
+               ("session 6-8", "depth", ReconstructionSettings(silhouette=False), False),
+               ("today", "depth", ReconstructionSettings(), False)]
+    if a.true_camera:
+        columns.append(("today, true camera", "depth", ReconstructionSettings(), True))
+    col = load_collection(dirs["depth"] / "collection")
+    summary = json.loads((dirs["depth"] / "summary.json").read_text())
+    aligners = {name: Aligner(d / "network", runs[name].dock) for name, d in dirs.items()}
+    out = {c[0]: {} for c in columns}
     rows = []
-    first = next(iter(recs.values()))
-    col = load_collection(first[0] / "collection")
-    for r in first[1]["reconstructions"]:
+    for r in summary["reconstructions"]:
         iid = r["instance"]
         inst = col[iid]
         tiles = []
-        for n, (name, (d, summary)) in enumerate(recs.items()):
-            # the demo's reconstruction again (deterministic), to have its points' grid positions
-            aligner = Aligner(d / "network", runs[name].dock)
-            al, descs = aligner.align_views(inst.image, inst.mask, inst.camera.R, test_id=iid)
-            rec = reconstruct_from_alignment(aligner.network, al, inst.image, runs[name].reconstruction,
-                                             descriptors=descs, class_name=col.class_name)
+        for n, (label, run, st, true_cam) in enumerate(columns):
+            aligner = aligners[run]
+            R = inst.truth.camera.R if true_cam else inst.camera.R
+            al, descs = aligner.align_views(inst.image, inst.mask, R, test_id=iid)
+            rec = reconstruct_from_alignment(aligner.network, al, inst.image, st, descriptors=descs,
+                                             class_name=col.class_name, mask=inst.mask)
+            sc = score_reconstruction(rec, inst.truth)
+            out[label][iid] = {"chamfer": sc.chamfer, "rotation_deg": sc.rotation_deg, "depth_scale": sc.depth_scale}
             pts, mirror, target = rec.points, rec.mirror, rec.target
             tru = true_points(rec.positions, mirror, inst.truth)
             ok = np.isfinite(tru).all(1) & np.isfinite(pts).all(1)
@@ -79,9 +88,9 @@ def main() -> None:
             if n == 0:
                 tiles.append(render_views(tru[ok], colour, azimuths=(90.0,), elevations=(90.0,), image=inst.image,
                                           title=f"{iid}: truth", tile_px=220))
-            s = out[name][iid]
             tiles.append(render_views(sg * pts[ok] + tau, colour, azimuths=(90.0,), elevations=(90.0,),
-                                      title=f"{name}: depth scale {s['depth_scale']:.2f}", tile_px=220))
+                                      title=f"{label}\nChamfer {sc.chamfer:.3f}, depth scale {sc.depth_scale:.2f}",
+                                      tile_px=220))
         rows.append(tiles)
     write_figure(a.png, rows)
     print(json.dumps(out, indent=1))

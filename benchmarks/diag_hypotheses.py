@@ -47,7 +47,7 @@ def main() -> None:
             R = Rotation.from_rotvec(np.deg2rad(w)).as_matrix() @ inst.camera.R  # turned in the camera frame
             alignment, descs = al.align_views(inst.image, inst.mask, R, test_id=iid)
             rec = reconstruct_from_alignment(al.network, alignment, inst.image, _diag.settings(a),
-                                             descriptors=descs, class_name=col.class_name)
+                                             descriptors=descs, class_name=col.class_name, mask=inst.mask)
             sc = score_reconstruction(rec, inst.truth)
             res.append((rec.residual, sc.chamfer, sc.rotation_deg, sc.depth_scale))
         rows.append(res)

@@ -320,7 +320,7 @@ def main() -> None:
             parts[name] = {v: replace(ia, location=x) for v, x in loc.items()}
         for v in variants:
             alv = replace(al, original=parts["original"][v], mirror=parts["mirror"][v])
-            rec = reconstruct_from_alignment(net, alv, inst.image, st, descriptors=descs)
+            rec = reconstruct_from_alignment(net, alv, inst.image, st, descriptors=descs, mask=inst.mask)
             sc = score_reconstruction(rec, inst.truth)
             rows[v].append({"chamfer": sc.chamfer, "rotation_deg": sc.rotation_deg, "depth_scale": sc.depth_scale,
                             "depth_error": sc.depth_error, "tilt_x_deg": sc.tilt_x_deg, "tilt_y_deg": sc.tilt_y_deg})

@@ -56,7 +56,7 @@ def main() -> None:
             al, descs = aligner.align_views(inst.image, inst.mask, inst.camera.R, test_id=iid)
             st = _diag.settings(a, **{k: x for k, x in VARIANTS[v].items() if not k.startswith("_")})
             rec = reconstruct_from_alignment(aligner.network, al, inst.image, st, descriptors=descs,
-                                             class_name=prep.collection.class_name, method=v)
+                                             class_name=prep.collection.class_name, method=v, mask=inst.mask)
             tru = true_points(rec.positions, rec.mirror, inst.truth)
             ok = np.isfinite(tru).all(1) & np.isfinite(rec.points).all(1)
             sg, tau = fit_scale_translation(rec.points[ok & rec.target], tru[ok & rec.target])

@@ -150,7 +150,7 @@ def _reconstruct(out: Path, tests, aligner, aligned, col, log,
     for inst in tests:
         alignment, descriptors = aligned[inst.id]
         rec = reconstruct_from_alignment(aligner.network, alignment, inst.image, settings, descriptors=descriptors,
-                                         class_name=col.class_name)
+                                         class_name=col.class_name, mask=inst.mask)
         files = save_reconstruction(rec, out / f"recon_{inst.id}", image=inst.image)
         full = score_reconstruction(rec, inst.truth)
         flat = score_reconstruction(flat_reconstruction(rec), inst.truth)

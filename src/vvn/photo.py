@@ -337,7 +337,8 @@ def _run_photo(aligner, photo, viewpoint, hypotheses, settings, classifier, reco
     nthreads = min(len(hyps), threads if threads is not None else (os.cpu_count() or 1))
 
     def rebuild(al):
-        return reconstruct_from_alignment(aligner.network, al, img, st, descriptors=descs, class_name=class_name)
+        return reconstruct_from_alignment(aligner.network, al, img, st, descriptors=descs, class_name=class_name,
+                                          mask=mask)
 
     pool = ThreadPoolExecutor(nthreads) if nthreads > 1 and (reconstruct or len(hyps) > 1) else None
     try:

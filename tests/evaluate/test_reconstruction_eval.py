@@ -295,9 +295,9 @@ def test_eval_recon_pose_truth_docks_with_the_true_camera(tmp_path, monkeypatch)
 
 
 def test_eval_recon_cli_takes_the_reconstruction_loss(tmp_path):
-    """``vvn eval recon --robust-scale --match-quantile`` reach the reconstruction and its report
-    (``--robust-scale 10 --match-quantile 1``: the settings before session 6; 0 = least squares);
-    the defaults are the library's."""
+    """``vvn eval recon --robust-scale --match-quantile --no-silhouette`` reach the reconstruction and
+    its report (``--robust-scale 10 --match-quantile 1``: the settings before session 6; 0 = least
+    squares; ``--no-silhouette``: before session 9); the defaults are the library's."""
     import json
 
     from click.testing import CliRunner
@@ -310,7 +310,7 @@ def test_eval_recon_cli_takes_the_reconstruction_loss(tmp_path):
     c = save_collection(make_procedural_collection("car", 12, seed=4, progress=False), tmp_path / "C")
     reps = {}
     for name, extra in (("default", []), ("before", ["--robust-scale", "10", "--match-quantile", "1"]),
-                        ("ls", ["--robust-scale", "0"])):
+                        ("ls", ["--robust-scale", "0"]), ("free", ["--no-silhouette"])):
         r = CliRunner().invoke(main, ["eval", "recon", str(c), "--out", str(tmp_path / name), "--k", "4",
                                       "--methods", "full", "--max-instances", "1", "-q", "--json", *extra])
         assert r.exit_code == 0, r.output
@@ -319,5 +319,6 @@ def test_eval_recon_cli_takes_the_reconstruction_loss(tmp_path):
     assert (reps["default"]["robust_scale"], reps["default"]["match_quantile"]) == (d.robust_scale, d.match_quantile)
     assert (reps["before"]["robust_scale"], reps["before"]["match_quantile"]) == (10.0, None)
     assert reps["ls"]["robust_scale"] is None
+    assert reps["default"]["silhouette"] is True and reps["free"]["silhouette"] is False  # session 9's hold, and before
     r = CliRunner().invoke(main, ["eval", "recon", str(c), "--out", str(tmp_path / "bad"), "--match-quantile", "0"])
     assert r.exit_code == 2 and "match-quantile" in r.output

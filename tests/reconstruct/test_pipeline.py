@@ -189,3 +189,48 @@ def test_symmetric_hidden_side(setup, target):
                                 [tv, mv])
     assert np.allclose(out[:4], Xt)
     assert np.allclose(out[4:], np.stack([2 * c - Xt[::-1, 0], Xt[::-1, 1], Xt[::-1, 2]], 1))
+
+
+def test_hold_in_silhouette_moves_outside_points_to_the_nearest_mask_pixel():
+    from vvn.reconstruct import hold_in_silhouette
+
+    m = np.zeros((20, 30), bool)
+    m[5:15, 10:25] = True
+    P = np.array([[12.0, 7.0, 3.0],     # inside: unchanged
+                  [5.4, 9.6, -2.0],     # left of the mask -> (10, 10)
+                  [27.0, 16.0, 1.5],    # below right -> (24, 14)
+                  [-40.0, 50.0, 0.0],   # outside the image -> the corner (10, 14)
+                  [np.nan, 3.0, 1.0]])  # not finite: left as it is
+    Q, moved = hold_in_silhouette(P, m)
+    assert moved.tolist() == [False, True, True, True, False]
+    assert np.array_equal(Q[0], P[0]) and np.isnan(Q[4, 0]) and Q[4, 1] == 3.0
+    assert Q[1, :2].tolist() == [10.0, 10.0] and Q[2, :2].tolist() == [24.0, 14.0] and Q[3, :2].tolist() == [10.0, 14.0]
+    assert np.array_equal(Q[:4, 2], P[:4, 2])  # depth kept
+    xi, yi = Q[:4, 0].astype(int), Q[:4, 1].astype(int)
+    assert m[yi, xi].all()
+    with pytest.raises(VvnError, match="silhouette"):
+        hold_in_silhouette(P, np.zeros((20, 30), bool))
+
+
+def test_silhouette_setting_holds_every_point_inside_the_mask(setup, target):
+    """With a mask every point's pixel is inside it (depth kept, object points moved alike); without
+    one, or with the setting off, the points are the factorization's."""
+    from scipy import ndimage
+
+    net, al, descs = setup
+    free = reconstruct_from_alignment(net, al, target.image, ReconstructionSettings(silhouette=False), descriptors=descs)
+    assert np.array_equal(reconstruct_from_alignment(net, al, target.image, descriptors=descs).points, free.points)
+    off = reconstruct_from_alignment(net, al, target.image, ReconstructionSettings(silhouette=False), descriptors=descs,
+                                     mask=target.mask)
+    assert np.array_equal(off.points, free.points)
+    small = ndimage.binary_erosion(target.mask, iterations=6)  # a tighter silhouette: some points leave it
+    rec = reconstruct_from_alignment(net, al, target.image, descriptors=descs, mask=small)
+    x, y = np.rint(rec.points[:, 0]).astype(int), np.rint(rec.points[:, 1]).astype(int)
+    assert small[y, x].all()
+    moved = (rec.points[:, :2] != free.points[:, :2]).any(1)
+    assert 0 < moved.sum() < len(moved)
+    assert np.array_equal(rec.points[:, 2], free.points[:, 2])
+    assert np.allclose(rec.camera.project(rec.object_points), rec.points[:, :2])
+    assert np.allclose(rec.camera.s * rec.camera.depth(rec.object_points), rec.points[:, 2])
+    with pytest.raises(VvnError, match="mask shape"):
+        reconstruct_from_alignment(net, al, target.image, descriptors=descs, mask=small[:-1])

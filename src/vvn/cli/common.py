@@ -33,6 +33,7 @@ __all__ = [
     "learned_settings",
     "match_loss_options",
     "match_loss_settings",
+    "silhouette_option",
     "emit",
     "json_option",
     "overwrite_option",
@@ -96,6 +97,16 @@ def match_loss_options(f: Callable) -> Callable:
     return click.option("--robust-scale", type=click.FloatRange(min=0), default=d.robust_scale, show_default=True,
                         help="Cauchy scale (px of the 150-px frames) of the anchored solver's robust loss "
                              "(0: least squares).")(f)
+
+
+def silhouette_option(f: Callable) -> Callable:
+    """``--silhouette/--no-silhouette``: hold the reconstruction's points inside the target's mask
+    (``ReconstructionSettings.silhouette``; ``--no-silhouette`` is the reconstruction before session 9)."""
+    from ..reconstruct import ReconstructionSettings
+
+    return click.option("--silhouette/--no-silhouette", default=ReconstructionSettings().silhouette, show_default=True,
+                        help="Move points whose pixel falls outside the target's mask to the nearest mask pixel "
+                             "(depth kept).")(f)
 
 
 def match_loss_settings(robust_scale: float | None = None, match_quantile: float | None = None) -> dict:

@@ -468,7 +468,7 @@ def evaluate_reconstruction(
                 key = (st, st.snap(col.class_name))
                 if key not in by_settings:
                     by_settings[key] = reconstruct_from_alignment(network, alignment, inst.image, st, descriptors=descs,
-                                                                  class_name=col.class_name, method=m)
+                                                                  class_name=col.class_name, method=m, mask=inst.mask)
                 recs[m] = by_settings[key]
             if "flat" in methods:
                 recs["flat"] = flat_reconstruction(recs["full"])

@@ -10,7 +10,8 @@ from __future__ import annotations
 
 from .inliers import InlierLayout, inlier_layout, synthetic_inliers
 from .observation import ObservationMatrix, TargetView, observation_matrix
-from .pipeline import Reconstruction, flat_reconstruction, reconstruct, reconstruct_from_alignment, symmetric_hidden_side
+from .pipeline import (Reconstruction, flat_reconstruction, hold_in_silhouette, reconstruct, reconstruct_from_alignment,
+                       symmetric_hidden_side)
 from .recon import (
     METHODS,
     NO_SNAPPING_CLASSES,
@@ -42,6 +43,7 @@ __all__ = [
     "appearance_descriptor",
     "flat_reconstruction",
     "symmetric_hidden_side",
+    "hold_in_silhouette",
     "inlier_layout",
     "method_settings",
     "observation_matrix",

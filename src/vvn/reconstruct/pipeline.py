@@ -34,7 +34,7 @@ from .observation import TargetView
 from .recon import ReconstructionSettings, _single_thread_blas, appearance_descriptor, resampling_weights, solve_views
 
 __all__ = ["Reconstruction", "reconstruct", "reconstruct_from_alignment", "flat_reconstruction", "symmetric_hidden_side",
-           "treat_matches", "network_edge_csr"]
+           "hold_in_silhouette", "treat_matches", "network_edge_csr"]
 
 
 @dataclass(frozen=True)
@@ -143,6 +143,7 @@ def reconstruct_from_alignment(
     descriptors=None,
     class_name: str | None = None,
     method: str = "full",
+    mask=None,
 ) -> Reconstruction:
     """Reconstruct a target from its alignment(s) to the network.
 
@@ -162,15 +163,56 @@ def reconstruct_from_alignment(
         neighbours by viewpoint only.
     class_name : the class (default: the network's ``settings["class"]``); decides snapping's default.
     method : a label stored in the result.
+    mask : (H, W) bool mask of the (first) target image, or None: with ``settings.silhouette`` every
+        point is then held inside it (:func:`hold_in_silhouette`); None leaves the points as solved.
 
     BLAS is limited to one thread meanwhile: every product here is small or thin, and BLAS threads
     only contend for the cores (see ``benchmarks/bench_reconstruct.py``).
     """
     with _single_thread_blas():
-        return _reconstruct_from_alignment(net, alignment, image, settings, descriptors, class_name, method)
+        return _reconstruct_from_alignment(net, alignment, image, settings, descriptors, class_name, method, mask)
 
 
-def _reconstruct_from_alignment(net, alignment, image, settings, descriptors, class_name, method) -> Reconstruction:
+def hold_in_silhouette(points: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Points moved into the target's silhouette: ``(points (P, 3), moved (P,) bool)``.
+
+    Beyond the paper (``ReconstructionSettings.silhouette``). The mask is the image of the whole
+    object, its hidden side included, so every point of it projects inside the mask. A point whose
+    pixel ``(x, y)`` (rounded; ``points`` in the target camera frame: original pixels, depth) lies
+    outside the mask or the image gets the coordinates of the nearest mask pixel (Euclidean
+    distance transform); its depth is kept. Points inside are returned unchanged.
+
+    >>> m = np.zeros((5, 5), bool); m[1:4, 1:4] = True
+    >>> p, moved = hold_in_silhouette(np.array([[2.0, 2.0, 1.0], [4.2, 2.0, 7.0], [-3.0, 2.0, 0.5]]), m)
+    >>> p.tolist(), moved.tolist()
+    ([[2.0, 2.0, 1.0], [3.0, 2.0, 7.0], [1.0, 2.0, 0.5]], [False, True, True])
+    """
+    from scipy import ndimage
+
+    m = np.asarray(mask, bool)
+    if m.ndim != 2 or not m.any():
+        raise VvnError(f"silhouette: the mask must be a non-empty (H, W) bool array, got shape {m.shape}")
+    P = np.array(points, dtype=np.float64, copy=True)
+    H, W = m.shape
+    ok = np.isfinite(P[:, :2]).all(1)
+    x = np.zeros(len(P), np.int64)
+    y = np.zeros(len(P), np.int64)
+    x[ok] = np.rint(P[ok, 0]).astype(np.int64)
+    y[ok] = np.rint(P[ok, 1]).astype(np.int64)
+    inside = ok & (x >= 0) & (x < W) & (y >= 0) & (y < H)
+    inside[inside] = m[y[inside], x[inside]]
+    moved = ok & ~inside
+    if moved.any():
+        _, (iy, ix) = ndimage.distance_transform_edt(~m, return_indices=True)
+        # a pixel outside the image: the nearest mask pixel of the nearest image pixel
+        cx, cy = np.clip(x[moved], 0, W - 1), np.clip(y[moved], 0, H - 1)
+        P[moved, 0] = ix[cy, cx]
+        P[moved, 1] = iy[cy, cx]
+    return P, moved
+
+
+def _reconstruct_from_alignment(net, alignment, image, settings, descriptors, class_name, method,
+                                mask=None) -> Reconstruction:
     cls = class_name if class_name is not None else str(net.settings.get("class", ""))
     alignments = list(alignment) if isinstance(alignment, (list, tuple)) else [alignment]
     images = list(image) if isinstance(image, (list, tuple)) else [image]
@@ -233,6 +275,16 @@ def _reconstruct_from_alignment(net, alignment, image, settings, descriptors, cl
     cam = vr.cameras[0]
     cam_o = Camera(cam.R, cam.s / scales[0], cam.t / scales[0] + offsets[0])
     pts = cam_o.to_camera_frame(vr.object_points)
+    object_points = vr.object_points
+    if settings.silhouette and mask is not None:
+        m = np.asarray(mask, bool)
+        if m.shape != np.asarray(images[0]).shape[:2]:
+            raise VvnError(f"mask shape {m.shape} differs from image shape {np.asarray(images[0]).shape[:2]}")
+        pts, moved = hold_in_silhouette(pts, m)
+        if moved.any():  # the object frame too: X = R^T ((x - t) / s, (y - t) / s, z / s)
+            c = np.concatenate([(pts[moved, :2] - cam_o.t) / cam_o.s, pts[moved, 2:] / cam_o.s], axis=1)
+            object_points = object_points.copy()
+            object_points[moved] = c @ cam_o.R
     P = len(vr.view)
     pos = np.empty((P, 2))
     colours = np.empty((P, 3), np.uint8)
@@ -257,7 +309,7 @@ def _reconstruct_from_alignment(net, alignment, image, settings, descriptors, cl
         index=vr.index,
         positions=pos,
         camera=cam_o,
-        object_points=vr.object_points,
+        object_points=object_points,
         image_index=img_of,
         view_names=tuple(v.name for v in views),
         neighbours=tuple(tuple(oids[j] for j in n) for n in rs.neighbours),
@@ -408,4 +460,4 @@ def reconstruct(
     al = aligner if aligner is not None else Aligner(net_dir)
     alignment, descs = al.align_views(image, mask, R, test_id=test_id, mirror=settings.mirror)
     return reconstruct_from_alignment(al.network, alignment, image, settings, descriptors=descs,
-                                      class_name=class_name)
+                                      class_name=class_name, mask=mask)

@@ -144,6 +144,14 @@ class ReconstructionSettings:
         in the "anchored" solver, so that a view whose matches are squeezed along one image axis
         (a per-view systematic error) is absorbed by its camera instead of the shape. False = one
         scale per frame (scaled orthography, the paper's camera model).
+    silhouette : beyond the paper: every point whose image in the (first) target view falls outside
+        the target's mask is moved, within the image plane and keeping its depth, to the nearest mask
+        pixel (:func:`vvn.reconstruct.pipeline.hold_in_silhouette`): the mask is the projection of the
+        whole object, hidden side included, yet 8-17% of the mirror's points left it on the tuning
+        collections. Only when the caller gives the mask (:func:`vvn.reconstruct.pipeline.reconstruct_from_alignment`).
+        Default True (session 9), chosen on the three tuning collections: Chamfer -1.4% (procedural
+        car), -1.5% (chair), -0.9% (CAD aeroplane) (docs/fidelity.md section 2i). False = the points
+        as the factorization leaves them (the paper).
     mirror : use the mirrored target image as a second view.
     solver : "anchored" (default) or "factorize", see :func:`solve_views`.
     robust_scale : "anchored" only: scale (pixels of the 150-px frames) of the Cauchy reweighting of
@@ -173,6 +181,7 @@ class ReconstructionSettings:
     warp_debias: float = 0.0
     anchor_targets: bool = True
     anisotropic_network: bool = False
+    silhouette: bool = True
     mirror: bool = True
     solver: str = "anchored"
     robust_scale: float | None = 2.0

@@ -1,0 +1,169 @@
+"""How much the keypoint cameras' proportion prior matters to the cameras and to the shapes (issue 13).
+
+DIAGNOSTIC, for TUNING collections (docs/fidelity.md section 2i); truth only scores, except where a
+row says ORACLE. ``vvn cameras`` fits every instance's camera to the class's mean keypoint shape
+with per-instance proportions (three axis scales, a Gaussian prior of standard deviation
+``CameraSettings.aspect_sd`` on their logarithms). Three commands:
+
+* ``scan DIR [DIR ...] [--aspect-sds 0,0.05,0.1,0.2,0.3,0.5]``: the cameras' rotation errors against
+  the truth (median / mean / p90 degrees, front/back flips) for each prior, and the
+  leave-one-keypoint-out error of the fit (each visible keypoint predicted from the frame's other
+  keypoints with the fitted mean shape; median, in thousandths of the box diagonal): the one
+  truth-free score a prior could be chosen by.
+* ``copy DIR DEST --aspect-sd S``: DIR copied to DEST with every camera re-estimated with that prior
+  (then ``bench_levers.py DEST --out RUN --variants default`` builds and scores a network on them).
+* ``test DIR --out RUN --aspect-sd S``: the network prepared as ``vvn eval recon`` does (DIR's
+  stored cameras; RUN reused), and every test object reconstructed (today's defaults) three times:
+  docked and anchored with its stored camera, with the camera the prior S gives it (the whole
+  collection re-estimated in memory; only the test objects' cameras are swapped), and with its TRUE
+  camera (ORACLE).
+
+Usage::
+
+    .venv/bin/python benchmarks/diag_cameras.py scan out/fid/tune-car40 out/fid/tune-chair40 out/fid/cad-aero
+    .venv/bin/python benchmarks/diag_cameras.py copy out/fid/tune-car40 out/cam/car-0.05 --aspect-sd 0.05
+    .venv/bin/python benchmarks/diag_cameras.py test out/cam/car-0.3 --out out/cam/car-0.3.run --aspect-sd 0.05
+
+Prints one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+
+SDS = (0.0, 0.05, 0.1, 0.2, 0.3, 0.5)
+
+
+def loo_keypoint_error(col, settings, seed: int = 0) -> float:
+    """Median error (box diagonals) of each visible keypoint predicted from the frame's others.
+
+    The collection is fitted once (the mean shape, the cameras and proportions); then, for every
+    keypoint z, every frame that sees it and at least 4 others is refitted to the mean shape
+    without it (the same prior) and z is projected.
+    """
+    from vvn.cameras import _aspect, _fit_frames, _frames, _refine, _start
+
+    fr = _frames(col, settings)
+    X0, R0 = _start(fr, settings, settings.starts[0], seed)
+    X, R, _, _, d, res, _ = _refine(fr, settings, X0, R0)
+    ou = np.flatnonzero(fr.usable)
+    x, obs = fr.x[ou], fr.obs[ou]
+    Xk = np.where(fr.known[:, None], X, 0.0)
+    med = float(np.median(res[fr.core])) + 1e-12
+    errs = []
+    for z in np.flatnonzero(fr.known):
+        f = np.flatnonzero(obs[:, z] & (obs.sum(1) >= max(settings.min_visible + 1, 5)))
+        if f.size == 0:
+            continue
+        o = obs[f].copy()
+        o[:, z] = False
+        if settings.aspect_sd > 0:
+            prior = np.where(o.sum(1) >= settings.min_aspect, (med / settings.aspect_sd) ** 2, np.inf)
+        else:
+            prior = np.full(f.size, np.inf)
+        Rf, sf, tf, df, _ = _fit_frames(x[f], o, Xk, R[ou][f], d[ou][f], prior)
+        pred = sf[:, None] * ((Rf[:, :2] * _aspect(df)[:, None, :]) @ X[z]) + tf
+        errs.append(np.linalg.norm(pred - x[f, z], axis=1))
+    return float(np.median(np.concatenate(errs)))
+
+
+def scan(dirs, sds) -> dict:
+    from vvn.cameras import CameraSettings, camera_errors, fit_class_cameras
+    from vvn.collection import load_collection
+
+    out = {}
+    for d in dirs:
+        col = load_collection(d)
+        rows = {}
+        for sd in sds:
+            st = CameraSettings(aspect_sd=sd)
+            e = camera_errors(col, fit_class_cameras(col, st).cameras)
+            rows[f"{sd:g}"] = {"median_deg": e["median_rotation_error_deg"], "mean_deg": e["mean_rotation_error_deg"],
+                               "p90_deg": e["p90_rotation_error_deg"], "flips": e["flip_share"],
+                               "loo_keypoint_error_milli_diag": 1000 * loo_keypoint_error(col, st)}
+            r = rows[f"{sd:g}"]
+            print(f"{d} aspect_sd {sd:g}: median {r['median_deg']:.2f} mean {r['mean_deg']:.2f} p90 {r['p90_deg']:.1f} "
+                  f"flips {r['flips']:.3f} | held-out keypoint {r['loo_keypoint_error_milli_diag']:.1f}", file=sys.stderr,
+                  flush=True)
+        out[d] = rows
+    return out
+
+
+def copy(src, dest, sd) -> dict:
+    from vvn.cameras import CameraSettings, run_cameras
+
+    if Path(dest).exists():
+        raise SystemExit(f"{dest}: exists")
+    shutil.copytree(src, dest)
+    s = run_cameras(dest, CameraSettings(aspect_sd=sd))
+    return {"collection": dest, "aspect_sd": sd, **{k: v for k, v in s.items() if k.endswith("_deg") or k == "flip_share"}}
+
+
+def test(collection, out, sd) -> dict:
+    from vvn.cameras import CameraSettings, fit_class_cameras
+    from vvn.evaluate.reconstruction import score_reconstruction
+    from vvn.evaluate.setup import prepare_network
+    from vvn.features import make_config
+    from vvn.geometry.rotations import rotation_angle_deg
+    from vvn.network.align import Aligner
+    from vvn.network.build import BuildSettings
+    from vvn.reconstruct import ReconstructionSettings, reconstruct_from_alignment
+
+    prep = prepare_network(collection, out, BuildSettings(features=make_config("sift")), progress=False)
+    col = prep.collection
+    aligner = Aligner(prep.net_dir)
+    refit = fit_class_cameras(col, CameraSettings(aspect_sd=sd)).cameras
+    st = ReconstructionSettings()
+    rows = {"stored": [], f"aspect_sd_{sd:g}": [], "true (ORACLE)": []}
+    for iid in prep.split.test:
+        inst = col[iid]
+        if inst.camera is None or refit.get(iid) is None:
+            continue
+        for name, R in zip(rows, (inst.camera.R, refit[iid].R, inst.truth.camera.R)):
+            al, descs = aligner.align_views(inst.image, inst.mask, R, test_id=iid)
+            rec = reconstruct_from_alignment(aligner.network, al, inst.image, st, descriptors=descs,
+                                             class_name=col.class_name, mask=inst.mask)
+            sc = score_reconstruction(rec, inst.truth)
+            rows[name].append([sc.chamfer, sc.rotation_deg, sc.depth_scale,
+                               rotation_angle_deg(R @ inst.truth.camera.R.T)])
+    res = {}
+    for name, v in rows.items():
+        m = np.mean(v, 0)
+        res[name] = {"chamfer": m[0], "rotation_deg": m[1], "depth_scale": m[2], "camera_error_deg": m[3]}
+        print(f"{name:16s} chamfer {m[0]:.4f} rot {m[1]:.2f} depth_scale {m[2]:.2f} camera error {m[3]:.2f} deg",
+              file=sys.stderr)
+    return {"collection": collection, "test_objects": len(rows["stored"]), "methods": res}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    p = sub.add_parser("scan")
+    p.add_argument("collections", nargs="+")
+    p.add_argument("--aspect-sds", default=",".join(f"{s:g}" for s in SDS))
+    p = sub.add_parser("copy")
+    p.add_argument("collection")
+    p.add_argument("dest")
+    p.add_argument("--aspect-sd", type=float, required=True)
+    p = sub.add_parser("test")
+    p.add_argument("collection")
+    p.add_argument("--out", required=True)
+    p.add_argument("--aspect-sd", type=float, required=True)
+    a = ap.parse_args()
+    if a.cmd == "scan":
+        out = scan(a.collections, [float(s) for s in a.aspect_sds.split(",") if s])
+    elif a.cmd == "copy":
+        out = copy(a.collection, a.dest, a.aspect_sd)
+    else:
+        out = test(a.collection, a.out, a.aspect_sd)
+    print(json.dumps(out, indent=1))
+
+
+if __name__ == "__main__":
+    main()
