@@ -1,7 +1,7 @@
 """The preamble the ``diag_*`` scripts share: the command line of a tuning collection and its network.
 
 Every diagnostic takes ``DIR --out OUT [--features F] [--max-instances N] [--robust-scale S]
-[--match-quantile Q]`` (the last two: the reconstruction settings, :func:`settings`) and prepares the network
+[--match-quantile Q] [--no-silhouette]`` (the last three: the reconstruction settings, :func:`settings`) and prepares the network
 as ``vvn eval recon`` does (:func:`vvn.evaluate.setup.prepare_network`; an existing ``--out`` is
 reused), then opens an :class:`vvn.network.align.Aligner` on it.
 """
@@ -18,6 +18,8 @@ def add_loss_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
                     help="the reconstruction's Cauchy scale [default: the library's; 0 = least squares]")
     ap.add_argument("--match-quantile", type=float, default=None,
                     help="share of each view's matches kept [default: the library's; 1 = all]")
+    ap.add_argument("--no-silhouette", action="store_true",
+                    help="the points as solved, not held in the test mask (the reconstruction before session 9)")
     return ap
 
 
@@ -38,7 +40,8 @@ def settings(args, **kw):
     from vvn.cli.common import match_loss_settings
     from vvn.reconstruct import ReconstructionSettings
 
-    return ReconstructionSettings(**{**match_loss_settings(args.robust_scale, args.match_quantile), **kw})
+    base = {**match_loss_settings(args.robust_scale, args.match_quantile), "silhouette": not args.no_silhouette}
+    return ReconstructionSettings(**{**base, **kw})
 
 
 def prepared(args):

@@ -215,9 +215,10 @@ def main() -> None:
             dense_done[mkey] = m["dense"]
             print(f"{v:10s} dense median error by bin " + " ".join("-" if x is None else f"{x:.1f}"
                                                              for x in d["median_error"]), file=sys.stderr, flush=True)
+        held = m.get("silhouette_held_share")
         print(f"{v:10s} chamfer {m['chamfer']:.4f} depth {m['depth_error']:.4f} rot {m['rotation_deg']:.1f} "
-              f"depth_scale {m['depth_scale']:.2f} ({m['instances']} objects, {m['seconds']} s)", file=sys.stderr,
-              flush=True)
+              f"depth_scale {m['depth_scale']:.2f}" + ("" if held is None else f" held {100 * held:.1f}%")
+              + f" ({m['instances']} objects, {m['seconds']} s)", file=sys.stderr, flush=True)
     out["seconds"] = round(time.perf_counter() - t0, 1)
     print(json.dumps(out, indent=1))
 

@@ -314,11 +314,14 @@ def test_eval_recon_cli_takes_the_reconstruction_loss(tmp_path):
         r = CliRunner().invoke(main, ["eval", "recon", str(c), "--out", str(tmp_path / name), "--k", "4",
                                       "--methods", "full", "--max-instances", "1", "-q", "--json", *extra])
         assert r.exit_code == 0, r.output
-        reps[name] = json.loads((tmp_path / name / "report.json").read_text())["settings"]
+        full = json.loads((tmp_path / name / "report.json").read_text())
+        reps[name] = full["settings"]
+        assert 0 <= full["methods"]["full"]["silhouette_held_share"] <= 1
     d = ReconstructionSettings()
     assert (reps["default"]["robust_scale"], reps["default"]["match_quantile"]) == (d.robust_scale, d.match_quantile)
     assert (reps["before"]["robust_scale"], reps["before"]["match_quantile"]) == (10.0, None)
     assert reps["ls"]["robust_scale"] is None
     assert reps["default"]["silhouette"] is True and reps["free"]["silhouette"] is False  # session 9's hold, and before
+    assert json.loads((tmp_path / "free" / "report.json").read_text())["methods"]["full"]["silhouette_held_share"] == 0
     r = CliRunner().invoke(main, ["eval", "recon", str(c), "--out", str(tmp_path / "bad"), "--match-quantile", "0"])
     assert r.exit_code == 2 and "match-quantile" in r.output

@@ -229,6 +229,7 @@ def test_silhouette_setting_holds_every_point_inside_the_mask(setup, target):
     assert small[y, x].all()
     moved = (rec.points[:, :2] != free.points[:, :2]).any(1)
     assert 0 < moved.sum() < len(moved)
+    assert rec.held == moved.sum() and free.held == 0 and rec.summary()["silhouette_held_points"] == rec.held
     assert np.array_equal(rec.points[:, 2], free.points[:, 2])
     assert np.allclose(rec.camera.project(rec.object_points), rec.points[:, :2])
     assert np.allclose(rec.camera.s * rec.camera.depth(rec.object_points), rec.points[:, 2])

@@ -356,16 +356,16 @@ def score_reconstruction(rec, truth: Truth) -> ShapeScore:
 
 def truthless_scores(rec) -> dict:
     """What a reconstruction of a real photo shows without a true surface: the factorization's
-    residual (px of the 150-px frames), the point counts and the depth extent of the target's own
+    residual (px of the 150-px frames), the point counts, the depth extent of the target's own
     points (5th-95th percentile depth range over the diagonal of their image box; 0 for a flat
-    shape, the typical failure)."""
+    shape, the typical failure) and the share of points the silhouette hold moved."""
     t = rec.target
     z = rec.points[t, 2]
     xy = rec.points[t, :2]
     diag = float(np.linalg.norm(xy.max(0) - xy.min(0))) if t.any() else float("nan")
     ext = float(np.percentile(z, 95) - np.percentile(z, 5)) / diag if t.sum() > 2 and diag > 0 else float("nan")
     return {"residual_px": float(rec.residual), "points": int(len(rec)), "target_points": int(t.sum()),
-            "depth_extent": ext}
+            "depth_extent": ext, "silhouette_held_share": rec.held / max(len(rec), 1)}
 
 
 def _mean_scores(rows: list[dict]) -> dict:
@@ -476,6 +476,7 @@ def evaluate_reconstruction(
                 if inst.truth is not None:
                     scores[m] = score_reconstruction(recs[m], inst.truth).to_json()
                     scores[m]["residual_px"] = float(recs[m].residual)
+                    scores[m]["silhouette_held_share"] = recs[m].held / max(len(recs[m]), 1)
                 else:  # real photos: what can be said without a true surface
                     scores[m] = truthless_scores(recs[m])
         except VvnError as exc:

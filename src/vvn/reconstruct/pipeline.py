@@ -64,6 +64,7 @@ class Reconstruction:
     method : a label ("full", "no_inliers", ..., "flat").
     settings : the settings used.
     class_name : the object class (decides the snapping default).
+    held : points the silhouette hold moved into the target's mask (``settings.silhouette``).
     """
 
     points: np.ndarray
@@ -83,6 +84,7 @@ class Reconstruction:
     method: str = "full"
     settings: ReconstructionSettings = field(default_factory=ReconstructionSettings)
     class_name: str = ""
+    held: int = 0
 
     def __post_init__(self) -> None:
         if self.image_index is None:
@@ -107,6 +109,7 @@ class Reconstruction:
             "residual_px": self.residual,
             "iterations": self.iterations,
             "snapped": self.snapped,
+            "silhouette_held_points": int(self.held),
             "method": self.method,
             "class": self.class_name,
             "camera": self.camera.to_json(),
@@ -276,11 +279,13 @@ def _reconstruct_from_alignment(net, alignment, image, settings, descriptors, cl
     cam_o = Camera(cam.R, cam.s / scales[0], cam.t / scales[0] + offsets[0])
     pts = cam_o.to_camera_frame(vr.object_points)
     object_points = vr.object_points
+    held = 0
     if settings.silhouette and mask is not None:
         m = np.asarray(mask, bool)
         if m.shape != np.asarray(images[0]).shape[:2]:
             raise VvnError(f"mask shape {m.shape} differs from image shape {np.asarray(images[0]).shape[:2]}")
         pts, moved = hold_in_silhouette(pts, m)
+        held = int(moved.sum())
         if moved.any():  # the object frame too: X = R^T ((x - t) / s, (y - t) / s, z / s)
             c = np.concatenate([(pts[moved, :2] - cam_o.t) / cam_o.s, pts[moved, 2:] / cam_o.s], axis=1)
             object_points = object_points.copy()
@@ -319,6 +324,7 @@ def _reconstruct_from_alignment(net, alignment, image, settings, descriptors, cl
         method=method,
         settings=settings,
         class_name=cls,
+        held=held,
     )
 
 
@@ -418,7 +424,7 @@ def flat_reconstruction(rec: Reconstruction) -> Reconstruction:
     X = np.concatenate([(xy - cam.t) / cam.s, (z / cam.s)[:, None]], axis=1) @ cam.R
     return replace(rec, points=pts, colours=rec.colours[sel], view=rec.view[sel], mirror=rec.mirror[sel],
                    index=rec.index[sel], positions=xy, object_points=X, image_index=rec.image_index[sel],
-                   method="flat", snapped=True)
+                   method="flat", snapped=True, held=0)
 
 
 def reconstruct(
