@@ -3,7 +3,7 @@
 DIAGNOSTIC, for TUNING collections (docs/fidelity.md section 2i); truth only scores, except where a
 row says ORACLE. ``vvn cameras`` fits every instance's camera to the class's mean keypoint shape
 with per-instance proportions (three axis scales, a Gaussian prior of standard deviation
-``CameraSettings.aspect_sd`` on their logarithms). Three commands:
+``CameraSettings.aspect_sd`` on their logarithms). Four commands:
 
 * ``scan DIR [DIR ...] [--aspect-sds 0,0.05,0.1,0.2,0.3,0.5]``: the cameras' rotation errors against
   the truth (median / mean / p90 degrees, front/back flips) for each prior, and the
@@ -17,12 +17,18 @@ with per-instance proportions (three axis scales, a Gaussian prior of standard d
   docked and anchored with its stored camera, with the camera the prior S gives it (the whole
   collection re-estimated in memory; only the test objects' cameras are swapped), and with its TRUE
   camera (ORACLE).
+* ``silhouette DIR --out RUN [--gains 0.5,1]``: the test camera turned about the object's up axis
+  (azimuth) by ``g`` times the turn, within +-20 degrees (2-degree steps), at which the network's vote hull,
+  seen with that rotation and put on the test mask's box as docking puts it, best overlaps the test
+  mask (intersection over union, the hull's voxel centres closed by 2 pixels); each gain's camera
+  error and reconstruction (today's defaults), beside the keypoint camera and the TRUE one (ORACLE).
 
 Usage::
 
     .venv/bin/python benchmarks/diag_cameras.py scan out/fid/tune-car40 out/fid/tune-chair40 out/fid/cad-aero
     .venv/bin/python benchmarks/diag_cameras.py copy out/fid/tune-car40 out/cam/car-0.05 --aspect-sd 0.05
     .venv/bin/python benchmarks/diag_cameras.py test out/cam/car-0.3 --out out/cam/car-0.3.run --aspect-sd 0.05
+    .venv/bin/python benchmarks/diag_cameras.py silhouette out/fid/tune-car40 --out out/s5/or-car
 
 Prints one JSON object.
 """
@@ -141,6 +147,87 @@ def test(collection, out, sd) -> dict:
     return {"collection": collection, "test_objects": len(rows["stored"]), "methods": res}
 
 
+def silhouette_turn(aligner, inst, deltas) -> tuple[float, np.ndarray]:
+    """``(best turn (degrees), IoU per turn)``: the azimuth turn of the test rotation at which the vote
+    hull's silhouette best overlaps the test mask (resized frame; scale and translation as docking)."""
+    from scipy import ndimage
+    from scipy.spatial.transform import Rotation
+
+    from vvn.geometry.rotations import pairwise_pose_distance
+    from vvn.network.align import feature_box
+    from vvn.network.depth_prior import docking_camera, resized_mask
+
+    pr, net = aligner.depth_prior, aligner.network
+    h = pr.hull
+    V = h.origin + h.step * np.argwhere(h.votes >= h.threshold)  # (K, 3) inside voxel centres
+    f = aligner.features(inst.image, inst.mask)
+    box = feature_box(f, inst.mask)
+    M = resized_mask(inst.mask, f.scale, f.offset, f.size)
+    H, W = M.shape
+    R0 = inst.camera.R
+    nearest = int(np.argmin(pairwise_pose_distance(R0[None], np.asarray(net.rotations))[0]))
+    iou = []
+    for dl in deltas:
+        R = R0 @ Rotation.from_rotvec([0.0, 0.0, np.radians(dl)]).as_matrix()  # the object turned about its up axis
+        s, t = docking_camera(pr, R, nearest, box)
+        x = s * V @ R[:2].T + t
+        img = np.zeros_like(M)
+        img[np.clip(np.rint(x[:, 1]).astype(int), 0, H - 1), np.clip(np.rint(x[:, 0]).astype(int), 0, W - 1)] = True
+        img = ndimage.binary_closing(img, iterations=2)
+        iou.append((img & M).sum() / max((img | M).sum(), 1))
+    iou = np.asarray(iou)
+    return float(deltas[int(np.argmax(iou))]), iou
+
+
+def silhouette(collection, out, gains) -> dict:
+    from scipy.spatial.transform import Rotation
+
+    from vvn.evaluate.reconstruction import score_reconstruction
+    from vvn.evaluate.setup import prepare_network
+    from vvn.features import make_config
+    from vvn.geometry.rotations import rotation_angle_deg
+    from vvn.network.align import Aligner
+    from vvn.network.build import BuildSettings
+    from vvn.reconstruct import ReconstructionSettings, reconstruct_from_alignment
+
+    prep = prepare_network(collection, out, BuildSettings(features=make_config("sift")), progress=False)
+    col = prep.collection
+    aligner = Aligner(prep.net_dir)
+    if aligner.depth_prior is None or aligner.depth_prior.hull is None:
+        raise SystemExit(f"{prep.net_dir}: no vote hull (build the network with the hull depth prior)")
+    deltas = np.arange(-20.0, 20.1, 2.0)
+    names = ["keypoint camera", *[f"gain {g:g}" for g in gains], "true (ORACLE)"]
+    rows = {n: [] for n in names}
+    turns = []
+    for iid in prep.split.test:
+        inst = col[iid]
+        if inst.camera is None:
+            continue
+        best, _ = silhouette_turn(aligner, inst, deltas)
+        err = Rotation.from_matrix(inst.truth.camera.R.T @ inst.camera.R).as_rotvec()[2]  # about the up axis
+        turns.append((np.degrees(err), best))
+        Rs = [inst.camera.R, *[inst.camera.R @ Rotation.from_rotvec([0, 0, np.radians(g * best)]).as_matrix()
+                               for g in gains], inst.truth.camera.R]
+        for name, R in zip(names, Rs):
+            al, descs = aligner.align_views(inst.image, inst.mask, R, test_id=iid)
+            rec = reconstruct_from_alignment(aligner.network, al, inst.image, ReconstructionSettings(),
+                                             descriptors=descs, class_name=col.class_name, mask=inst.mask)
+            sc = score_reconstruction(rec, inst.truth)
+            rows[name].append([sc.chamfer, sc.rotation_deg, sc.depth_scale, rotation_angle_deg(R @ inst.truth.camera.R.T)])
+    t = np.asarray(turns)
+    res = {}
+    for name, v in rows.items():
+        m = np.mean(v, 0)
+        res[name] = {"chamfer": m[0], "rotation_deg": m[1], "depth_scale": m[2], "camera_error_deg": m[3],
+                     "camera_error_median_deg": float(np.median(np.asarray(v)[:, 3]))}
+        print(f"{name:16s} chamfer {m[0]:.4f} rot {m[1]:.2f} depth_scale {m[2]:.2f} camera error {m[3]:.2f} deg "
+              f"(median {res[name]['camera_error_median_deg']:.2f})", file=sys.stderr)
+    corr = float(np.corrcoef(t[:, 0], t[:, 1])[0, 1])
+    print(f"correlation of the turn with the azimuth error: {corr:.2f} ({len(t)} objects)", file=sys.stderr)
+    return {"collection": collection, "test_objects": len(t), "turn_error_correlation": corr, "methods": res,
+            "turns": {"azimuth_error_deg": t[:, 0].tolist(), "silhouette_turn_deg": t[:, 1].tolist()}}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -155,13 +242,19 @@ def main() -> None:
     p.add_argument("collection")
     p.add_argument("--out", required=True)
     p.add_argument("--aspect-sd", type=float, required=True)
+    p = sub.add_parser("silhouette")
+    p.add_argument("collection")
+    p.add_argument("--out", required=True)
+    p.add_argument("--gains", default="0.5,1", help="shares of the silhouette's turn applied")
     a = ap.parse_args()
     if a.cmd == "scan":
         out = scan(a.collections, [float(s) for s in a.aspect_sds.split(",") if s])
     elif a.cmd == "copy":
         out = copy(a.collection, a.dest, a.aspect_sd)
-    else:
+    elif a.cmd == "test":
         out = test(a.collection, a.out, a.aspect_sd)
+    else:
+        out = silhouette(a.collection, a.out, [float(g) for g in a.gains.split(",") if g])
     print(json.dumps(out, indent=1))
 
 

@@ -148,10 +148,11 @@ class ReconstructionSettings:
         the target's mask is moved, within the image plane and keeping its depth, to the nearest mask
         pixel (:func:`vvn.reconstruct.pipeline.hold_in_silhouette`): the mask is the projection of the
         whole object, hidden side included, yet 4-12% of the points (mostly the mirror's) left it on
-        the tuning collections (``Reconstruction.held``). Only when the caller gives the mask (:func:`vvn.reconstruct.pipeline.reconstruct_from_alignment`).
-        Default True (session 9), chosen on the three tuning collections: Chamfer -1.4% (procedural
-        car), -1.5% (chair), -0.9% (CAD aeroplane) (docs/fidelity.md section 2i). False = the points
-        as the factorization leaves them (the paper).
+        the tuning collections (``Reconstruction.held``). Only when the caller gives the mask
+        (:func:`vvn.reconstruct.pipeline.reconstruct_from_alignment`). Default True (session 9),
+        chosen on the three tuning collections: Chamfer -1.4% (procedural car), -1.5% (chair), -0.9%
+        (CAD aeroplane) (docs/fidelity.md section 2i). False = the points as the factorization leaves
+        them (the paper).
     mirror : use the mirrored target image as a second view.
     solver : "anchored" (default) or "factorize", see :func:`solve_views`.
     robust_scale : "anchored" only: scale (pixels of the 150-px frames) of the Cauchy reweighting of
