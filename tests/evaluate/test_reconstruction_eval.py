@@ -230,6 +230,13 @@ def test_evaluate_reconstruction_end_to_end(tmp_path):
     pts, _ = read_ply(out / "reconstruction.ply")
     assert len(pts) == summary["points"] > 0 and summary["mirror_points"] > 0 and summary["class"] == "car"
     assert (out / "reconstruction.html").exists() and (out / "reconstruction.png").exists()
+    # the silhouette hold (default): every written point's pixel lies inside the mask; the text says how many moved
+    x, y = np.rint(pts[:, 0]).astype(int), np.rint(pts[:, 1]).astype(int)
+    assert inst.mask[y, x].all() and summary["silhouette_held_points"] >= 0
+    r = CliRunner().invoke(main, ["reconstruct", str(net), "--image", str(parts["test"] / f"images/{inst.id}.png"),
+                                  "--mask", str(parts["test"] / f"masks/{inst.id}.png"), "--viewpoint", vp,
+                                  "--out", str(tmp_path / "rec-text")])
+    assert r.exit_code == 0 and f"{summary['silhouette_held_points']} moved into the mask" in r.output, r.output
     # an instance of the network cannot be a test instance
     with pytest.raises(VvnError, match="is in the network"):
         evaluate_reconstruction(parts["train"], net, [sorted(train)[0]], progress=False)

@@ -78,7 +78,8 @@ def reconstruct_cmd(net, image_path, mask_path, box, viewpoint, hypotheses, choi
     summary["files"] = {k: str(v) for k, v in paths.items()}
     emit(summary, as_json, lambda s: [
         f"reconstructed {s['points']} points ({s['target_points']} from the image, "
-        f"{s['mirror_points']} from its mirror), residual {s['residual_px']:.2f} px",
+        f"{s['mirror_points']} from its mirror; {s['silhouette_held_points']} moved into the mask), "
+        f"residual {s['residual_px']:.2f} px",
         f"  mask: {s['mask_source']}; " + _pose_line(s),
         *(f"  {k}: {v}" for k, v in s["files"].items()),
     ])
