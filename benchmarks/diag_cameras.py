@@ -1,4 +1,4 @@
-"""How much the keypoint cameras' proportion prior matters to the cameras and to the shapes (issue 13).
+"""The test camera and the keypoint cameras' proportion prior: how much they matter to the shapes (issue 13).
 
 DIAGNOSTIC, for TUNING collections (docs/fidelity.md section 2i); truth only scores, except where a
 row says ORACLE. ``vvn cameras`` fits every instance's camera to the class's mean keypoint shape
