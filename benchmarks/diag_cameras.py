@@ -111,40 +111,57 @@ def copy(src, dest, sd) -> dict:
     return {"collection": dest, "aspect_sd": sd, **{k: v for k, v in s.items() if k.endswith("_deg") or k == "flip_share"}}
 
 
-def test(collection, out, sd) -> dict:
-    from vvn.cameras import CameraSettings, fit_class_cameras
-    from vvn.evaluate.reconstruction import score_reconstruction
+def _prepared(collection, out):
+    """(prepared network, aligner), the network as ``vvn eval recon`` builds it (SIFT; ``out`` reused)."""
     from vvn.evaluate.setup import prepare_network
     from vvn.features import make_config
-    from vvn.geometry.rotations import rotation_angle_deg
     from vvn.network.align import Aligner
     from vvn.network.build import BuildSettings
-    from vvn.reconstruct import ReconstructionSettings, reconstruct_from_alignment
 
     prep = prepare_network(collection, out, BuildSettings(features=make_config("sift")), progress=False)
+    return prep, Aligner(prep.net_dir)
+
+
+def _scores(aligner, col, inst, R) -> list[float]:
+    """``[chamfer, rotation_deg, depth_scale, camera error (deg)]`` of ``inst`` docked and anchored with
+    rotation R and reconstructed with today's defaults."""
+    from vvn.evaluate.reconstruction import score_reconstruction
+    from vvn.geometry.rotations import rotation_angle_deg
+    from vvn.reconstruct import ReconstructionSettings, reconstruct_from_alignment
+
+    al, descs = aligner.align_views(inst.image, inst.mask, R, test_id=inst.id)
+    rec = reconstruct_from_alignment(aligner.network, al, inst.image, ReconstructionSettings(), descriptors=descs,
+                                     class_name=col.class_name, mask=inst.mask)
+    sc = score_reconstruction(rec, inst.truth)
+    return [sc.chamfer, sc.rotation_deg, sc.depth_scale, rotation_angle_deg(R @ inst.truth.camera.R.T)]
+
+
+def _summary(rows: dict) -> dict:
+    """{name: mean scores and the median camera error} of {name: [scores per test object]}, printed."""
+    res = {}
+    for name, v in rows.items():
+        m = np.mean(v, 0)
+        res[name] = {"chamfer": m[0], "rotation_deg": m[1], "depth_scale": m[2], "camera_error_deg": m[3],
+                     "camera_error_median_deg": float(np.median(np.asarray(v)[:, 3]))}
+        print(f"{name:16s} chamfer {m[0]:.4f} rot {m[1]:.2f} depth_scale {m[2]:.2f} camera error {m[3]:.2f} deg "
+              f"(median {res[name]['camera_error_median_deg']:.2f})", file=sys.stderr)
+    return res
+
+
+def test(collection, out, sd) -> dict:
+    from vvn.cameras import CameraSettings, fit_class_cameras
+
+    prep, aligner = _prepared(collection, out)
     col = prep.collection
-    aligner = Aligner(prep.net_dir)
     refit = fit_class_cameras(col, CameraSettings(aspect_sd=sd)).cameras
-    st = ReconstructionSettings()
     rows = {"stored": [], f"aspect_sd_{sd:g}": [], "true (ORACLE)": []}
     for iid in prep.split.test:
         inst = col[iid]
         if inst.camera is None or refit.get(iid) is None:
             continue
         for name, R in zip(rows, (inst.camera.R, refit[iid].R, inst.truth.camera.R)):
-            al, descs = aligner.align_views(inst.image, inst.mask, R, test_id=iid)
-            rec = reconstruct_from_alignment(aligner.network, al, inst.image, st, descriptors=descs,
-                                             class_name=col.class_name, mask=inst.mask)
-            sc = score_reconstruction(rec, inst.truth)
-            rows[name].append([sc.chamfer, sc.rotation_deg, sc.depth_scale,
-                               rotation_angle_deg(R @ inst.truth.camera.R.T)])
-    res = {}
-    for name, v in rows.items():
-        m = np.mean(v, 0)
-        res[name] = {"chamfer": m[0], "rotation_deg": m[1], "depth_scale": m[2], "camera_error_deg": m[3]}
-        print(f"{name:16s} chamfer {m[0]:.4f} rot {m[1]:.2f} depth_scale {m[2]:.2f} camera error {m[3]:.2f} deg",
-              file=sys.stderr)
-    return {"collection": collection, "test_objects": len(rows["stored"]), "methods": res}
+            rows[name].append(_scores(aligner, col, inst, R))
+    return {"collection": collection, "test_objects": len(rows["stored"]), "methods": _summary(rows)}
 
 
 def silhouette_turn(aligner, inst, deltas) -> tuple[float, np.ndarray]:
@@ -182,17 +199,8 @@ def silhouette_turn(aligner, inst, deltas) -> tuple[float, np.ndarray]:
 def silhouette(collection, out, gains) -> dict:
     from scipy.spatial.transform import Rotation
 
-    from vvn.evaluate.reconstruction import score_reconstruction
-    from vvn.evaluate.setup import prepare_network
-    from vvn.features import make_config
-    from vvn.geometry.rotations import rotation_angle_deg
-    from vvn.network.align import Aligner
-    from vvn.network.build import BuildSettings
-    from vvn.reconstruct import ReconstructionSettings, reconstruct_from_alignment
-
-    prep = prepare_network(collection, out, BuildSettings(features=make_config("sift")), progress=False)
+    prep, aligner = _prepared(collection, out)
     col = prep.collection
-    aligner = Aligner(prep.net_dir)
     if aligner.depth_prior is None or aligner.depth_prior.hull is None:
         raise SystemExit(f"{prep.net_dir}: no vote hull (build the network with the hull depth prior)")
     deltas = np.arange(-20.0, 20.1, 2.0)
@@ -209,19 +217,9 @@ def silhouette(collection, out, gains) -> dict:
         Rs = [inst.camera.R, *[inst.camera.R @ Rotation.from_rotvec([0, 0, np.radians(g * best)]).as_matrix()
                                for g in gains], inst.truth.camera.R]
         for name, R in zip(names, Rs):
-            al, descs = aligner.align_views(inst.image, inst.mask, R, test_id=iid)
-            rec = reconstruct_from_alignment(aligner.network, al, inst.image, ReconstructionSettings(),
-                                             descriptors=descs, class_name=col.class_name, mask=inst.mask)
-            sc = score_reconstruction(rec, inst.truth)
-            rows[name].append([sc.chamfer, sc.rotation_deg, sc.depth_scale, rotation_angle_deg(R @ inst.truth.camera.R.T)])
+            rows[name].append(_scores(aligner, col, inst, R))
     t = np.asarray(turns)
-    res = {}
-    for name, v in rows.items():
-        m = np.mean(v, 0)
-        res[name] = {"chamfer": m[0], "rotation_deg": m[1], "depth_scale": m[2], "camera_error_deg": m[3],
-                     "camera_error_median_deg": float(np.median(np.asarray(v)[:, 3]))}
-        print(f"{name:16s} chamfer {m[0]:.4f} rot {m[1]:.2f} depth_scale {m[2]:.2f} camera error {m[3]:.2f} deg "
-              f"(median {res[name]['camera_error_median_deg']:.2f})", file=sys.stderr)
+    res = _summary(rows)
     corr = float(np.corrcoef(t[:, 0], t[:, 1])[0, 1])
     print(f"correlation of the turn with the azimuth error: {corr:.2f} ({len(t)} objects)", file=sys.stderr)
     return {"collection": collection, "test_objects": len(t), "turn_error_correlation": corr, "methods": res,

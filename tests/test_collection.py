@@ -124,6 +124,15 @@ def test_update_cameras_round_trip(tmp_path, toy_collection):
         update_cameras(out, {"nope": cam})
 
 
+def test_camera_frame_round_trip():
+    """``from_camera_frame`` inverts ``to_camera_frame`` (pixels and pixel-unit depth back to the object frame)."""
+    cam = Camera(viewpoint_to_rotation(30, 15, -5), 3.5, [40.0, -7.0])
+    X = np.random.default_rng(0).normal(size=(20, 3))
+    P = cam.to_camera_frame(X)
+    assert np.allclose(cam.from_camera_frame(P), X)
+    assert np.allclose(P[:, :2], cam.project(X)) and np.allclose(P[:, 2], cam.s * cam.depth(X))
+
+
 def test_camera_validation():
     with pytest.raises(VvnError):
         Camera(np.eye(3), 0.0, [0, 0])

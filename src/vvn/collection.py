@@ -132,6 +132,12 @@ class Camera:
         X = np.asarray(X, dtype=np.float64)
         return np.concatenate([self.project(X), (self.s * self.depth(X))[:, None]], axis=1)
 
+    def from_camera_frame(self, P: np.ndarray) -> np.ndarray:
+        """The inverse of :meth:`to_camera_frame`: object-frame points (N, 3) of camera-frame points
+        ``P`` (N, 3; x, y pixels, z depth in pixel units): ``R^T ((x, y) - t, z) / s``."""
+        P = np.asarray(P, dtype=np.float64)
+        return np.concatenate([P[:, :2] - self.t, P[:, 2:3]], axis=1) / self.s @ self.R
+
     def mirrored(self, width: int) -> "Camera":
         """Camera of the mirrored image (``width`` px wide) of the mirrored object.
 

@@ -365,7 +365,7 @@ def truthless_scores(rec) -> dict:
     diag = float(np.linalg.norm(xy.max(0) - xy.min(0))) if t.any() else float("nan")
     ext = float(np.percentile(z, 95) - np.percentile(z, 5)) / diag if t.sum() > 2 and diag > 0 else float("nan")
     return {"residual_px": float(rec.residual), "points": int(len(rec)), "target_points": int(t.sum()),
-            "depth_extent": ext, "silhouette_held_share": rec.held / max(len(rec), 1)}
+            "depth_extent": ext, "silhouette_held_share": rec.held_share}
 
 
 def _mean_scores(rows: list[dict]) -> dict:
@@ -476,7 +476,7 @@ def evaluate_reconstruction(
                 if inst.truth is not None:
                     scores[m] = score_reconstruction(recs[m], inst.truth).to_json()
                     scores[m]["residual_px"] = float(recs[m].residual)
-                    scores[m]["silhouette_held_share"] = recs[m].held / max(len(recs[m]), 1)
+                    scores[m]["silhouette_held_share"] = recs[m].held_share
                 else:  # real photos: what can be said without a true surface
                     scores[m] = truthless_scores(recs[m])
         except VvnError as exc:

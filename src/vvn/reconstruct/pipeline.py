@@ -94,6 +94,11 @@ class Reconstruction:
         return int(self.points.shape[0])
 
     @property
+    def held_share(self) -> float:
+        """The share of the points the silhouette hold moved (0 for an empty reconstruction)."""
+        return self.held / max(len(self), 1)
+
+    @property
     def target(self) -> np.ndarray:
         """(P,) bool: points of the target image itself (view 0)."""
         return self.view == 0
@@ -286,10 +291,9 @@ def _reconstruct_from_alignment(net, alignment, image, settings, descriptors, cl
             raise VvnError(f"mask shape {m.shape} differs from image shape {np.asarray(images[0]).shape[:2]}")
         pts, moved = hold_in_silhouette(pts, m)
         held = int(moved.sum())
-        if moved.any():  # the object frame too: X = R^T ((x - t) / s, (y - t) / s, z / s)
-            c = np.concatenate([(pts[moved, :2] - cam_o.t) / cam_o.s, pts[moved, 2:] / cam_o.s], axis=1)
+        if moved.any():  # the object frame too
             object_points = object_points.copy()
-            object_points[moved] = c @ cam_o.R
+            object_points[moved] = cam_o.from_camera_frame(pts[moved])
     P = len(vr.view)
     pos = np.empty((P, 2))
     colours = np.empty((P, 3), np.uint8)
@@ -419,9 +423,7 @@ def flat_reconstruction(rec: Reconstruction) -> Reconstruction:
     xy = rec.positions[sel]
     z = np.full(int(sel.sum()), float(rec.points[sel, 2].mean()))
     pts = np.concatenate([xy, z[:, None]], axis=1)
-    cam = rec.camera
-    # object points consistent with the camera: X = R^T ((x - t) / s, z / s)
-    X = np.concatenate([(xy - cam.t) / cam.s, (z / cam.s)[:, None]], axis=1) @ cam.R
+    X = rec.camera.from_camera_frame(pts)  # object points consistent with the camera
     return replace(rec, points=pts, colours=rec.colours[sel], view=rec.view[sel], mirror=rec.mirror[sel],
                    index=rec.index[sel], positions=xy, object_points=X, image_index=rec.image_index[sel],
                    method="flat", snapped=True, held=0)
