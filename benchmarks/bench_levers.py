@@ -28,6 +28,9 @@ VARIANTS = {
     "default": {},  # the current defaults (5 docking objects, target rotations held at the docking camera)
     "paper": {"_objects": 10, "anchor_targets": False},  # the paper's 10 docking objects, fitted target rotations
     "no_silhouette": {"silhouette": False},  # the points as solved (the default before session 9; use --current)
+    "depth_transfer": {"depth_transfer": 0.5},  # half way to the training exemplars' true depth (session 10; --current)
+    "depth_transfer1": {"depth_transfer": 1.0},  # all the way
+    "depth_transfer_k10": {"depth_transfer": 0.5, "depth_transfer_k": 10},
     "inliers8": {"inliers_per_pair": 8, "anchor_targets": False},  # the layout before issue 13 (8 new points per pair)
     "view60": {"max_view_angle": 60.0},
     "view90": {"max_view_angle": 90.0},

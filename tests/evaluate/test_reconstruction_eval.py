@@ -237,6 +237,17 @@ def test_evaluate_reconstruction_end_to_end(tmp_path):
                                   "--mask", str(parts["test"] / f"masks/{inst.id}.png"), "--viewpoint", vp,
                                   "--out", str(tmp_path / "rec-text")])
     assert r.exit_code == 0 and f"{summary['silhouette_held_points']} moved into the mask" in r.output, r.output
+    # depth transfer from the training truth the build stored; without the bank a one-line error
+    args = ["reconstruct", str(net), "--image", str(parts["test"] / f"images/{inst.id}.png"),
+            "--mask", str(parts["test"] / f"masks/{inst.id}.png"), "--viewpoint", vp, "--depth-transfer", "0.5", "--json"]
+    r = CliRunner().invoke(main, [*args, "--out", str(tmp_path / "rec-dt")])
+    assert r.exit_code == 0, r.output
+    moved = json.loads(r.output)
+    assert moved["settings"]["depth_transfer"] == 0.5 and moved["points"] == summary["points"]
+    (Path(net) / "depth_bank.npz").unlink()
+    r = CliRunner().invoke(main, [*args, "--out", str(tmp_path / "rec-nobank")])
+    assert r.exit_code == 2 and "no depth bank" in r.output and len(r.output.strip().splitlines()) == 1, r.output
+    assert not (tmp_path / "rec-nobank").exists()
     # an instance of the network cannot be a test instance
     with pytest.raises(VvnError, match="is in the network"):
         evaluate_reconstruction(parts["train"], net, [sorted(train)[0]], progress=False)
@@ -302,9 +313,10 @@ def test_eval_recon_pose_truth_docks_with_the_true_camera(tmp_path, monkeypatch)
 
 
 def test_eval_recon_cli_takes_the_reconstruction_loss(tmp_path):
-    """``vvn eval recon --robust-scale --match-quantile --no-silhouette`` reach the reconstruction and
-    its report (``--robust-scale 10 --match-quantile 1``: the settings before session 6; 0 = least
-    squares; ``--no-silhouette``: before session 9); the defaults are the library's."""
+    """``vvn eval recon --robust-scale --match-quantile --no-silhouette --depth-transfer`` reach the
+    reconstruction and its report (``--robust-scale 10 --match-quantile 1``: the settings before
+    session 6; 0 = least squares; ``--no-silhouette``: before session 9; ``--depth-transfer``: the
+    training truth's depth, off by default); the defaults are the library's."""
     import json
 
     from click.testing import CliRunner
@@ -317,7 +329,8 @@ def test_eval_recon_cli_takes_the_reconstruction_loss(tmp_path):
     c = save_collection(make_procedural_collection("car", 12, seed=4, progress=False), tmp_path / "C")
     reps = {}
     for name, extra in (("default", []), ("before", ["--robust-scale", "10", "--match-quantile", "1"]),
-                        ("ls", ["--robust-scale", "0"]), ("free", ["--no-silhouette"])):
+                        ("ls", ["--robust-scale", "0"]), ("free", ["--no-silhouette"]),
+                        ("transfer", ["--depth-transfer", "0.5"])):
         r = CliRunner().invoke(main, ["eval", "recon", str(c), "--out", str(tmp_path / name), "--k", "4",
                                       "--methods", "full", "--max-instances", "1", "-q", "--json", *extra])
         assert r.exit_code == 0, r.output
@@ -330,5 +343,11 @@ def test_eval_recon_cli_takes_the_reconstruction_loss(tmp_path):
     assert reps["ls"]["robust_scale"] is None
     assert reps["default"]["silhouette"] is True and reps["free"]["silhouette"] is False  # session 9's hold, and before
     assert json.loads((tmp_path / "free" / "report.json").read_text())["methods"]["full"]["silhouette_held_share"] == 0
+    assert reps["default"]["depth_transfer"] == 0 and reps["transfer"]["depth_transfer"] == 0.5
+    assert (tmp_path / "transfer" / "net" / "depth_bank.npz").is_file()  # a rendered collection: the bank is built
+    ch = {n: json.loads((tmp_path / n / "report.json").read_text())["methods"]["full"]["chamfer"] for n in ("default", "transfer")}
+    assert ch["default"] != ch["transfer"]
     r = CliRunner().invoke(main, ["eval", "recon", str(c), "--out", str(tmp_path / "bad"), "--match-quantile", "0"])
     assert r.exit_code == 2 and "match-quantile" in r.output
+    r = CliRunner().invoke(main, ["eval", "recon", str(c), "--out", str(tmp_path / "bad"), "--depth-transfer", "2"])
+    assert r.exit_code == 2 and "depth-transfer" in r.output

@@ -34,6 +34,7 @@ __all__ = [
     "match_loss_options",
     "match_loss_settings",
     "silhouette_option",
+    "depth_transfer_option",
     "emit",
     "json_option",
     "overwrite_option",
@@ -107,6 +108,15 @@ def silhouette_option(f: Callable) -> Callable:
     return click.option("--silhouette/--no-silhouette", default=ReconstructionSettings().silhouette, show_default=True,
                         help="Move points whose pixel falls outside the target's mask to the nearest mask pixel "
                              "(depth kept).")(f)
+
+
+def depth_transfer_option(f: Callable) -> Callable:
+    """``--depth-transfer W``: move the target's points W of the way to the depth of the network's most
+    similar training objects (``ReconstructionSettings.depth_transfer``; needs a network built from a
+    rendered collection, which stores their true depth)."""
+    return click.option("--depth-transfer", type=click.FloatRange(0, 1), default=0.0, show_default=True,
+                        help="Share of the way each target point moves towards the true depth of the network's "
+                             "5 most similar training objects (rendered collections only; 0 = off).")(f)
 
 
 def match_loss_settings(robust_scale: float | None = None, match_quantile: float | None = None) -> dict:

@@ -8,7 +8,7 @@ import click
 
 from .common import (LibraryChoice, backend_option, dock_prior_option, emit, json_option, match_loss_options,
                      match_loss_settings, overwrite_option, prior_option, prior_settings, quiet_option,
-                     silhouette_option)
+                     depth_transfer_option, silhouette_option)
 
 __all__ = ["register"]
 
@@ -112,12 +112,13 @@ def register(group: click.Group) -> None:
                    "(an oracle: how much of the error is the camera's).")
 @match_loss_options
 @silhouette_option
+@depth_transfer_option
 @overwrite_option("the report in --out (its training split and network are reused when they match)")
 @json_option
 @quiet_option
 def recon_cmd(path, backend, weights, out, methods, test_fraction, seed, k, max_instances, workers, docking_objects,
-              prior, hull_vote, dock_prior, test, pose, robust_scale, match_quantile, silhouette, overwrite, as_json,
-              quiet) -> None:
+              prior, hull_vote, dock_prior, test, pose, robust_scale, match_quantile, silhouette, depth_transfer,
+              overwrite, as_json, quiet) -> None:
     """Shape error of single-image reconstructions against the true surface, with the ablations.
 
     With --test TEST the network is built on all of DIR and TEST's objects are reconstructed; test
@@ -134,7 +135,7 @@ def recon_cmd(path, backend, weights, out, methods, test_fraction, seed, k, max_
                                         methods=[m.strip() for m in methods.split(",") if m.strip()], test=test,
                                         progress=not quiet, dock_objects=docking_objects, dock_prior=dock_prior,
                                         overwrite=overwrite, pose=pose,
-                                        settings=ReconstructionSettings(silhouette=silhouette,
+                                        settings=ReconstructionSettings(silhouette=silhouette, depth_transfer=depth_transfer,
                                                                         **match_loss_settings(robust_scale, match_quantile)))
     emit({k: v for k, v in rep.items() if k != "per_instance"}, as_json, lambda r: [*_recon_table(r), f"report in {out}"])
 

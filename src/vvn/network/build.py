@@ -35,6 +35,7 @@ from ..geometry.rotations import rotation_to_viewpoint
 from ..geometry.warps import COLLINEAR_TOL, DUPLICATE_TOL, mask_box
 from ..pose import POSE_FILE, train_network_pose
 from ..progress import bar as progress_bar
+from ..reconstruct.depth_transfer import BANK_FILE, write_depth_bank
 from .depth_prior import HULL_FILE, PRIORS, DepthPriorSettings, build_depth_prior, resized_mask
 from .edges import (
     DEFAULT_ALPHA_SCALE,
@@ -402,7 +403,10 @@ def build_network(
 
     Computes (or reuses, cached) the collection's grid features, builds the graph, writes it
     atomically, trains the 24-bin pose classifier on the network's objects and rotations
-    (``NET/pose.npz``, :func:`vvn.pose.train_network_pose`: photo-only test time uses it), then runs
+    (``NET/pose.npz``, :func:`vvn.pose.train_network_pose`: photo-only test time uses it), stores
+    the training objects' true depth when the collection has truth (``NET/depth_bank.npz``,
+    :func:`vvn.reconstruct.depth_transfer.write_depth_bank`; ``ReconstructionSettings.depth_transfer``
+    reads it), then runs
     the exact multi-source precompute (``vvn.network.precompute``) with a
     local process pool of ``workers`` or on the Dask cluster at ``scheduler``. Running it again with
     the same settings on an existing ``out`` (same collection manifest, cameras and settings) reuses
@@ -512,6 +516,8 @@ def build_network(
         save_network(net, out, overwrite=overwrite, extra=extra_files)
     if not (out / POSE_FILE).exists():  # the 24-bin pose classifier of photo-only test time
         train_network_pose(out, seed=settings.seed)
+    if not (out / BANK_FILE).exists():  # rendered collections: the training truth depth transfer reads
+        write_depth_bank(out, cpath)
     if precompute:
         precompute_network(out, workers=workers, scheduler=scheduler, progress=progress)
     return out

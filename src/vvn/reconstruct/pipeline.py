@@ -152,6 +152,7 @@ def reconstruct_from_alignment(
     class_name: str | None = None,
     method: str = "full",
     mask=None,
+    depth_bank=None,
 ) -> Reconstruction:
     """Reconstruct a target from its alignment(s) to the network.
 
@@ -173,12 +174,16 @@ def reconstruct_from_alignment(
     method : a label stored in the result.
     mask : (H, W) bool mask of the (first) target image, or None: with ``settings.silhouette`` every
         point is then held inside it (:func:`hold_in_silhouette`); None leaves the points as solved.
+        ``settings.depth_transfer`` needs it too.
+    depth_bank : the network's :class:`vvn.reconstruct.depth_transfer.DepthBank` for
+        ``settings.depth_transfer``; None reads ``NET/depth_bank.npz`` of the stored network.
 
     BLAS is limited to one thread meanwhile: every product here is small or thin, and BLAS threads
     only contend for the cores (see ``benchmarks/bench_reconstruct.py``).
     """
     with _single_thread_blas():
-        return _reconstruct_from_alignment(net, alignment, image, settings, descriptors, class_name, method, mask)
+        return _reconstruct_from_alignment(net, alignment, image, settings, descriptors, class_name, method, mask,
+                                           depth_bank)
 
 
 def hold_in_silhouette(points: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -220,7 +225,7 @@ def hold_in_silhouette(points: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray
 
 
 def _reconstruct_from_alignment(net, alignment, image, settings, descriptors, class_name, method,
-                                mask=None) -> Reconstruction:
+                                mask=None, depth_bank=None) -> Reconstruction:
     cls = class_name if class_name is not None else str(net.settings.get("class", ""))
     alignments = list(alignment) if isinstance(alignment, (list, tuple)) else [alignment]
     images = list(image) if isinstance(image, (list, tuple)) else [image]
@@ -284,6 +289,14 @@ def _reconstruct_from_alignment(net, alignment, image, settings, descriptors, cl
     cam_o = Camera(cam.R, cam.s / scales[0], cam.t / scales[0] + offsets[0])
     pts = cam_o.to_camera_frame(vr.object_points)
     object_points = vr.object_points
+    P = len(vr.view)
+    pos = np.empty((P, 2))
+    for t, v in enumerate(views):
+        sel = vr.view == t
+        pos[sel] = v.positions[vr.index[sel]] / scales[t] + offsets[t]
+    if settings.depth_transfer > 0:
+        pts, object_points = _transfer_depth(net, alignments[0], views, vr, pos, pts, object_points, cam_o,
+                                             np.asarray(images[0]), mask, settings, depth_bank)
     held = 0
     if settings.silhouette and mask is not None:
         m = np.asarray(mask, bool)
@@ -294,14 +307,11 @@ def _reconstruct_from_alignment(net, alignment, image, settings, descriptors, cl
         if moved.any():  # the object frame too
             object_points = object_points.copy()
             object_points[moved] = cam_o.from_camera_frame(pts[moved])
-    P = len(vr.view)
-    pos = np.empty((P, 2))
     colours = np.empty((P, 3), np.uint8)
     is_m = np.zeros(P, bool)
     img_of = np.zeros(P, np.int64)
     for t, v in enumerate(views):
         sel = vr.view == t
-        pos[sel] = v.positions[vr.index[sel]] / scales[t] + offsets[t]
         img = np.asarray(images[owner[t]])
         xy = pos[sel].copy()
         if v.mirror_of is not None:
@@ -330,6 +340,30 @@ def _reconstruct_from_alignment(net, alignment, image, settings, descriptors, cl
         class_name=cls,
         held=held,
     )
+
+
+def _transfer_depth(net, alignment, views, vr, pos, pts, object_points, cam, image, mask, settings, bank):
+    """``settings.depth_transfer`` on the first image's target view and its mirror
+    (:mod:`vvn.reconstruct.depth_transfer`): (points, object points)."""
+    from .depth_transfer import fuse_depth, load_depth_bank, transfer_depth
+
+    if mask is None:
+        raise VvnError("depth transfer needs the target's mask")
+    m = np.asarray(mask, bool)
+    if m.shape != image.shape[:2]:
+        raise VvnError(f"mask shape {m.shape} differs from image shape {image.shape[:2]}")
+    bank = load_depth_bank(net) if bank is None else bank
+    z = transfer_depth(bank, net, alignment.original, m, k=int(settings.depth_transfer_k),
+                       max_pose=float(settings.depth_transfer_pose))
+    target = vr.view == 0
+    mirror = np.zeros(len(vr.view), bool)
+    px = pos.copy()
+    if len(views) > 1 and views[1].mirror_of == 0:
+        mirror = vr.view == 1
+        px[mirror, 0] = image.shape[1] - 1 - px[mirror, 0]  # the target pixel each was mirrored from
+    pts, object_points, _ = fuse_depth(pts, object_points, cam, target, vr.index, z, float(settings.depth_transfer),
+                                       px, mirror)
+    return pts, object_points
 
 
 _EDGE_CACHE: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}

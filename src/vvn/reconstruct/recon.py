@@ -153,6 +153,17 @@ class ReconstructionSettings:
         chosen on the three tuning collections: Chamfer -1.4% (procedural car), -1.5% (chair), -0.9%
         (CAD aeroplane) (docs/fidelity.md section 2i). False = the points as the factorization leaves
         them (the paper).
+    depth_transfer : beyond the paper: the share in [0, 1] of the way each target point moves, along
+        the target camera's axis, towards the depth transferred from the network's most similar
+        training objects (their TRUE depth, stored with the network; :mod:`vvn.reconstruct.depth_transfer`),
+        its mirror point following. Needs ``NET/depth_bank.npz`` (networks built from a rendered
+        collection) and the target's mask. 0 = off (default, the paper). 0.5 with
+        ``depth_transfer_k`` 5 and ``depth_transfer_pose`` 30 on the tuning collections
+        (docs/fidelity.md section 2j): Chamfer -7.5% (procedural car), -13% (CAD aeroplane), +22%
+        (procedural chair): not a default.
+    depth_transfer_k : exemplars (network objects) the depth is transferred from.
+    depth_transfer_pose : degrees; exemplars are chosen among the network objects within this
+        viewpoint difference of the target (the nearest ``depth_transfer_k`` when fewer are).
     mirror : use the mirrored target image as a second view.
     solver : "anchored" (default) or "factorize", see :func:`solve_views`.
     robust_scale : "anchored" only: scale (pixels of the 150-px frames) of the Cauchy reweighting of
@@ -183,6 +194,9 @@ class ReconstructionSettings:
     anchor_targets: bool = True
     anisotropic_network: bool = False
     silhouette: bool = True
+    depth_transfer: float = 0.0
+    depth_transfer_k: int = 5
+    depth_transfer_pose: float = 30.0
     mirror: bool = True
     solver: str = "anchored"
     robust_scale: float | None = 2.0
@@ -215,6 +229,12 @@ class ReconstructionSettings:
             raise VvnError(f"cycle_min_share setting must be in [0, 1], got {self.cycle_min_share!r}")
         if not (np.isfinite(self.warp_debias) and 0 <= self.warp_debias < 1):
             raise VvnError(f"warp_debias setting must be in [0, 1), got {self.warp_debias!r}")
+        if not (np.isfinite(self.depth_transfer) and 0 <= self.depth_transfer <= 1):
+            raise VvnError(f"depth_transfer setting must be in [0, 1], got {self.depth_transfer!r}")
+        if int(self.depth_transfer_k) != self.depth_transfer_k or self.depth_transfer_k < 1:
+            raise VvnError(f"depth_transfer_k setting must be an integer >= 1, got {self.depth_transfer_k!r}")
+        if not (0 < self.depth_transfer_pose <= 180):
+            raise VvnError(f"depth_transfer_pose setting must be in (0, 180] degrees, got {self.depth_transfer_pose!r}")
         if self.anisotropic_network and self.solver != "anchored":
             raise VvnError("anisotropic_network setting needs the anchored solver")
         if self.solver not in SOLVERS:
