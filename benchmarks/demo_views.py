@@ -6,15 +6,18 @@ docking; the default before issue 13's depth priors) and with today's defaults (
 Each of the demo's test objects is then reconstructed again (deterministic) in five ways: the paper's
 priors and the depth priors with session 4-5's reconstruction settings (robust scale 10 px, every
 match), session 6-8's (robust scale 2 px, the cheapest 75% of the matches, no silhouette), today's
-(session 9: the points held in the mask), and today's docked and anchored with the TRUE test camera
-instead of the keypoint-estimated one (ORACLE, ``--true-camera``). For each it renders the truth
+(session 9: the points held in the mask), today's docked and anchored with the TRUE test camera
+instead of the keypoint-estimated one (ORACLE, ``--true-camera``), and today's with depth transfer
+from the training exemplars (``--depth-transfer W``, session 10: the TRAINING objects' true depth,
+stored with the network; opt-in). For each it renders the truth
 (the same grid points at their true surface points, after the scale and translation fit of the
 evaluation), then each reconstruction, from the side (azimuth 90) and from above (elevation 90);
 blue are the image's points, red the mirror's.
 
 Usage::
 
-    .venv/bin/python benchmarks/demo_views.py --out out/demo-views --png docs/img/demo_top.png [--reuse] [--true-camera]
+    .venv/bin/python benchmarks/demo_views.py --out out/demo-views --png docs/img/demo_top.png [--reuse] [--true-camera] \
+        [--depth-transfer 0.5]
 
 Prints one JSON object: the scores of each reconstruction.
 """
@@ -47,6 +50,8 @@ def main() -> None:
     ap.add_argument("--reuse", action="store_true", help="reuse the runs already in --out (same settings)")
     ap.add_argument("--true-camera", action="store_true",
                     help="add today's reconstruction docked with the TRUE test camera (ORACLE)")
+    ap.add_argument("--depth-transfer", type=float, default=None, metavar="W",
+                    help="add today's reconstruction with depth transfer W from the training exemplars")
     a = ap.parse_args()
     loose = ReconstructionSettings(robust_scale=10.0, match_quantile=None, silhouette=False)  # before session 6
     runs = {"paper": DemoSettings(build=BuildSettings(prior="tps"), dock=DockSettings(prior="box"), reconstruction=loose),
@@ -63,6 +68,15 @@ def main() -> None:
                ("today", "depth", ReconstructionSettings(), False)]
     if a.true_camera:
         columns.append(("today, true camera", "depth", ReconstructionSettings(), True))
+    if a.depth_transfer is not None:
+        from vvn.network.model import read_network_settings
+        from vvn.reconstruct.depth_transfer import BANK_FILE, write_depth_bank
+
+        net_dir = dirs["depth"] / "network"
+        if not (net_dir / BANK_FILE).exists():  # a run from before session 10: its training truth's bank
+            write_depth_bank(net_dir, read_network_settings(net_dir)["collection"])
+        columns.append((f"depth transfer {a.depth_transfer:g}", "depth",
+                        ReconstructionSettings(depth_transfer=a.depth_transfer), False))
     col = load_collection(dirs["depth"] / "collection")
     summary = json.loads((dirs["depth"] / "summary.json").read_text())
     aligners = {name: Aligner(d / "network", runs[name].dock) for name, d in dirs.items()}

@@ -154,7 +154,7 @@ def write_depth_bank(net_dir: str | os.PathLike, collection_dir: str | os.PathLi
     return True
 
 
-_BANKS: dict[str, DepthBank] = {}
+_BANKS: dict[str, DepthBank] = {}  # read once per file version
 
 
 def load_depth_bank(net) -> DepthBank:
@@ -166,7 +166,7 @@ def load_depth_bank(net) -> DepthBank:
     if not f.is_file():
         raise VvnError(f"{path}: no depth bank ({BANK_FILE}); depth transfer needs a network built from a "
                        "collection with truth (rendered), with this version of vvn network build")
-    key = str(f.resolve())
+    key = f"{f.resolve()}:{f.stat().st_mtime_ns}"  # a rebuilt network's bank is read again
     if key not in _BANKS:
         bank = DepthBank.load(f)
         if len(bank.depth) != int(net.offsets[-1]) or len(bank.masks) != net.num_objects:
