@@ -27,7 +27,7 @@ Kang, ECCV 2012 / TPAMI 2014, with the network's matches in place of SIFT flow):
 
 ``ReconstructionSettings.depth_transfer`` is the weight (0 = off, the default). Chosen on the three
 tuning collections (docs/fidelity.md section 2j): 0.5 with k = 5 and 30 degrees lowers Chamfer on
-the procedural car (-7.5%) and the CAD aeroplane (-13%) and raises it on the procedural chair
+the procedural car (-8%) and the CAD aeroplane (-14%) and raises it on the procedural chair
 (+22%), so it is not a default.
 
 Frames: target pixels and depth as in :mod:`vvn.reconstruct.pipeline` (original pixels of the

@@ -159,7 +159,7 @@ class ReconstructionSettings:
         its mirror point following. Needs ``NET/depth_bank.npz`` (networks built from a rendered
         collection) and the target's mask. 0 = off (default, the paper). 0.5 with
         ``depth_transfer_k`` 5 and ``depth_transfer_pose`` 30 on the tuning collections
-        (docs/fidelity.md section 2j): Chamfer -7.5% (procedural car), -13% (CAD aeroplane), +22%
+        (docs/fidelity.md section 2j): Chamfer -8% (procedural car), -14% (CAD aeroplane), +22%
         (procedural chair): not a default.
     depth_transfer_k : exemplars (network objects) the depth is transferred from.
     depth_transfer_pose : degrees; exemplars are chosen among the network objects within this
