@@ -3,7 +3,8 @@
 Modules: :mod:`.observation` (the observation matrix of the paper's figure 3), :mod:`.inliers`
 (synthetic inlier extrapolation), :mod:`.recon` (resampling weights, factorization, read-back,
 xy-snapping, on plain arrays), :mod:`.pipeline` (:func:`reconstruct` from a network directory and an
-image, returning a :class:`Reconstruction`).
+image, returning a :class:`Reconstruction`), :mod:`.depth_transfer` (beyond the paper, opt-in: the
+training objects' true depth carried to the target through its matches).
 """
 
 from __future__ import annotations

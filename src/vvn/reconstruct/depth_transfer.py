@@ -79,7 +79,7 @@ class DepthBank:
     def save(self, path: str | os.PathLike) -> None:
         from .. import io as vio
 
-        vio.write_npz(Path(path), depth=self.depth, masks=self.masks)
+        vio.write_npz(Path(path), compressed=True, depth=self.depth, masks=self.masks)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "DepthBank":
