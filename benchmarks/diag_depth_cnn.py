@@ -24,10 +24,12 @@ this asks how much of it a learned monocular estimate reaches:
 Usage::
 
     .venv/bin/python benchmarks/diag_depth_cnn.py DIR --out OUT [--views 40] [--epochs 12] [--seed 11] \\
-        [--model FILE.pt] [--load] [--threads 2]
+        [--model FILE.pt] [--load] [--threads 2] [--png FIG --png-objects 4]
 
 Prints one JSON object: {variant: mean scores}, the depth correlation of the reconstruction and of
-the CNN with the truth, and the training curve.
+the CNN with the truth, and the training curve. ``--png`` draws ``--png-objects`` test objects from
+the side and from above: the truth, the default reconstruction and the CNN's depth alone (mirror
+points as solved); blue = the image's points, red = the mirror's.
 """
 
 from __future__ import annotations
@@ -178,6 +180,8 @@ def main() -> None:
     ap.add_argument("--model", default=None, help="save the trained weights here (.pt)")
     ap.add_argument("--load", action="store_true", help="load --model instead of training")
     ap.add_argument("--threads", type=int, default=2, help="PyTorch threads")
+    ap.add_argument("--png", default=None, help="figure: truth, default and the CNN's depth, side and top")
+    ap.add_argument("--png-objects", type=int, default=4)
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     prep, al = _diag.prepared(a)
@@ -198,7 +202,9 @@ def main() -> None:
                                on_reconstruction=lambda inst, rec: kept.append((inst, rec)))
     rows: dict[str, list] = {}
     corr = {"reconstruction": [], "cnn": []}
-    for inst, rec in kept:
+    tiles = []
+    pick = set(np.unique(np.linspace(0, len(kept) - 1, min(a.png_objects, len(kept))).round().astype(int)).tolist())
+    for n_obj, (inst, rec) in enumerate(kept):
         t = rec.target
         z = np.full(int(rec.index.max()) + 1, np.nan)
         z[rec.index[t]] = predict(net, inst.image, inst.mask, rec.positions[t])
@@ -211,6 +217,8 @@ def main() -> None:
             for mirror in ("follow", "stay"):
                 rows.setdefault(f"cnn w={w:g} mirror={mirror}", []).append(
                     er.score_reconstruction(apply(rec, z, w, mirror, inst.width), inst.truth))
+        if a.png and n_obj in pick:
+            tiles.append(_tiles(inst, rec, apply(rec, z, 1.0, "stay", inst.width)))
     keys = ("chamfer", "depth_scale", "rotation_deg", "depth_correlation", "depth_error")
     out = {"collection": a.collection, "instances": len(kept), "views": a.views, "epochs": a.epochs, "curve": curve,
            "depth_correlation_target": {k: float(np.mean(v)) for k, v in corr.items()}, "variants": {}}
@@ -221,7 +229,31 @@ def main() -> None:
         print(f"{name:26s} " + " ".join(f"{k} {m[k]:.4f}" for k in keys), file=sys.stderr, flush=True)
     print("depth correlation with the truth (target points): " + ", ".join(
         f"{k} {v:.3f}" for k, v in out["depth_correlation_target"].items()), file=sys.stderr, flush=True)
+    if a.png:
+        from fidelity_figure import write_figure
+
+        write_figure(a.png, tiles)
     print(json.dumps(out, indent=1))
+
+
+def _tiles(inst, rec, cnn) -> list:
+    """Side and top renders of the truth, the default reconstruction and the CNN's."""
+    from vvn.evaluate.reconstruction import fit_scale_translation, score_reconstruction, true_points
+    from vvn.viz.pointcloud import render_views
+
+    out = []
+    for n, (label, r) in enumerate((("today", rec), ("CNN depth (training renders)", cnn))):
+        tru = true_points(r.positions, r.mirror, inst.truth)
+        ok = np.isfinite(tru).all(1) & np.isfinite(r.points).all(1)
+        sg, tau = fit_scale_translation(r.points[ok & r.target], tru[ok & r.target])
+        colour = np.where(r.mirror[ok, None], [[214, 39, 40]], [[31, 119, 180]]).astype(np.uint8)
+        if n == 0:
+            out.append(render_views(tru[ok], colour, azimuths=(90.0,), elevations=(90.0,), image=inst.image,
+                                    title=f"{inst.id}: truth", tile_px=220))
+        sc = score_reconstruction(r, inst.truth)
+        out.append(render_views(sg * r.points[ok] + tau, colour, azimuths=(90.0,), elevations=(90.0,),
+                                title=f"{label}\nChamfer {sc.chamfer:.3f}, depth scale {sc.depth_scale:.2f}", tile_px=220))
+    return out
 
 
 if __name__ == "__main__":
