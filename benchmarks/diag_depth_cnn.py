@@ -48,11 +48,9 @@ SIZE = 64
 def box_crop(image: np.ndarray, mask: np.ndarray, depth: np.ndarray | None = None):
     """(SIZE, SIZE, 4) float32 RGB + mask sampled over the mask's box, the box (x0, y0, x1, y1), and
     with ``depth`` (H, W) the depth there over the box height, median removed (NaN off the surface)."""
-    ys, xs = np.nonzero(mask)
-    x0, y0, x1, y1 = xs.min(), ys.min(), xs.max() + 1, ys.max() + 1
-    u = (np.arange(SIZE) + 0.5) / SIZE
-    yi = np.clip((y0 + u * (y1 - y0)).astype(int), 0, mask.shape[0] - 1)
-    xi = np.clip((x0 + u * (x1 - x0)).astype(int), 0, mask.shape[1] - 1)
+    from vvn.reconstruct.depth_transfer import box_grid
+
+    yi, xi, (x0, y0, x1, y1) = box_grid(mask, SIZE)
     m = mask[np.ix_(yi, xi)]
     x = np.concatenate([image[np.ix_(yi, xi)].astype(np.float32) / 255, m[..., None].astype(np.float32)], -1)
     if depth is None:

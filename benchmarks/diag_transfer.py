@@ -51,8 +51,9 @@ def _median(Z: np.ndarray) -> np.ndarray:
 
 
 def _box(mask):
-    ys, xs = np.nonzero(mask)
-    return np.array([xs.min(), ys.min(), xs.max() + 1.0, ys.max() + 1.0])
+    from vvn.reconstruct.depth_transfer import box_grid
+
+    return np.array(box_grid(mask, 1)[2], np.float64)
 
 
 def box_depth(exemplars, u: np.ndarray, mask) -> np.ndarray:
@@ -100,23 +101,18 @@ def apply(rec, z_grid: np.ndarray, weight: float, mirror: str, width: int):
     """The reconstruction with its target depth moved ``weight`` of the way to ``z_grid`` (T,)."""
     from dataclasses import replace
 
-    from vvn.reconstruct.depth_transfer import fuse_depth
+    from vvn.reconstruct.depth_transfer import fuse_depth, mirror_sources
 
     px = rec.positions.copy()
     px[rec.mirror, 0] = width - 1 - px[rec.mirror, 0]
     P, X, _ = fuse_depth(rec.points, rec.object_points, rec.camera, rec.target, rec.index, z_grid, weight, px,
                          rec.mirror if mirror == "follow" else None)
     if mirror == "symmetric":
-        from scipy.spatial import cKDTree
-
-        t, m = np.flatnonzero(rec.target), np.flatnonzero(rec.mirror)
-        tree = cKDTree(px[t])
-        step = float(np.median(tree.query(px[t], k=2)[0][:, 1]))
-        dist, k = tree.query(px[m])
-        f = dist < 0.75 * step
-        c = float(np.median(0.5 * (rec.object_points[m[f], 0] + rec.object_points[t[k[f]], 0])))
-        Xs = X[t[k[f]]]
-        X[m[f]] = np.stack([2 * c - Xs[:, 0], Xs[:, 1], Xs[:, 2]], 1)
+        m, k = mirror_sources(px, rec.target, rec.mirror)
+        src = np.flatnonzero(rec.target)[k]
+        c = float(np.median(0.5 * (rec.object_points[m, 0] + rec.object_points[src, 0])))
+        Xs = X[src]
+        X[m] = np.stack([2 * c - Xs[:, 0], Xs[:, 1], Xs[:, 2]], 1)
         P = rec.camera.to_camera_frame(X)
     return replace(rec, points=P, object_points=X)
 

@@ -44,8 +44,8 @@ import numpy as np
 
 from ..errors import VvnError
 
-__all__ = ["BANK_FILE", "MASK_SIZE", "DepthBank", "box_mask", "build_depth_bank", "write_depth_bank",
-           "load_depth_bank", "choose_exemplars", "transfer_depth", "fuse_depth"]
+__all__ = ["BANK_FILE", "MASK_SIZE", "DepthBank", "box_grid", "box_mask", "build_depth_bank", "write_depth_bank",
+           "load_depth_bank", "choose_exemplars", "transfer_depth", "mirror_sources", "fuse_depth"]
 
 #: the bank's file in a network directory
 BANK_FILE = "depth_bank.npz"
@@ -92,17 +92,25 @@ class DepthBank:
             raise VvnError(f"{path}: unreadable depth bank ({exc})") from None
 
 
-def box_mask(mask: np.ndarray, size: int = MASK_SIZE) -> np.ndarray:
-    """(size, size) bool: ``mask`` (H, W) sampled at the centres of a size x size grid over its
-    bounding box (so masks of different sizes and aspects compare by shape)."""
+def box_grid(mask: np.ndarray, size: int = MASK_SIZE) -> tuple[np.ndarray, np.ndarray, tuple[int, int, int, int]]:
+    """Rows (size,) and columns (size,) of ``mask`` (H, W) at the centres of a size x size grid over
+    its bounding box, and the box ``(x0, y0, x1, y1)`` (x1, y1 one past the last pixel)."""
     m = np.asarray(mask, bool)
     ys, xs = np.nonzero(m)
     if len(xs) == 0:
         raise VvnError("depth transfer: empty mask")
+    x0, y0, x1, y1 = int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1
     u = (np.arange(size) + 0.5) / size
-    x = np.clip((xs.min() + u * (xs.max() + 1 - xs.min())).astype(np.int64), 0, m.shape[1] - 1)
-    y = np.clip((ys.min() + u * (ys.max() + 1 - ys.min())).astype(np.int64), 0, m.shape[0] - 1)
-    return m[np.ix_(y, x)]
+    x = np.clip((x0 + u * (x1 - x0)).astype(np.int64), 0, m.shape[1] - 1)
+    y = np.clip((y0 + u * (y1 - y0)).astype(np.int64), 0, m.shape[0] - 1)
+    return y, x, (x0, y0, x1, y1)
+
+
+def box_mask(mask: np.ndarray, size: int = MASK_SIZE) -> np.ndarray:
+    """(size, size) bool: ``mask`` (H, W) sampled on :func:`box_grid` (so masks of different sizes and
+    aspects compare by shape)."""
+    y, x, _ = box_grid(mask, size)
+    return np.asarray(mask, bool)[np.ix_(y, x)]
 
 
 def _box_height(mask: np.ndarray) -> float:
@@ -264,15 +272,29 @@ def fuse_depth(points: np.ndarray, object_points: np.ndarray, camera, target: np
     R, s = camera.R, float(camera.s)
     X[t] += (dz / s)[:, None] * R[2][None]
     moved[t[ok]] = True
-    m = np.flatnonzero(np.asarray(mirror, bool)) if mirror is not None else np.zeros(0, np.int64)
-    if len(m):
-        from scipy.spatial import cKDTree
-
-        px = np.asarray(pixels, np.float64)
-        tree = cKDTree(px[t])
-        step = float(np.median(tree.query(px[t], k=2)[0][:, 1]))
-        dist, near = tree.query(px[m])
-        f = (dist < follow * step) & ok[near]
+    if mirror is not None:
+        m, near = mirror_sources(pixels, target, mirror, follow)
+        f = ok[near]
         X[m[f]] += (dz[near[f]] / s)[:, None] * (MIRROR @ R[2])[None]
         moved[m[f]] = True
     return camera.to_camera_frame(X), X, moved
+
+
+def mirror_sources(pixels: np.ndarray, target: np.ndarray, mirror: np.ndarray, follow: float = 0.75):
+    """The mirror points whose source has a target point near it: ``(m, near)``, ``m`` (K,) indices
+    of those mirror points, ``near`` (K,) of each one's target point among ``flatnonzero(target)``.
+
+    ``pixels`` (P, 2): each point's grid pixel in the target image, a mirror point's the pixel it was
+    mirrored from; a source is near within ``follow`` grid steps (the median spacing of the target
+    points)."""
+    from scipy.spatial import cKDTree
+
+    px = np.asarray(pixels, np.float64)
+    t, m = np.flatnonzero(np.asarray(target, bool)), np.flatnonzero(np.asarray(mirror, bool))
+    if len(m) == 0 or len(t) < 2:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    tree = cKDTree(px[t])
+    step = float(np.median(tree.query(px[t], k=2)[0][:, 1]))
+    dist, near = tree.query(px[m])
+    f = dist < follow * step
+    return m[f], near[f]

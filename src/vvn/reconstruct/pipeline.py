@@ -294,14 +294,17 @@ def _reconstruct_from_alignment(net, alignment, image, settings, descriptors, cl
     for t, v in enumerate(views):
         sel = vr.view == t
         pos[sel] = v.positions[vr.index[sel]] / scales[t] + offsets[t]
+    image0 = np.asarray(images[0])
+    m = None
+    if mask is not None and (settings.silhouette or settings.depth_transfer > 0):
+        m = np.asarray(mask, bool)
+        if m.shape != image0.shape[:2]:
+            raise VvnError(f"mask shape {m.shape} differs from image shape {image0.shape[:2]}")
     if settings.depth_transfer > 0:
         pts, object_points = _transfer_depth(net, alignments[0], views, vr, pos, pts, object_points, cam_o,
-                                             np.asarray(images[0]), mask, settings, depth_bank)
+                                             image0.shape[1], m, settings, depth_bank)
     held = 0
-    if settings.silhouette and mask is not None:
-        m = np.asarray(mask, bool)
-        if m.shape != np.asarray(images[0]).shape[:2]:
-            raise VvnError(f"mask shape {m.shape} differs from image shape {np.asarray(images[0]).shape[:2]}")
+    if settings.silhouette and m is not None:
         pts, moved = hold_in_silhouette(pts, m)
         held = int(moved.sum())
         if moved.any():  # the object frame too
@@ -342,25 +345,22 @@ def _reconstruct_from_alignment(net, alignment, image, settings, descriptors, cl
     )
 
 
-def _transfer_depth(net, alignment, views, vr, pos, pts, object_points, cam, image, mask, settings, bank):
+def _transfer_depth(net, alignment, views, vr, pos, pts, object_points, cam, width, mask, settings, bank):
     """``settings.depth_transfer`` on the first image's target view and its mirror
-    (:mod:`vvn.reconstruct.depth_transfer`): (points, object points)."""
+    (:mod:`vvn.reconstruct.depth_transfer`; ``mask`` checked against the image): (points, object points)."""
     from .depth_transfer import fuse_depth, load_depth_bank, transfer_depth
 
     if mask is None:
         raise VvnError("depth transfer needs the target's mask")
-    m = np.asarray(mask, bool)
-    if m.shape != image.shape[:2]:
-        raise VvnError(f"mask shape {m.shape} differs from image shape {image.shape[:2]}")
     bank = load_depth_bank(net) if bank is None else bank
-    z = transfer_depth(bank, net, alignment.original, m, k=int(settings.depth_transfer_k),
+    z = transfer_depth(bank, net, alignment.original, mask, k=int(settings.depth_transfer_k),
                        max_pose=float(settings.depth_transfer_pose))
     target = vr.view == 0
     mirror = np.zeros(len(vr.view), bool)
     px = pos.copy()
     if len(views) > 1 and views[1].mirror_of == 0:
         mirror = vr.view == 1
-        px[mirror, 0] = image.shape[1] - 1 - px[mirror, 0]  # the target pixel each was mirrored from
+        px[mirror, 0] = width - 1 - px[mirror, 0]  # the target pixel each was mirrored from
     pts, object_points, _ = fuse_depth(pts, object_points, cam, target, vr.index, z, float(settings.depth_transfer),
                                        px, mirror)
     return pts, object_points
