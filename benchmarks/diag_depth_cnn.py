@@ -1,7 +1,9 @@
 """A small CNN that predicts a view's depth from its image and mask, trained on renders of the TRAINING models (session 10).
 
-DIAGNOSTIC, for TUNING collections (docs/fidelity.md section 2j); needs PyTorch, which the package
-does not depend on (``.venv/bin/pip install torch==2.13.0``, the CPU build). Depth transfer from the
+DIAGNOSTIC, for TUNING collections (docs/fidelity.md section 2j); session 11 moved its data, model
+and training into the package (:mod:`vvn.reconstruct.learned_depth`, ``vvn network learn-depth``,
+``ReconstructionSettings.learned_depth``), which this script now calls; training needs PyTorch (the
+``learned-depth`` extra; here ``.venv/bin/pip install torch==2.13.0``, the CPU build). Depth transfer from the
 training exemplars (``ReconstructionSettings.depth_transfer``) showed that a second estimate of the
 visible side's depth pays, and its ORACLE (the test object's true depth) that the ceiling is large;
 this asks how much of it a learned monocular estimate reaches:
@@ -24,7 +26,7 @@ this asks how much of it a learned monocular estimate reaches:
 Usage::
 
     .venv/bin/python benchmarks/diag_depth_cnn.py DIR --out OUT [--views 40] [--epochs 12] [--seed 11] \\
-        [--model FILE.pt] [--load] [--threads 2] [--png FIG --png-objects 4]
+        [--model FILE.npz] [--load] [--threads 2] [--png FIG --png-objects 4]
 
 Prints one JSON object: {variant: mean scores}, the depth correlation of the reconstruction and of
 the CNN with the truth, and the training curve. ``--png`` draws ``--png-objects`` test objects from
@@ -36,164 +38,45 @@ from __future__ import annotations
 
 import json
 import sys
-import time
 
 import numpy as np
 
 import _diag
 
-SIZE = 64
-
-
-def box_crop(image: np.ndarray, mask: np.ndarray, depth: np.ndarray | None = None):
-    """(SIZE, SIZE, 4) float32 RGB + mask sampled over the mask's box, the box (x0, y0, x1, y1), and
-    with ``depth`` (H, W) the depth there over the box height, median removed (NaN off the surface)."""
-    from vvn.reconstruct.depth_transfer import box_grid
-
-    yi, xi, (x0, y0, x1, y1) = box_grid(mask, SIZE)
-    m = mask[np.ix_(yi, xi)]
-    x = np.concatenate([image[np.ix_(yi, xi)].astype(np.float32) / 255, m[..., None].astype(np.float32)], -1)
-    if depth is None:
-        return x, (x0, y0, x1, y1)
-    d = depth[np.ix_(yi, xi)]
-    d = np.where(m, (d - np.nanmedian(d[m])) / (y1 - y0), np.nan)
-    return x, (x0, y0, x1, y1), d
-
-
-def training_renders(collection, train_sources, views: int, seed: int):
-    """Renders of the training models with truth: (X (n, S, S, 4), depth (n, S, S), valid (n, S, S))."""
-    meta = collection.meta or {}
-    src = meta.get("source")
-    if src == "procedural":
-        from vvn.sources.procedural import make_procedural_collection
-
-        col = make_procedural_collection(meta["class"], int(meta["models"]) * views, seed=int(meta["seed"]),
-                                         views_per_model=views, progress=False, **(meta.get("view_ranges") or {}))
-        # the collection's seed: the same models (model k's seed derives from (seed, k)), other viewpoints
-    elif src == "cad":
-        from vvn.sources.cad import make_cad_collection
-
-        col = make_cad_collection(meta["mesh_path"], collection.class_name, views, seed=seed, progress=False,
-                                  azimuth=tuple(meta["azimuth"]), elevation=tuple(meta["elevation"]),
-                                  theta_sd=meta["theta_sd"], theta_max=meta["theta_max"])
-    else:
-        raise SystemExit(f"{src!r} collections cannot be rendered again (procedural or cad only)")
-    keep = set(train_sources)
-    X, D, M = [], [], []
-    for inst in col.instances:
-        if inst.source_id not in keep:
-            continue
-        x, _, d = box_crop(inst.image, inst.mask, inst.truth.depth.astype(np.float64) * inst.truth.camera.s)
-        X.append(x)
-        M.append(np.isfinite(d))
-        D.append(np.nan_to_num(d).astype(np.float32))
-    if not X:
-        raise SystemExit("no render of a training model")
-    return np.array(X), np.array(D), np.array(M)
-
-
-def make_net(c: int = 24):
-    import torch.nn as nn
-
-    def block(i, o):
-        return nn.Sequential(nn.Conv2d(i, o, 3, padding=1), nn.BatchNorm2d(o), nn.ReLU(),
-                             nn.Conv2d(o, o, 3, padding=1), nn.BatchNorm2d(o), nn.ReLU())
-
-    class UNet(nn.Module):
-        def __init__(self):
-            super().__init__()
-            self.e1, self.e2, self.e3, self.e4 = block(4, c), block(c, 2 * c), block(2 * c, 4 * c), block(4 * c, 8 * c)
-            self.u3, self.d3 = nn.ConvTranspose2d(8 * c, 4 * c, 2, 2), block(8 * c, 4 * c)
-            self.u2, self.d2 = nn.ConvTranspose2d(4 * c, 2 * c, 2, 2), block(4 * c, 2 * c)
-            self.u1, self.d1 = nn.ConvTranspose2d(2 * c, c, 2, 2), block(2 * c, c)
-            self.out, self.pool = nn.Conv2d(c, 1, 1), nn.MaxPool2d(2)
-
-        def forward(self, x):
-            import torch
-
-            e1 = self.e1(x)
-            e2 = self.e2(self.pool(e1))
-            e3 = self.e3(self.pool(e2))
-            e4 = self.e4(self.pool(e3))
-            d3 = self.d3(torch.cat([self.u3(e4), e3], 1))
-            d2 = self.d2(torch.cat([self.u2(d3), e2], 1))
-            return self.out(self.d1(torch.cat([self.u1(d2), e1], 1)))[:, 0]
-
-    return UNet()
-
-
-def _centred(p, m):
-    w = m.float()
-    return p - ((p * w).sum((1, 2)) / w.sum((1, 2)).clamp(min=1))[:, None, None]
-
-
-def train(X, D, M, epochs: int, seed: int):
-    import torch
-
-    torch.manual_seed(seed)
-    x = torch.tensor(X).permute(0, 3, 1, 2)
-    d, m = torch.tensor(D), torch.tensor(M)
-    x, d, m = torch.cat([x, x.flip(3)]), torch.cat([d, d.flip(2)]), torch.cat([m, m.flip(2)])  # mirrors
-    net = make_net()
-    opt = torch.optim.Adam(net.parameters(), 1e-3)
-    g = torch.Generator().manual_seed(seed)
-    curve, t0 = [], time.perf_counter()
-    for ep in range(epochs):
-        net.train()
-        perm, total = torch.randperm(len(x), generator=g), 0.0
-        for i in range(0, len(x), 32):
-            b = perm[i:i + 32]
-            loss = ((_centred(net(x[b]), m[b]) - _centred(d[b], m[b])).abs() * m[b]).sum() / m[b].sum()
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            total += float(loss.detach()) * len(b)
-        curve.append(total / len(x))
-        print(f"epoch {ep}: loss {curve[-1]:.4f} ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
-    return net.eval(), curve
-
 
 def predict(net, image, mask, positions: np.ndarray) -> np.ndarray:
     """(K,) the CNN's depth at pixels ``positions`` (K, 2) of the image, in its pixels (no origin)."""
-    import torch
+    from vvn.reconstruct.learned_depth import predict_depth
 
-    x, (x0, y0, x1, y1) = box_crop(image, mask)
-    with torch.no_grad():
-        D = net(torch.tensor(x).permute(2, 0, 1)[None])[0].numpy()
-    gx = np.clip(((positions[:, 0] - x0) / (x1 - x0) * SIZE).astype(int), 0, SIZE - 1)
-    gy = np.clip(((positions[:, 1] - y0) / (y1 - y0) * SIZE).astype(int), 0, SIZE - 1)
-    return D[gy, gx] * (y1 - y0)
+    return predict_depth(net, image, mask, positions)
 
 
 def main() -> None:
-    import torch
-
     import vvn.evaluate.reconstruction as er
     from diag_transfer import apply
+    from vvn.reconstruct.learned_depth import DepthNet, depth_maps, train_depth_net, training_views
 
     ap = _diag.parser(__doc__)
     ap.add_argument("--views", type=int, default=40, help="renders per training model")
     ap.add_argument("--epochs", type=int, default=12)
     ap.add_argument("--seed", type=int, default=11, help="the renders' viewpoints (CAD) and the training")
-    ap.add_argument("--model", default=None, help="save the trained weights here (.pt)")
+    ap.add_argument("--model", default=None, help="save the trained net here (.npz, vvn.reconstruct.learned_depth.DepthNet)")
     ap.add_argument("--load", action="store_true", help="load --model instead of training")
     ap.add_argument("--threads", type=int, default=2, help="PyTorch threads")
     ap.add_argument("--png", default=None, help="figure: truth, default and the CNN's depth, side and top")
     ap.add_argument("--png-objects", type=int, default=4)
     a = ap.parse_args()
-    torch.set_num_threads(a.threads)
     prep, al = _diag.prepared(a)
-    curve = []
     if a.load:
-        net = make_net()
-        net.load_state_dict(torch.load(a.model))
-        net.eval()
+        net = DepthNet.load(a.model)
     else:
-        X, D, M = training_renders(prep.collection, prep.split.train_sources, a.views, a.seed)
-        print(f"{len(X)} renders of {len(prep.split.train_sources)} training models", file=sys.stderr, flush=True)
-        net, curve = train(X, D, M, a.epochs, a.seed)
+        views = training_views(prep.collection.of_sources(prep.split.train_sources), a.views, a.seed)
+        maps = depth_maps(views)
+        print(f"{len(maps.x)} renders of {len(prep.split.train_sources)} training models", file=sys.stderr, flush=True)
+        net = train_depth_net(maps, epochs=a.epochs, seed=a.seed, threads=a.threads, progress=True)
         if a.model:
-            torch.save(net.state_dict(), a.model)
+            net.save(a.model)
+    curve = net.info.get("loss", [])
     kept = []
     er.evaluate_reconstruction(prep.collection, al, split=prep.split, methods=("full",), settings=_diag.settings(a),
                                max_instances=a.max_instances, progress=False,

@@ -35,6 +35,7 @@ __all__ = [
     "match_loss_settings",
     "silhouette_option",
     "depth_transfer_option",
+    "learned_depth_option",
     "emit",
     "json_option",
     "overwrite_option",
@@ -117,6 +118,15 @@ def depth_transfer_option(f: Callable) -> Callable:
     return click.option("--depth-transfer", type=click.FloatRange(0, 1), default=0.0, show_default=True,
                         help="Share of the way each target point moves towards the true depth of the network's "
                              "5 most similar training objects (rendered collections only; 0 = off).")(f)
+
+
+def learned_depth_option(f: Callable) -> Callable:
+    """``--learned-depth W``: move the target's points W of the way to the depth a U-Net trained on renders
+    of the network's training models predicts (``ReconstructionSettings.learned_depth``; needs
+    ``NET/depth_net.npz``, ``vvn network learn-depth``)."""
+    return click.option("--learned-depth", type=click.FloatRange(0, 1), default=0.0, show_default=True,
+                        help="Share of the way each target point moves towards the depth predicted by the "
+                             "network's learned depth (vvn network learn-depth; 0 = off).")(f)
 
 
 def match_loss_settings(robust_scale: float | None = None, match_quantile: float | None = None) -> dict:

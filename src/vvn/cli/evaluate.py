@@ -8,7 +8,7 @@ import click
 
 from .common import (LibraryChoice, backend_option, dock_prior_option, emit, json_option, match_loss_options,
                      match_loss_settings, overwrite_option, prior_option, prior_settings, quiet_option,
-                     depth_transfer_option, silhouette_option)
+                     depth_transfer_option, learned_depth_option, silhouette_option)
 
 __all__ = ["register"]
 
@@ -113,16 +113,19 @@ def register(group: click.Group) -> None:
 @match_loss_options
 @silhouette_option
 @depth_transfer_option
+@learned_depth_option
 @overwrite_option("the report in --out (its training split and network are reused when they match)")
 @json_option
 @quiet_option
 def recon_cmd(path, backend, weights, out, methods, test_fraction, seed, k, max_instances, workers, docking_objects,
               prior, hull_vote, dock_prior, test, pose, robust_scale, match_quantile, silhouette, depth_transfer,
-              overwrite, as_json, quiet) -> None:
+              learned_depth, overwrite, as_json, quiet) -> None:
     """Shape error of single-image reconstructions against the true surface, with the ablations.
 
     With --test TEST the network is built on all of DIR and TEST's objects are reconstructed; test
     objects without truth (real photos) get the residual and the depth extent instead of shape errors.
+    With --learned-depth the network's learned depth (NET/depth_net.npz) is trained first, with
+    `vvn network learn-depth`'s defaults, when the network has none (PyTorch).
     """
     from ..evaluate.reconstruction import run_reconstruction_experiment
     from ..features import make_config
@@ -136,6 +139,7 @@ def recon_cmd(path, backend, weights, out, methods, test_fraction, seed, k, max_
                                         progress=not quiet, dock_objects=docking_objects, dock_prior=dock_prior,
                                         overwrite=overwrite, pose=pose,
                                         settings=ReconstructionSettings(silhouette=silhouette, depth_transfer=depth_transfer,
+                                                                        learned_depth=learned_depth,
                                                                         **match_loss_settings(robust_scale, match_quantile)))
     emit({k: v for k, v in rep.items() if k != "per_instance"}, as_json, lambda r: [*_recon_table(r), f"report in {out}"])
 

@@ -87,6 +87,36 @@ def build_command(collection, out, k, alpha, alpha_scale, backend, stride, weigh
           f"{r['learned']['class']} models"] if r["learned"] else []))
 
 
+@network_group.command("learn-depth")
+@click.argument("net", metavar="NET", type=click.Path(file_okay=False, exists=True))
+@click.option("--views", type=click.IntRange(min=1), default=40, show_default=True,
+              help="New renders per model of the network's collection.")
+@click.option("--epochs", type=click.IntRange(min=1), default=12, show_default=True)
+@click.option("--seed", type=int, default=11, show_default=True, help="Seeds the renders' viewpoints (CAD) and the training.")
+@click.option("--channels", type=click.IntRange(min=1), default=24, show_default=True, help="U-Net width (first level).")
+@click.option("--threads", type=click.IntRange(min=1), default=None, help="PyTorch CPU threads [default: its own].")
+@click.option("--overwrite", is_flag=True, help="Train again even when NET/depth_net.npz has these settings.")
+@json_option
+@quiet_option
+def learn_depth_command(net, views, epochs, seed, channels, threads, overwrite, as_json, quiet):
+    """Train the learned depth of network NET (beyond the paper; needs PyTorch).
+
+    A U-Net from a view's image and mask to its depth, trained on new renders of the network's
+    TRAINING models (their true depth; procedural or CAD collections), stored as NET/depth_net.npz
+    for `vvn reconstruct --learned-depth` and `vvn eval recon --learned-depth` (NumPy inference).
+    """
+    from ..reconstruct.learned_depth import DepthNet, learn_network_depth
+
+    path = learn_network_depth(net, views=views, epochs=epochs, seed=seed, channels=channels, threads=threads,
+                               overwrite=overwrite, progress=not quiet)
+    info = DepthNet.load(path).info
+    r = {"file": str(path), **{k: info.get(k) for k in ("views", "epochs", "seed", "channels", "maps", "models",
+                                                          "seconds")},
+         "final_loss": (info.get("loss") or [None])[-1]}
+    emit(r, as_json, lambda r: [f"learned depth: {r['maps']} maps of {len(r['models'])} models, {r['epochs']} epochs, "
+                                f"final loss {r['final_loss']} ({r['seconds']} s); {r['file']}"])
+
+
 @network_group.command("info")
 @click.argument("net", metavar="NET", type=click.Path(file_okay=False))
 @json_option

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import click
 
-from .common import (LibraryChoice, depth_transfer_option, dock_prior_option, emit, json_option, match_loss_options,
-                     match_loss_settings, overwrite_option, pose_choice_options, silhouette_option)
+from .common import (LibraryChoice, depth_transfer_option, dock_prior_option, emit, json_option, learned_depth_option,
+                     match_loss_options, match_loss_settings, overwrite_option, pose_choice_options, silhouette_option)
 
 from ..geometry.rotations import parse_viewpoint
 
@@ -33,13 +33,14 @@ __all__ = ["register"]
 @match_loss_options
 @silhouette_option
 @depth_transfer_option
+@learned_depth_option
 @click.option("--class", "class_name", default=None, help="Override the network's class (snapping default).")
 @click.option("--ascii-ply", is_flag=True, help="Write the PLY as ASCII instead of binary.")
 @overwrite_option("--out")
 @json_option
 def reconstruct_cmd(net, image_path, mask_path, box, viewpoint, hypotheses, choice, dock_prior, out, mirror, inliers,
-                    resampling, snapping, solver, robust_scale, match_quantile, silhouette, depth_transfer, class_name,
-                    ascii_ply, overwrite, as_json):
+                    resampling, snapping, solver, robust_scale, match_quantile, silhouette, depth_transfer, learned_depth,
+                    class_name, ascii_ply, overwrite, as_json):
     """Reconstruct the object in IMAGE using the network NET.
 
     Without --mask the object is segmented by GrabCut (in --box, or in the whole image with a border
@@ -66,7 +67,7 @@ def reconstruct_cmd(net, image_path, mask_path, box, viewpoint, hypotheses, choi
     photo = load_photo(image_path, mask_path, parse_box(box))
     st = ReconstructionSettings(inliers=inliers, resampling=resampling, mirror=mirror, solver=solver,
                                 snapping=None if snapping == "auto" else snapping == "on", silhouette=silhouette,
-                                depth_transfer=depth_transfer, **match_loss_settings(robust_scale, match_quantile))
+                                depth_transfer=depth_transfer, learned_depth=learned_depth, **match_loss_settings(robust_scale, match_quantile))
     res = run_photo(Aligner(net, DockSettings(prior=dock_prior)), photo, viewpoint=vp, hypotheses=hypotheses, settings=st, class_name=class_name,
                     choice=choice)
     rec = res.reconstruction

@@ -574,6 +574,10 @@ def _run_experiment(collection, out, prepare_network, build, test_fraction, seed
             save_reconstruction(rec, Path(out) / "examples" / inst.id, image=inst.image, overwrite=True)
             clouds[inst.id] = (rec.points, rec.colours, rec.mirror)
 
+    if settings is not None and settings.learned_depth > 0:
+        from ..reconstruct.learned_depth import ensure_depth_net
+
+        ensure_depth_net(prep.net_dir, progress=progress)  # trained once per network (needs PyTorch)
     aligner = Aligner(prep.net_dir, dock)
     rep = evaluate_reconstruction(tcol, aligner, split=split, methods=methods, settings=settings,
                                   pose=pose, max_instances=max_instances, progress=progress,

@@ -153,6 +153,7 @@ def reconstruct_from_alignment(
     method: str = "full",
     mask=None,
     depth_bank=None,
+    depth_net=None,
 ) -> Reconstruction:
     """Reconstruct a target from its alignment(s) to the network.
 
@@ -174,16 +175,18 @@ def reconstruct_from_alignment(
     method : a label stored in the result.
     mask : (H, W) bool mask of the (first) target image, or None: with ``settings.silhouette`` every
         point is then held inside it (:func:`hold_in_silhouette`); None leaves the points as solved.
-        ``settings.depth_transfer`` needs it too.
+        ``settings.depth_transfer`` and ``settings.learned_depth`` need it too.
     depth_bank : the network's :class:`vvn.reconstruct.depth_transfer.DepthBank` for
         ``settings.depth_transfer``; None reads ``NET/depth_bank.npz`` of the stored network.
+    depth_net : the network's :class:`vvn.reconstruct.learned_depth.DepthNet` for
+        ``settings.learned_depth``; None reads ``NET/depth_net.npz`` of the stored network.
 
     BLAS is limited to one thread meanwhile: every product here is small or thin, and BLAS threads
     only contend for the cores (see ``benchmarks/bench_reconstruct.py``).
     """
     with _single_thread_blas():
         return _reconstruct_from_alignment(net, alignment, image, settings, descriptors, class_name, method, mask,
-                                           depth_bank)
+                                           depth_bank, depth_net)
 
 
 def hold_in_silhouette(points: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -225,7 +228,7 @@ def hold_in_silhouette(points: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray
 
 
 def _reconstruct_from_alignment(net, alignment, image, settings, descriptors, class_name, method,
-                                mask=None, depth_bank=None) -> Reconstruction:
+                                mask=None, depth_bank=None, depth_net=None) -> Reconstruction:
     cls = class_name if class_name is not None else str(net.settings.get("class", ""))
     alignments = list(alignment) if isinstance(alignment, (list, tuple)) else [alignment]
     images = list(image) if isinstance(image, (list, tuple)) else [image]
@@ -296,13 +299,15 @@ def _reconstruct_from_alignment(net, alignment, image, settings, descriptors, cl
         pos[sel] = v.positions[vr.index[sel]] / scales[t] + offsets[t]
     image0 = np.asarray(images[0])
     m = None
-    if mask is not None and (settings.silhouette or settings.depth_transfer > 0):
+    if mask is not None and (settings.silhouette or settings.depth_transfer > 0 or settings.learned_depth > 0):
         m = np.asarray(mask, bool)
         if m.shape != image0.shape[:2]:
             raise VvnError(f"mask shape {m.shape} differs from image shape {image0.shape[:2]}")
     if settings.depth_transfer > 0:
         pts, object_points = _transfer_depth(net, alignments[0], views, vr, pos, pts, object_points, cam_o,
                                              image0.shape[1], m, settings, depth_bank)
+    if settings.learned_depth > 0:
+        pts, object_points = _learned_depth(net, vr, pos, pts, object_points, cam_o, image0, m, settings, depth_net)
     held = 0
     if settings.silhouette and m is not None:
         pts, moved = hold_in_silhouette(pts, m)
@@ -363,6 +368,23 @@ def _transfer_depth(net, alignment, views, vr, pos, pts, object_points, cam, wid
         px[mirror, 0] = width - 1 - px[mirror, 0]  # the target pixel each was mirrored from
     pts, object_points, _ = fuse_depth(pts, object_points, cam, target, vr.index, z, float(settings.depth_transfer),
                                        px, mirror)
+    return pts, object_points
+
+
+def _learned_depth(net, vr, pos, pts, object_points, cam, image, mask, settings, depth_net):
+    """``settings.learned_depth`` on the first image's target view (:mod:`vvn.reconstruct.learned_depth`;
+    the mirror points stay as solved): (points, object points)."""
+    from .depth_transfer import fuse_depth
+    from .learned_depth import load_depth_net, predict_depth
+
+    if mask is None:
+        raise VvnError("the learned depth needs the target's mask")
+    dn = load_depth_net(net) if depth_net is None else depth_net
+    target = vr.view == 0
+    z = np.full(int(vr.index[target].max()) + 1 if target.any() else 0, np.nan)
+    z[vr.index[target]] = predict_depth(dn, image, mask, pos[target])
+    pts, object_points, _ = fuse_depth(pts, object_points, cam, target, vr.index, z, float(settings.learned_depth),
+                                       pos, None)
     return pts, object_points
 
 

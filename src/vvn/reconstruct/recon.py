@@ -164,6 +164,14 @@ class ReconstructionSettings:
     depth_transfer_k : exemplars (network objects) the depth is transferred from.
     depth_transfer_pose : degrees; exemplars are chosen among the network objects within this
         viewpoint difference of the target (the nearest ``depth_transfer_k`` when fewer are).
+    learned_depth : beyond the paper: the share in [0, 1] of the way each target point moves, along
+        the target camera's axis, towards the depth a U-Net trained on renders of the network's
+        TRAINING models predicts from the target's image and mask (:mod:`vvn.reconstruct.learned_depth`;
+        the mirror points stay as solved). Needs ``NET/depth_net.npz`` (``vvn network learn-depth``:
+        procedural or CAD collections, PyTorch to train; inference is NumPy) and the target's mask.
+        0 = off (default). 1 on the procedural tuning car (docs/fidelity.md section 2j): Chamfer -22%;
+        no help on chairs, on CAD sets with a few meshes nor across classes: not a default. Applied
+        after ``depth_transfer`` when both are set.
     mirror : use the mirrored target image as a second view.
     solver : "anchored" (default) or "factorize", see :func:`solve_views`.
     robust_scale : "anchored" only: scale (pixels of the 150-px frames) of the Cauchy reweighting of
@@ -197,6 +205,7 @@ class ReconstructionSettings:
     depth_transfer: float = 0.0
     depth_transfer_k: int = 5
     depth_transfer_pose: float = 30.0
+    learned_depth: float = 0.0
     mirror: bool = True
     solver: str = "anchored"
     robust_scale: float | None = 2.0
@@ -235,6 +244,8 @@ class ReconstructionSettings:
             raise VvnError(f"depth_transfer_k setting must be an integer >= 1, got {self.depth_transfer_k!r}")
         if not (0 < self.depth_transfer_pose <= 180):
             raise VvnError(f"depth_transfer_pose setting must be in (0, 180] degrees, got {self.depth_transfer_pose!r}")
+        if not (np.isfinite(self.learned_depth) and 0 <= self.learned_depth <= 1):
+            raise VvnError(f"learned_depth setting must be in [0, 1], got {self.learned_depth!r}")
         if self.anisotropic_network and self.solver != "anchored":
             raise VvnError("anisotropic_network setting needs the anchored solver")
         if self.solver not in SOLVERS:

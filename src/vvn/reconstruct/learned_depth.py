@@ -1,0 +1,443 @@
+"""A learned monocular depth: a small U-Net trained on renders of the network's TRAINING models
+(beyond the paper; issue 13).
+
+Depth transfer (:mod:`.depth_transfer`) showed that a second estimate of the target's visible
+depth pays, and its ORACLE (the test object's true depth) that the ceiling is large
+(docs/fidelity.md section 2j). This stage learns that estimate from the network's own training
+models:
+
+1. **Data** (:func:`training_views`, :func:`depth_maps`): every model of the network's collection
+   rendered again from ``views`` new viewpoints by the collection's own generator (procedural
+   classes or CAD meshes; another seed than the collection's), each render's image and mask
+   resampled into the mask's bounding box on a ``size`` x ``size`` grid (:func:`box_input`, RGB / 255
+   and the mask), and its TRUE depth there (``s (R X)_z`` in pixels, over the box height, median
+   removed; NaN off the object). Truth of the TRAINING models only: the network's collection holds
+   no test model.
+2. **Model** (:func:`train_depth_net`, needs PyTorch: ``pip install 'vvn[learned-depth]'``): a
+   4-level U-Net (``channels``, 2, 4, 8 times as many per level; two 3 x 3 convolutions with batch
+   norm and ReLU per level, 2 x 2 max-pooling down, 2 x 2 transposed convolutions up, skip
+   connections), input RGB + mask, output the depth map. Loss: the L1 error over the mask after
+   removing each map's mean (depth has no origin). Every map and its horizontal mirror; Adam, batch
+   32, seeded. The trained weights, batch norm folded into the convolutions, are stored as plain
+   arrays (:class:`DepthNet`, ``NET/depth_net.npz``).
+3. **Inference** (:func:`forward`, :func:`predict_depth`): NumPy only (no PyTorch at test time):
+   the map of the target's image and mask, read at its grid points, times its box height.
+4. **Fusion**: ``ReconstructionSettings.learned_depth`` = W moves every target point W of the way
+   to it along the camera axis (:func:`vvn.reconstruct.depth_transfer.fuse_depth`, the gaps' median
+   removed); the mirror points stay as solved (on the tuning car this beat following the target
+   points: docs/fidelity.md section 2j).
+
+Chosen on the procedural tuning car (docs/fidelity.md section 2j, session 10's diagnostic
+``benchmarks/diag_depth_cnn.py``): 40 views per model, 12 epochs, W = 1. It helps where the class has
+many training models (procedural cars: acceptance Chamfer -29%, depth scale 0.99) and not where it
+has a few meshes (CAD sets) or thin parts (chairs), and a net trained on one class is useless on
+another: it is a setting, off by default.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import VvnError
+
+__all__ = ["NET_FILE", "SIZE", "DepthMaps", "DepthNet", "box_input", "depth_maps", "training_views",
+           "train_depth_net", "forward", "predict_depth", "learn_network_depth", "ensure_depth_net",
+           "load_depth_net"]
+
+#: the trained net's file in a network directory
+NET_FILE = "depth_net.npz"
+#: side of the box-resampled input and output maps (a multiple of 8)
+SIZE = 64
+_LEVELS = ("e1", "e2", "e3", "e4")
+_UP = (("u3", "d3"), ("u2", "d2"), ("u1", "d1"))
+
+
+@dataclass(frozen=True)
+class DepthMaps:
+    """Training maps in box coordinates.
+
+    Attributes
+    ----------
+    x : (n, S, S, 4) float32 RGB / 255 and the mask.
+    depth : (n, S, S) float32 true depth over the box height, median removed; 0 where not valid.
+    valid : (n, S, S) bool the object's pixels with a finite depth.
+    """
+
+    x: np.ndarray
+    depth: np.ndarray
+    valid: np.ndarray
+
+    def __post_init__(self) -> None:
+        n = len(self.x)
+        if self.x.ndim != 4 or self.x.shape[3] != 4 or self.depth.shape != self.x.shape[:3] \
+                or self.valid.shape != self.x.shape[:3]:
+            raise VvnError(f"depth maps: x {self.x.shape}, depth {self.depth.shape}, valid {self.valid.shape} "
+                           "do not agree (want (n, S, S, 4), (n, S, S), (n, S, S))")
+        if n == 0:
+            raise VvnError("depth maps: no training map")
+
+
+@dataclass(frozen=True)
+class DepthNet:
+    """A trained U-Net as plain arrays (batch norm folded in).
+
+    Attributes
+    ----------
+    params : ``"<block>.<k>.w"`` (O, C, 3, 3) / ``.b`` (O,) for the two convolutions ``k`` = 0, 1 of
+        each block ``e1``-``e4``, ``d3``-``d1``; ``"<u>.w"`` (C, O, 2, 2) / ``.b`` (O,) for the transposed
+        convolutions ``u3``-``u1``; ``"out.w"`` (1, C, 1, 1) / ``out.b`` (1,).
+    size : input side S.
+    info : how it was trained (views, epochs, seed, maps, models, the loss per epoch).
+    """
+
+    params: dict
+    size: int = SIZE
+    info: dict = field(default_factory=dict)
+
+    def save(self, path: str | os.PathLike) -> None:
+        """Write to ``path`` (.npz) through a temporary name."""
+        import json
+
+        path = Path(path)
+        tmp = path.with_name(path.name + ".tmp.npz")
+        np.savez_compressed(tmp, __size=np.int64(self.size), __info=np.array(json.dumps(self.info)),
+                            **{k: np.asarray(v, np.float32) for k, v in self.params.items()})
+        os.replace(tmp, path)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "DepthNet":
+        import json
+
+        try:
+            with np.load(path) as z:
+                params = {k: z[k] for k in z.files if not k.startswith("__")}
+                size, info = int(z["__size"]), json.loads(str(z["__info"]))
+        except (OSError, KeyError, ValueError) as e:
+            raise VvnError(f"{path}: not a depth net ({e})") from None
+        need = {f"{b}.{k}.{p}" for b in _LEVELS + tuple(d for _, d in _UP) for k in (0, 1) for p in "wb"} \
+            | {f"{u}.{p}" for u, _ in _UP for p in "wb"} | {"out.w", "out.b"}
+        if not need <= set(params) or size % 8:
+            raise VvnError(f"{path}: not a depth net (missing {sorted(need - set(params))[:3]}, size {size})")
+        return cls(params, size, info)
+
+
+def box_input(image: np.ndarray, mask: np.ndarray, size: int = SIZE):
+    """``(x (size, size, 4) float32, box (x0, y0, x1, y1))``: ``image`` (H, W, 3) uint8 / 255 and
+    ``mask`` (H, W) sampled at the centres of a size x size grid over the mask's bounding box
+    (:func:`vvn.reconstruct.depth_transfer.box_grid`)."""
+    from .depth_transfer import box_grid
+
+    yi, xi, box = box_grid(mask, size)
+    m = np.asarray(mask, bool)[np.ix_(yi, xi)]
+    img = np.asarray(image)[np.ix_(yi, xi)].astype(np.float32) / 255
+    return np.concatenate([img, m[..., None].astype(np.float32)], -1), box
+
+
+def depth_maps(instances, size: int = SIZE) -> DepthMaps:
+    """The training maps of ``instances`` (each with truth): :func:`box_input` and the true depth
+    there over the box height, median removed."""
+    from .depth_transfer import box_grid
+
+    X, D, M = [], [], []
+    for inst in instances:
+        if inst.truth is None:
+            raise VvnError(f"instance {inst.id}: no truth (the learned depth trains on renders)")
+        x, _ = box_input(inst.image, inst.mask, size)
+        yi, xi, (x0, y0, x1, y1) = box_grid(inst.mask, size)
+        d = (inst.truth.depth.astype(np.float64) * float(inst.truth.camera.s))[np.ix_(yi, xi)]
+        ok = np.asarray(inst.mask, bool)[np.ix_(yi, xi)] & np.isfinite(d)
+        if ok.sum() < 3:
+            continue
+        d = np.where(ok, (d - np.median(d[ok])) / (y1 - y0), 0.0)
+        X.append(x)
+        D.append(d.astype(np.float32))
+        M.append(ok)
+    if not X:
+        raise VvnError("depth maps: no instance with a visible surface")
+    return DepthMaps(np.array(X), np.array(D), np.array(M))
+
+
+def training_views(collection, views: int = 40, seed: int = 11, progress: bool = False) -> list:
+    """Renders of every model of ``collection`` (its source ids) from ``views`` new viewpoints.
+
+    The collection's own generator is run again (its ``meta``): procedural classes by
+    :func:`vvn.sources.procedural.make_procedural_collection` with the collection's seed (model k's
+    shape derives from (seed, k), so the same models; ``views`` viewpoints per model, as the
+    generator deals them), CAD by :func:`vvn.sources.cad.make_cad_collection` with ``seed`` and the
+    collection's viewpoint ranges. Only the collection's models are kept. Other collections
+    (photographs, imported ones) cannot be rendered again: an error says so.
+    """
+    meta = collection.meta or {}
+    src = meta.get("source")
+    keep = {inst.source_id for inst in collection.instances}
+    if src == "procedural":
+        from ..sources.procedural import make_procedural_collection
+
+        col = make_procedural_collection(meta["class"], int(meta["models"]) * views, seed=int(meta["seed"]),
+                                         views_per_model=views, progress=progress, **(meta.get("view_ranges") or {}))
+    elif src == "cad":
+        from ..sources.cad import make_cad_collection
+
+        mesh = Path(meta["mesh_path"])
+        if not mesh.exists():
+            raise VvnError(f"{mesh}: the CAD collection's meshes are missing (the learned depth renders them again)")
+        col = make_cad_collection(mesh, collection.class_name, views, seed=seed, progress=progress,
+                                  azimuth=tuple(meta["azimuth"]), elevation=tuple(meta["elevation"]),
+                                  theta_sd=meta["theta_sd"], theta_max=meta["theta_max"])
+    else:
+        raise VvnError(f"the learned depth trains on renders of the network's models; a {src or 'imported'!r} "
+                       "collection cannot be rendered again (procedural or CAD collections only)")
+    out = [inst for inst in col.instances if inst.source_id in keep]
+    if not out:
+        raise VvnError("the learned depth: no render of the network's models")
+    return out
+
+
+# ---------------------------------------------------------------- inference (NumPy)
+
+def _conv3(x: np.ndarray, w: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(O, H, W) 3 x 3 cross-correlation of ``x`` (C, H, W), zero padding 1."""
+    C, H, W = x.shape
+    p = np.pad(x, ((0, 0), (1, 1), (1, 1)))
+    cols = np.lib.stride_tricks.sliding_window_view(p, (3, 3), axis=(1, 2))  # (C, H, W, 3, 3)
+    cols = cols.transpose(1, 2, 0, 3, 4).reshape(H * W, C * 9)
+    return (cols @ w.reshape(len(w), -1).T + b).T.reshape(len(w), H, W)
+
+
+def _up2(x: np.ndarray, w: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(O, 2H, 2W) 2 x 2 stride-2 transposed convolution of ``x`` (C, H, W) with ``w`` (C, O, 2, 2)."""
+    C, H, W = x.shape
+    y = np.einsum("chw,coab->ohawb", x, w)  # (O, H, 2, W, 2)
+    return y.reshape(w.shape[1], 2 * H, 2 * W) + b[:, None, None]
+
+
+def _block(p: dict, name: str, x: np.ndarray) -> np.ndarray:
+    for k in (0, 1):
+        x = np.maximum(_conv3(x, p[f"{name}.{k}.w"], p[f"{name}.{k}.b"]), 0)
+    return x
+
+
+def _pool(x: np.ndarray) -> np.ndarray:
+    C, H, W = x.shape
+    return x.reshape(C, H // 2, 2, W // 2, 2).max((2, 4))
+
+
+def forward(net: DepthNet, x: np.ndarray) -> np.ndarray:
+    """(S, S) the depth map of ``x`` (S, S, 4) (:func:`box_input`), in box heights, origin arbitrary."""
+    p = net.params
+    h = np.asarray(x, np.float32).transpose(2, 0, 1)
+    if h.shape != (4, net.size, net.size):
+        raise VvnError(f"depth net input must be ({net.size}, {net.size}, 4), got {np.shape(x)}")
+    skips = []
+    for i, name in enumerate(_LEVELS):
+        h = _block(p, name, h if i == 0 else _pool(h))
+        skips.append(h)
+    for (u, d), skip in zip(_UP, skips[-2::-1]):
+        h = _block(p, d, np.concatenate([_up2(h, p[f"{u}.w"], p[f"{u}.b"]), skip]))
+    return (np.tensordot(p["out.w"][:, :, 0, 0], h, 1) + p["out.b"][:, None, None])[0]
+
+
+def predict_depth(net: DepthNet, image: np.ndarray, mask: np.ndarray, positions: np.ndarray) -> np.ndarray:
+    """(K,) the learned depth at pixels ``positions`` (K, 2) of ``image`` (original pixels, x then
+    y), in pixels; its origin is arbitrary (depth up to an offset)."""
+    x, (x0, y0, x1, y1) = box_input(image, mask, net.size)
+    D = forward(net, x)
+    pos = np.asarray(positions, np.float64)
+    S = net.size
+    gx = np.clip(((pos[:, 0] - x0) / (x1 - x0) * S).astype(np.int64), 0, S - 1)
+    gy = np.clip(((pos[:, 1] - y0) / (y1 - y0) * S).astype(np.int64), 0, S - 1)
+    return D[gy, gx].astype(np.float64) * (y1 - y0)
+
+
+# ---------------------------------------------------------------- training (PyTorch)
+
+def _torch():
+    try:
+        import torch
+    except ImportError:
+        raise VvnError("training the learned depth needs PyTorch: pip install 'vvn[learned-depth]' "
+                       "(or pip install torch)") from None
+    return torch
+
+
+def _torch_unet(channels: int):
+    torch = _torch()
+    nn = torch.nn
+
+    def block(i, o):
+        return nn.Sequential(nn.Conv2d(i, o, 3, padding=1), nn.BatchNorm2d(o), nn.ReLU(),
+                             nn.Conv2d(o, o, 3, padding=1), nn.BatchNorm2d(o), nn.ReLU())
+
+    c = channels
+
+    class UNet(nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.e1, self.e2, self.e3, self.e4 = block(4, c), block(c, 2 * c), block(2 * c, 4 * c), block(4 * c, 8 * c)
+            self.u3, self.d3 = nn.ConvTranspose2d(8 * c, 4 * c, 2, 2), block(8 * c, 4 * c)
+            self.u2, self.d2 = nn.ConvTranspose2d(4 * c, 2 * c, 2, 2), block(4 * c, 2 * c)
+            self.u1, self.d1 = nn.ConvTranspose2d(2 * c, c, 2, 2), block(2 * c, c)
+            self.out, self.pool = nn.Conv2d(c, 1, 1), nn.MaxPool2d(2)
+
+        def forward(self, x):
+            e1 = self.e1(x)
+            e2 = self.e2(self.pool(e1))
+            e3 = self.e3(self.pool(e2))
+            e4 = self.e4(self.pool(e3))
+            d3 = self.d3(torch.cat([self.u3(e4), e3], 1))
+            d2 = self.d2(torch.cat([self.u2(d3), e2], 1))
+            return self.out(self.d1(torch.cat([self.u1(d2), e1], 1)))[:, 0]
+
+    return UNet()
+
+
+def _fold(module) -> dict:
+    """The arrays of a trained (eval-mode) :func:`_torch_unet`, batch norm folded into the convolutions."""
+    out = {}
+    for name in _LEVELS + tuple(d for _, d in _UP):
+        seq = getattr(module, name)
+        for k, (conv, bn) in enumerate(((seq[0], seq[1]), (seq[3], seq[4]))):
+            g = (bn.weight / (bn.running_var + bn.eps).sqrt()).detach().numpy()
+            out[f"{name}.{k}.w"] = conv.weight.detach().numpy() * g[:, None, None, None]
+            out[f"{name}.{k}.b"] = (conv.bias.detach().numpy() - bn.running_mean.numpy()) * g + bn.bias.detach().numpy()
+    for u, _ in _UP:
+        out[f"{u}.w"] = getattr(module, u).weight.detach().numpy().copy()
+        out[f"{u}.b"] = getattr(module, u).bias.detach().numpy().copy()
+    out["out.w"] = module.out.weight.detach().numpy().copy()
+    out["out.b"] = module.out.bias.detach().numpy().copy()
+    return {k: v.astype(np.float32) for k, v in out.items()}
+
+
+def train_depth_net(maps: DepthMaps, epochs: int = 12, seed: int = 11, channels: int = 24, batch: int = 32,
+                    lr: float = 1e-3, threads: int | None = None, progress: bool = False,
+                    info: dict | None = None) -> DepthNet:
+    """Train the U-Net on ``maps`` and their horizontal mirrors (needs PyTorch; CPU).
+
+    Loss: mean over the valid pixels of ``|(p - mean p) - (d - mean d)|`` per map (means over its
+    valid pixels); Adam with learning rate ``lr``, ``batch`` maps per step, ``epochs`` passes in a
+    seeded order; weights seeded by ``seed``. ``threads`` sets PyTorch's CPU threads (None: its
+    default). Returns the :class:`DepthNet` (``info`` recorded with the loss per epoch).
+    """
+    torch = _torch()
+    if epochs < 1 or channels < 1 or batch < 1:
+        raise VvnError(f"learned depth: epochs, channels and batch must be >= 1, got {epochs}, {channels}, {batch}")
+    if maps.x.shape[1] % 8:
+        raise VvnError(f"learned depth: the map side must be a multiple of 8, got {maps.x.shape[1]}")
+    old = torch.get_num_threads()
+    if threads:
+        torch.set_num_threads(int(threads))
+    try:
+        torch.manual_seed(seed)
+        x = torch.tensor(maps.x).permute(0, 3, 1, 2)
+        d, m = torch.tensor(maps.depth), torch.tensor(maps.valid)
+        x, d, m = torch.cat([x, x.flip(3)]), torch.cat([d, d.flip(2)]), torch.cat([m, m.flip(2)])
+        net = _torch_unet(channels)
+        opt = torch.optim.Adam(net.parameters(), lr)
+        g = torch.Generator().manual_seed(seed)
+
+        def centred(p, w):
+            w = w.float()
+            return p - ((p * w).sum((1, 2)) / w.sum((1, 2)).clamp(min=1))[:, None, None]
+
+        curve, t0 = [], time.perf_counter()
+        for ep in range(epochs):
+            net.train()
+            perm, total = torch.randperm(len(x), generator=g), 0.0
+            for i in range(0, len(x), batch):
+                b = perm[i:i + batch]
+                if len(b) < 2:
+                    continue  # batch norm needs two maps
+                loss = ((centred(net(x[b]), m[b]) - centred(d[b], m[b])).abs() * m[b]).sum() / m[b].sum().clamp(min=1)
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+                total += float(loss.detach()) * len(b)
+            curve.append(total / len(x))
+            if progress:
+                print(f"learned depth: epoch {ep + 1}/{epochs}, loss {curve[-1]:.4f} "
+                      f"({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
+        net.eval()
+        params = _fold(net)
+    finally:
+        torch.set_num_threads(old)
+    meta = dict(info or {}, epochs=epochs, seed=seed, channels=channels, batch=batch, lr=lr, maps=len(maps.x),
+                loss=[round(v, 6) for v in curve], seconds=round(time.perf_counter() - t0, 1))
+    return DepthNet(params, int(maps.x.shape[1]), meta)
+
+
+# ---------------------------------------------------------------- the network's net
+
+def learn_network_depth(net_dir: str | os.PathLike, views: int = 40, epochs: int = 12, seed: int = 11,
+                        channels: int = 24, threads: int | None = None, overwrite: bool = False,
+                        progress: bool = True) -> Path:
+    """Train the learned depth of a stored network on renders of its models; write ``NET/depth_net.npz``.
+
+    The network's collection (``Network.settings["collection"]``) must be procedural or CAD renders
+    (:func:`training_views`). An existing file made with the same settings is kept unless
+    ``overwrite``. Returns the file's path.
+    """
+    from ..collection import load_collection
+    from ..network.model import load_network
+
+    net = load_network(net_dir, mmap=True, edges=False)
+    out = Path(net_dir) / NET_FILE
+    want = {"views": views, "epochs": epochs, "seed": seed, "channels": channels,
+            "graph_sha256": net.settings.get("graph_sha256")}
+    if out.is_file() and not overwrite:
+        old = DepthNet.load(out).info
+        if all(old.get(k) == v for k, v in want.items()):
+            return out
+    cdir = net.settings.get("collection")
+    if not cdir or not Path(cdir).is_dir():
+        raise VvnError(f"{net_dir}: the network's collection {cdir!r} is missing (the learned depth trains on "
+                       "renders of its models)")
+    col = load_collection(cdir, with_truth=False)
+    if progress:
+        print(f"learned depth: rendering {views} views of each of the network's "
+              f"{len({i.source_id for i in col.instances})} models", file=sys.stderr, flush=True)
+    maps = depth_maps(training_views(col, views, seed, progress=progress))
+    dnet = train_depth_net(maps, epochs=epochs, seed=seed, channels=channels, threads=threads, progress=progress,
+                           info=dict(want, models=sorted({i.source_id for i in col.instances})))
+    dnet.save(out)
+    return out
+
+
+def ensure_depth_net(net_dir: str | os.PathLike, progress: bool = True) -> Path:
+    """``NET/depth_net.npz`` as it is when it was trained for this network's graph (whatever its
+    training settings: ``vvn network learn-depth`` chose them), else trained with the defaults."""
+    from ..network.model import read_network_settings
+
+    f = Path(net_dir) / NET_FILE
+    if f.is_file() and DepthNet.load(f).info.get("graph_sha256") == read_network_settings(net_dir).get("graph_sha256"):
+        return f
+    return learn_network_depth(net_dir, overwrite=True, progress=progress)
+
+
+_NETS: dict[str, DepthNet] = {}  # read once per file version
+
+
+def load_depth_net(net) -> DepthNet:
+    """The learned depth of a stored network (``NET/depth_net.npz``), read once per file version."""
+    path = getattr(net, "path", None)
+    if path is None:
+        raise VvnError("the learned depth needs a stored network (its NET/depth_net.npz)")
+    f = Path(path) / NET_FILE
+    if not f.is_file():
+        raise VvnError(f"{path}: no learned depth ({NET_FILE}); train it with `vvn network learn-depth {path}` "
+                       "(networks of rendered collections; needs PyTorch)")
+    key = f"{f.resolve()}:{f.stat().st_mtime_ns}"
+    if key not in _NETS:
+        dn = DepthNet.load(f)
+        sha = dn.info.get("graph_sha256")
+        if sha is not None and sha != net.settings.get("graph_sha256"):
+            raise VvnError(f"{f}: learned depth of another network (rebuilt since? run `vvn network learn-depth "
+                           f"{path} --overwrite`)")
+        _NETS.clear()
+        _NETS[key] = dn
+    return _NETS[key]

@@ -1,0 +1,337 @@
+"""The learned monocular depth (vvn.reconstruct.learned_depth).
+
+The NumPy inference is checked against an independent reference (SciPy correlations, explicit
+transposed convolutions) and, with PyTorch, against the trained torch module itself. Training needs
+PyTorch (the ``learned-depth`` extra): those tests are skipped without it outside CI, and fail in CI
+(``CI=true``; .ci/run installs it).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from vvn.errors import VvnError
+from vvn.reconstruct import ReconstructionSettings, reconstruct_from_alignment
+from vvn.reconstruct import learned_depth as ld
+
+from recon_scene import exact_alignment, make_network
+
+
+def _torch():
+    try:
+        import torch
+    except ImportError:
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail("PyTorch is not installed (CI installs it, see .ci/run)")
+        pytest.skip("PyTorch is not installed (pip install 'vvn[learned-depth]')")
+    return torch
+
+
+def _zero_params(c: int = 2) -> dict:
+    """Every array of a width-c net, zero."""
+    shapes = {}
+    ins = {"e1": 4, "e2": c, "e3": 2 * c, "e4": 4 * c, "d3": 8 * c, "d2": 4 * c, "d1": 2 * c}
+    outs = {"e1": c, "e2": 2 * c, "e3": 4 * c, "e4": 8 * c, "d3": 4 * c, "d2": 2 * c, "d1": c}
+    for b in ins:
+        shapes[f"{b}.0.w"], shapes[f"{b}.0.b"] = (outs[b], ins[b], 3, 3), (outs[b],)
+        shapes[f"{b}.1.w"], shapes[f"{b}.1.b"] = (outs[b], outs[b], 3, 3), (outs[b],)
+    for u, (i, o) in {"u3": (8 * c, 4 * c), "u2": (4 * c, 2 * c), "u1": (2 * c, c)}.items():
+        shapes[f"{u}.w"], shapes[f"{u}.b"] = (i, o, 2, 2), (o,)
+    shapes["out.w"], shapes["out.b"] = (1, c, 1, 1), (1,)
+    return {k: np.zeros(s, np.float32) for k, s in shapes.items()}
+
+
+def _reference_forward(p: dict, x: np.ndarray) -> np.ndarray:
+    """The U-Net written out with SciPy's correlate and loops (the reference for :func:`ld.forward`)."""
+    from scipy import ndimage
+
+    def conv(h, w, b):
+        out = np.zeros((len(w),) + h.shape[1:])
+        for o in range(len(w)):
+            for c in range(h.shape[0]):
+                out[o] += ndimage.correlate(h[c].astype(np.float64), w[o, c].astype(np.float64), mode="constant")
+            out[o] += b[o]
+        return out
+
+    def block(name, h):
+        for k in (0, 1):
+            h = np.maximum(conv(h, p[f"{name}.{k}.w"], p[f"{name}.{k}.b"]), 0)
+        return h
+
+    def pool(h):
+        return np.array([[[h[c, 2 * i:2 * i + 2, 2 * j:2 * j + 2].max() for j in range(h.shape[2] // 2)]
+                          for i in range(h.shape[1] // 2)] for c in range(h.shape[0])])
+
+    def up(h, w, b):
+        C, H, W = h.shape
+        out = np.zeros((w.shape[1], 2 * H, 2 * W))
+        for i in range(H):
+            for j in range(W):
+                for a in (0, 1):
+                    for bb in (0, 1):
+                        out[:, 2 * i + a, 2 * j + bb] = h[:, i, j] @ w[:, :, a, bb]
+        return out + b[:, None, None]
+
+    h = x.transpose(2, 0, 1)
+    e1 = block("e1", h)
+    e2 = block("e2", pool(e1))
+    e3 = block("e3", pool(e2))
+    e4 = block("e4", pool(e3))
+    d3 = block("d3", np.concatenate([up(e4, p["u3.w"], p["u3.b"]), e3]))
+    d2 = block("d2", np.concatenate([up(d3, p["u2.w"], p["u2.b"]), e2]))
+    d1 = block("d1", np.concatenate([up(d2, p["u1.w"], p["u1.b"]), e1]))
+    return np.tensordot(p["out.w"][:, :, 0, 0], d1, 1)[0] + p["out.b"][0]
+
+
+def test_numpy_forward_equals_the_reference_unet():
+    rng = np.random.default_rng(0)
+    p = {k: rng.normal(0, 0.4, v.shape).astype(np.float32) for k, v in _zero_params(2).items()}
+    x = rng.random((16, 16, 4), dtype=np.float32)
+    net = ld.DepthNet(p, 16)
+    np.testing.assert_allclose(ld.forward(net, x), _reference_forward(p, x), rtol=1e-4, atol=1e-4)
+    with pytest.raises(VvnError, match="input"):
+        ld.forward(net, x[:8])
+
+
+def _channel_net(channel: int, size: int = 16, c: int = 2) -> ld.DepthNet:
+    """A net whose output is input channel ``channel`` (through e1 and the d1 skip connection)."""
+    p = _zero_params(c)
+    p["e1.0.w"][0, channel, 1, 1] = 1
+    p["e1.1.w"][0, 0, 1, 1] = 1
+    p["d1.0.w"][0, c, 1, 1] = 1  # d1's input is [up(d2), e1]: e1's first channel is number c
+    p["d1.1.w"][0, 0, 1, 1] = 1
+    p["out.w"][0, 0, 0, 0] = 1
+    return ld.DepthNet(p, size)
+
+
+def test_predict_reads_the_map_at_the_points_in_box_heights():
+    img = np.zeros((40, 60, 3), np.uint8)
+    img[:, :, 0] = np.arange(60)[None, :] * 4  # red grows along x
+    mask = np.zeros((40, 60), bool)
+    mask[8:24, 10:42] = True  # box 32 wide, 16 tall
+    net = _channel_net(0)
+    x, box = ld.box_input(img, mask, 16)
+    assert box == (10, 8, 42, 24) and x.shape == (16, 16, 4)
+    np.testing.assert_allclose(ld.forward(net, x), x[..., 0], atol=1e-6)  # the construction passes red through
+    pos = np.array([[10.0, 8.0], [41.0, 23.0], [26.0, 16.0], [100.0, -5.0]])
+    got = ld.predict_depth(net, img, mask, pos)
+    gx = np.clip(((pos[:, 0] - 10) / 32 * 16).astype(int), 0, 15)
+    np.testing.assert_allclose(got, x[0, gx, 0] * 16, rtol=1e-6)  # red at the point's cell, times the box height
+    assert got[1] > got[2] > got[0]
+    np.testing.assert_allclose(ld.predict_depth(_channel_net(3), img, mask, pos), 16.0)  # the mask channel: 1 inside
+
+
+def test_depth_net_files_round_trip_and_bad_files_say_so(tmp_path):
+    rng = np.random.default_rng(1)
+    p = {k: rng.normal(size=v.shape).astype(np.float32) for k, v in _zero_params(2).items()}
+    net = ld.DepthNet(p, 16, {"views": 3, "loss": [0.5]})
+    net.save(tmp_path / "d.npz")
+    back = ld.DepthNet.load(tmp_path / "d.npz")
+    assert back.size == 16 and back.info == net.info and set(back.params) == set(p)
+    x = rng.random((16, 16, 4), dtype=np.float32)
+    np.testing.assert_array_equal(ld.forward(back, x), ld.forward(net, x))
+    assert not list(tmp_path.glob("*.tmp*"))
+    np.savez(tmp_path / "bad.npz", a=np.zeros(2))
+    with pytest.raises(VvnError, match="not a depth net"):
+        ld.DepthNet.load(tmp_path / "bad.npz")
+    (tmp_path / "junk.npz").write_text("junk")
+    with pytest.raises(VvnError, match="junk.npz"):
+        ld.DepthNet.load(tmp_path / "junk.npz")
+
+
+def test_depth_maps_hold_the_true_depth_over_the_box_height(shared):
+    from vvn.reconstruct.depth_transfer import box_grid
+    from vvn.sources.cad import make_cad_collection
+
+    col = make_cad_collection(shared / "data" / "pascal3d_cad", "car", 1, seed=3, progress=False)
+    inst = col.instances[0]
+    maps = ld.depth_maps([inst], 32)
+    assert maps.x.shape == (1, 32, 32, 4) and maps.depth.shape == maps.valid.shape == (1, 32, 32)
+    yi, xi, (x0, y0, x1, y1) = box_grid(inst.mask, 32)
+    d = (inst.truth.depth * inst.truth.camera.s)[np.ix_(yi, xi)]
+    v = maps.valid[0]
+    assert v.sum() > 0.3 * v.size and np.array_equal(v, inst.mask[np.ix_(yi, xi)] & np.isfinite(d))
+    np.testing.assert_allclose(maps.depth[0][v], ((d - np.median(d[v])) / (y1 - y0))[v], rtol=1e-5, atol=1e-6)
+    assert np.all(maps.depth[0][~v] == 0)
+    np.testing.assert_array_equal(maps.x[0, ..., 3] > 0, inst.mask[np.ix_(yi, xi)])
+    with pytest.raises(VvnError, match="no truth"):
+        ld.depth_maps([replace(inst, truth=None)], 32)
+
+
+def test_settings_check_the_learned_depth_value():
+    for v in (-0.1, 1.5, float("nan")):
+        with pytest.raises(VvnError, match="learned_depth"):
+            ReconstructionSettings(learned_depth=v)
+
+
+def test_learned_depth_in_the_pipeline_moves_only_the_target_depth(scene, target):
+    net = make_network(scene)
+    al, descs, _ = exact_alignment(target, scene, net, noise=2.0, seed=1)
+    base = reconstruct_from_alignment(net, al, target.image, descriptors=descs, mask=target.mask)
+    dn = _channel_net(0, 32)  # "depth" = the red channel
+    st = ReconstructionSettings(learned_depth=1.0)
+    rec = reconstruct_from_alignment(net, al, target.image, st, descriptors=descs, mask=target.mask, depth_net=dn)
+    t = rec.target
+    want = ld.predict_depth(dn, target.image, target.mask, rec.positions[t])
+    gap = rec.points[t, 2] - want
+    assert np.ptp(gap) < 1e-6 * max(1.0, np.ptp(want))  # the target's depth is the prediction up to an offset
+    assert np.ptp(base.points[t, 2] - want) > 1.0  # and was not before
+    np.testing.assert_allclose(rec.points[t, :2], base.points[t, :2])  # pixels kept
+    np.testing.assert_array_equal(rec.points[rec.mirror], base.points[rec.mirror])  # mirror points as solved
+    half = reconstruct_from_alignment(net, al, target.image, ReconstructionSettings(learned_depth=0.5),
+                                      descriptors=descs, mask=target.mask, depth_net=dn)
+    dz_half, dz_full = half.points[t, 2] - base.points[t, 2], rec.points[t, 2] - base.points[t, 2]
+    np.testing.assert_allclose(dz_half - np.median(dz_half), 0.5 * (dz_full - np.median(dz_full)), atol=1e-6)
+    assert rec.summary()["settings"]["learned_depth"] == 1.0
+    json.dumps(rec.summary())
+    with pytest.raises(VvnError, match="mask"):
+        reconstruct_from_alignment(net, al, target.image, st, descriptors=descs, depth_net=dn)
+    with pytest.raises(VvnError, match="stored network"):
+        reconstruct_from_alignment(net, al, target.image, st, descriptors=descs, mask=target.mask)
+
+
+def test_training_without_pytorch_says_how_to_install_it(monkeypatch):
+    monkeypatch.setitem(sys.modules, "torch", None)  # import torch -> ImportError
+    maps = ld.DepthMaps(np.zeros((2, 8, 8, 4), np.float32), np.zeros((2, 8, 8), np.float32), np.ones((2, 8, 8), bool))
+    with pytest.raises(VvnError, match="needs PyTorch"):
+        ld.train_depth_net(maps)
+
+
+def test_training_learns_a_depth_and_numpy_inference_matches_torch():
+    torch = _torch()
+    rng = np.random.default_rng(0)
+    n, S = 48, 16
+    # toy maps: a lit ramp whose slope the image shows (red = depth), its sign differing per map
+    yy, xx = np.mgrid[:S, :S] / S
+    slope = rng.uniform(-1, 1, n)
+    depth = (slope[:, None, None] * xx[None]).astype(np.float32)
+    x = np.zeros((n, S, S, 4), np.float32)
+    x[..., 0] = 0.5 + 0.5 * depth
+    x[..., 3] = 1
+    maps = ld.DepthMaps(x, depth - depth.mean((1, 2), keepdims=True), np.ones((n, S, S), bool))
+    net = ld.train_depth_net(maps, epochs=30, seed=0, channels=4, batch=16, lr=3e-3, threads=1, info={"toy": 1})
+    loss = net.info["loss"]
+    assert net.info["toy"] == 1 and net.info["maps"] == n and len(loss) == 30
+    assert loss[-1] < 0.5 * loss[0]
+    # the numpy forward of the folded net is the torch module's eval output
+    torch.manual_seed(0)
+    m = ld._torch_unet(3)
+    for mod in m.modules():  # non-trivial batch norm statistics
+        if isinstance(mod, torch.nn.BatchNorm2d):
+            mod.running_mean.uniform_(-0.5, 0.5)
+            mod.running_var.uniform_(0.5, 2.0)
+            mod.weight.data.uniform_(0.5, 1.5)
+            mod.bias.data.uniform_(-0.2, 0.2)
+    m.eval()
+    folded = ld.DepthNet(ld._fold(m), S)
+    with torch.no_grad():
+        ref = m(torch.tensor(x[:2]).permute(0, 3, 1, 2)).numpy()
+    for k in range(2):
+        np.testing.assert_allclose(ld.forward(folded, x[k]), ref[k], rtol=1e-4, atol=1e-5)
+    # the trained net predicts the held-out slopes' sign
+    test = np.array([-0.8, 0.8])
+    got = []
+    for s in test:
+        xt = np.zeros((S, S, 4), np.float32)
+        xt[..., 0] = 0.5 + 0.5 * s * xx
+        xt[..., 3] = 1
+        d = ld.forward(net, xt)
+        got.append(np.polyfit(xx.ravel(), d.ravel(), 1)[0])
+    assert got[0] < -0.3 and got[1] > 0.3
+
+
+def test_a_network_learns_its_depth_from_renders_of_its_models(tmp_path, shared):
+    _torch()
+    from click.testing import CliRunner
+
+    from vvn.cameras import run_cameras
+    from vvn.cli import main
+    from vvn.collection import save_collection
+    from vvn.network.build import BuildSettings, build_network
+    from vvn.network.model import load_network
+    from vvn.sources.cad import make_cad_collection
+
+    col = make_cad_collection(shared / "data" / "pascal3d_cad", "car", 3, seed=5, progress=False)
+    train = col.of_sources(col.source_ids[:2])
+    save_collection(train, tmp_path / "train")
+    run_cameras(tmp_path / "train")
+    out = build_network(tmp_path / "train", tmp_path / "net", BuildSettings(k=2), precompute=False, progress=False)
+    views = ld.training_views(train, views=2, seed=4)
+    assert len(views) == 4 and {v.source_id for v in views} == set(col.source_ids[:2])  # the network's models only
+    r = CliRunner().invoke(main, ["network", "learn-depth", str(out), "--views", "2", "--epochs", "1",
+                                  "--channels", "2", "--threads", "1", "--json", "--quiet"])
+    assert r.exit_code == 0, r.output
+    rep = json.loads(r.output)
+    assert rep["maps"] == 4 and rep["models"] == sorted(col.source_ids[:2]) and rep["views"] == 2
+    f = out / ld.NET_FILE
+    mtime = f.stat().st_mtime_ns
+    ld.learn_network_depth(out, views=2, epochs=1, channels=2, threads=1, progress=False)  # same settings: kept
+    assert f.stat().st_mtime_ns == mtime
+    dn = ld.load_depth_net(load_network(out))
+    assert dn.info["graph_sha256"] == load_network(out).settings["graph_sha256"]
+    # a collection that cannot be rendered again, and a missing file
+    with pytest.raises(VvnError, match="cannot be rendered again"):
+        ld.training_views(train.subset(train.instances, source="imported"), views=1)
+    f.unlink()
+    with pytest.raises(VvnError, match="learn-depth"):
+        ld.load_depth_net(load_network(out))
+
+
+def test_learn_depth_cli_errors_are_one_line(tmp_path):
+    from click.testing import CliRunner
+
+    from vvn.cli import main
+
+    r = CliRunner().invoke(main, ["network", "learn-depth", str(tmp_path / "nope")])
+    assert r.exit_code == 2 and "nope" in r.output
+    (tmp_path / "empty").mkdir()
+    r = CliRunner().invoke(main, ["network", "learn-depth", str(tmp_path / "empty")])
+    assert r.exit_code == 2 and "Traceback" not in r.output and len(r.output.strip().splitlines()) == 1, r.output
+
+
+def test_eval_recon_and_reconstruct_use_the_learned_depth(tmp_path):
+    """``vvn eval recon --learned-depth`` uses the network's trained net (trained first when it has
+    none); ``vvn reconstruct --learned-depth`` without one is a one-line error and writes nothing."""
+    _torch()
+    from click.testing import CliRunner
+
+    from vvn.cli import main
+    from vvn.collection import save_collection
+    from vvn.sources.procedural import make_procedural_collection
+
+    col = make_procedural_collection("car", 12, seed=4, progress=False)
+    c = save_collection(col, tmp_path / "C")
+    base = ["eval", "recon", str(c), "--k", "4", "--methods", "full", "--max-instances", "1", "-q", "--json"]
+    r = CliRunner().invoke(main, [*base, "--out", str(tmp_path / "R")])
+    assert r.exit_code == 0, r.output
+    net = tmp_path / "R" / "net"
+    r = CliRunner().invoke(main, ["network", "learn-depth", str(net), "--views", "2", "--epochs", "1", "--channels", "2",
+                                  "--threads", "1", "-q"])
+    assert r.exit_code == 0 and "learned depth: " in r.output, r.output
+    mtime = (net / ld.NET_FILE).stat().st_mtime_ns
+    r = CliRunner().invoke(main, [*base, "--out", str(tmp_path / "R"), "--learned-depth", "1", "--overwrite"])
+    assert r.exit_code == 0, r.output
+    assert (net / ld.NET_FILE).stat().st_mtime_ns == mtime  # the trained net is used, not retrained
+    reps = {n: json.loads((tmp_path / n / "report.json").read_text()) for n in ("R",)}
+    assert reps["R"]["settings"]["learned_depth"] == 1.0
+    r = CliRunner().invoke(main, [*base, "--out", str(tmp_path / "bad"), "--learned-depth", "2"])
+    assert r.exit_code == 2 and "learned-depth" in r.output
+    # vvn reconstruct on a test render, with and without the net
+    test_id = reps["R"]["split"]["test_models"][0]
+    inst = next(i for i in col.instances if i.source_id == test_id)
+    vp = f"{inst.truth.azimuth},{inst.truth.elevation},{inst.truth.theta}"
+    args = ["reconstruct", str(net), "--image", str(c / f"images/{inst.id}.png"), "--mask", str(c / f"masks/{inst.id}.png"),
+            "--viewpoint", vp, "--json"]
+    r = CliRunner().invoke(main, [*args, "--learned-depth", "1", "--out", str(tmp_path / "rec")])
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.output)["settings"]["learned_depth"] == 1.0
+    (net / ld.NET_FILE).unlink()
+    r = CliRunner().invoke(main, [*args, "--learned-depth", "1", "--out", str(tmp_path / "rec-none")])
+    assert r.exit_code == 2 and "learn-depth" in r.output and len(r.output.strip().splitlines()) == 1, r.output
+    assert not (tmp_path / "rec-none").exists()
