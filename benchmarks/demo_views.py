@@ -9,7 +9,9 @@ match), session 6-8's (robust scale 2 px, the cheapest 75% of the matches, no si
 (session 9: the points held in the mask), today's docked and anchored with the TRUE test camera
 instead of the keypoint-estimated one (ORACLE, ``--true-camera``), and today's with depth transfer
 from the training exemplars (``--depth-transfer W``, session 10: the TRAINING objects' true depth,
-stored with the network; opt-in). For each it renders the truth
+stored with the network; opt-in), and today's with the learned depth (``--learned-depth W``, session
+11: the U-Net of :mod:`vvn.reconstruct.learned_depth`, trained on new renders of the demo network's
+TRAINING models when the network has none, PyTorch; opt-in). For each it renders the truth
 (the same grid points at their true surface points, after the scale and translation fit of the
 evaluation), then each reconstruction, from the side (azimuth 90) and from above (elevation 90);
 blue are the image's points, red the mirror's.
@@ -17,7 +19,7 @@ blue are the image's points, red the mirror's.
 Usage::
 
     .venv/bin/python benchmarks/demo_views.py --out out/demo-views --png docs/img/demo_top.png [--reuse] [--true-camera] \
-        [--depth-transfer 0.5]
+        [--depth-transfer 0.5] [--learned-depth 1]
 
 Prints one JSON object: the scores of each reconstruction.
 """
@@ -52,6 +54,8 @@ def main() -> None:
                     help="add today's reconstruction docked with the TRUE test camera (ORACLE)")
     ap.add_argument("--depth-transfer", type=float, default=None, metavar="W",
                     help="add today's reconstruction with depth transfer W from the training exemplars")
+    ap.add_argument("--learned-depth", type=float, default=None, metavar="W",
+                    help="add today's reconstruction with the learned depth W (trained first when the network has none)")
     a = ap.parse_args()
     loose = ReconstructionSettings(robust_scale=10.0, match_quantile=None, silhouette=False)  # before session 6
     runs = {"paper": DemoSettings(build=BuildSettings(prior="tps"), dock=DockSettings(prior="box"), reconstruction=loose),
@@ -77,6 +81,12 @@ def main() -> None:
             write_depth_bank(net_dir, read_network_settings(net_dir)["collection"])
         columns.append((f"depth transfer {a.depth_transfer:g}", "depth",
                         ReconstructionSettings(depth_transfer=a.depth_transfer), False))
+    if a.learned_depth is not None:
+        from vvn.reconstruct.learned_depth import ensure_depth_net
+
+        ensure_depth_net(dirs["depth"] / "network")
+        columns.append((f"learned depth {a.learned_depth:g}", "depth",
+                        ReconstructionSettings(learned_depth=a.learned_depth), False))
     col = load_collection(dirs["depth"] / "collection")
     summary = json.loads((dirs["depth"] / "summary.json").read_text())
     aligners = {name: Aligner(d / "network", runs[name].dock) for name, d in dirs.items()}

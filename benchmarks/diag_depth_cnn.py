@@ -26,7 +26,7 @@ this asks how much of it a learned monocular estimate reaches:
 Usage::
 
     .venv/bin/python benchmarks/diag_depth_cnn.py DIR --out OUT [--views 40] [--epochs 12] [--seed 11] \\
-        [--model FILE.npz] [--load] [--threads 2] [--png FIG --png-objects 4]
+        [--model FILE.npz] [--load] [--procedural N] [--threads 2] [--png FIG --png-objects 4]
 
 Prints one JSON object: {variant: mean scores}, the depth correlation of the reconstruction and of
 the CNN with the truth, and the training curve. ``--png`` draws ``--png-objects`` test objects from
@@ -54,13 +54,15 @@ def predict(net, image, mask, positions: np.ndarray) -> np.ndarray:
 def main() -> None:
     import vvn.evaluate.reconstruction as er
     from diag_transfer import apply
-    from vvn.reconstruct.learned_depth import DepthNet, depth_maps, train_depth_net, training_views
+    from vvn.reconstruct.learned_depth import DepthNet, depth_maps, procedural_views, train_depth_net, training_views
 
     ap = _diag.parser(__doc__)
     ap.add_argument("--views", type=int, default=40, help="renders per training model")
     ap.add_argument("--epochs", type=int, default=12)
     ap.add_argument("--seed", type=int, default=11, help="the renders' viewpoints (CAD) and the training")
     ap.add_argument("--model", default=None, help="save the trained net here (.npz, vvn.reconstruct.learned_depth.DepthNet)")
+    ap.add_argument("--procedural", type=int, default=0,
+                    help="also train on this many procedural models of the class (another seed; no test model)")
     ap.add_argument("--load", action="store_true", help="load --model instead of training")
     ap.add_argument("--threads", type=int, default=2, help="PyTorch threads")
     ap.add_argument("--png", default=None, help="figure: truth, default and the CNN's depth, side and top")
@@ -71,6 +73,8 @@ def main() -> None:
         net = DepthNet.load(a.model)
     else:
         views = training_views(prep.collection.of_sources(prep.split.train_sources), a.views, a.seed)
+        if a.procedural:
+            views += procedural_views(prep.collection.class_name, a.procedural, a.views, seed=1000 + a.seed)
         maps = depth_maps(views)
         print(f"{len(maps.x)} renders of {len(prep.split.train_sources)} training models", file=sys.stderr, flush=True)
         net = train_depth_net(maps, epochs=a.epochs, seed=a.seed, threads=a.threads, progress=True)

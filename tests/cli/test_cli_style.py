@@ -14,7 +14,7 @@ from vvn.cli import _COMMAND_MODULES, main
 WRITERS = {
     "demo", "collection make procedural", "collection make cad", "collection make pascal", "collection make coco",
     "collection show",
-    "cameras", "network build", "align", "reconstruct", "eval align", "eval recon", "eval dense",
+    "cameras", "network build", "network learn-depth", "align", "reconstruct", "eval align", "eval recon", "eval dense",
 }
 #: Commands that only update a cache beside their input, or a benchmark's scratch folder.
 NO_OUTPUT = {"collection info", "network info", "features", "bench align", "bench precompute"}

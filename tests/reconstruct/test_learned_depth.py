@@ -273,8 +273,16 @@ def test_a_network_learns_its_depth_from_renders_of_its_models(tmp_path, shared)
     mtime = f.stat().st_mtime_ns
     ld.learn_network_depth(out, views=2, epochs=1, channels=2, threads=1, progress=False)  # same settings: kept
     assert f.stat().st_mtime_ns == mtime
+    r = CliRunner().invoke(main, ["network", "learn-depth", str(out), "--views", "3", "--epochs", "1", "-q"])
+    assert r.exit_code == 2 and "--overwrite" in r.output and f.stat().st_mtime_ns == mtime, r.output
     dn = ld.load_depth_net(load_network(out))
-    assert dn.info["graph_sha256"] == load_network(out).settings["graph_sha256"]
+    assert (dn.info["class"], dn.info["models"]) == ("car", sorted(col.source_ids[:2]))
+    # a net trained on other models is refused (it depends on the models, not on the graph)
+    ld.DepthNet(dn.params, dn.size, dict(dn.info, models=["car01"])).save(f)
+    with pytest.raises(VvnError, match="other models"):
+        ld.load_depth_net(load_network(out))
+    with pytest.raises(VvnError, match="--overwrite"):
+        ld.learn_network_depth(out, views=2, epochs=1, channels=2, threads=1, progress=False)
     # a collection that cannot be rendered again, and a missing file
     with pytest.raises(VvnError, match="cannot be rendered again"):
         ld.training_views(train.subset(train.instances, source="imported"), views=1)

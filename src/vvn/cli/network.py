@@ -94,11 +94,14 @@ def build_command(collection, out, k, alpha, alpha_scale, backend, stride, weigh
 @click.option("--epochs", type=click.IntRange(min=1), default=12, show_default=True)
 @click.option("--seed", type=int, default=11, show_default=True, help="Seeds the renders' viewpoints (CAD) and the training.")
 @click.option("--channels", type=click.IntRange(min=1), default=24, show_default=True, help="U-Net width (first level).")
+@click.option("--procedural", type=click.IntRange(min=0), default=0, show_default=True,
+              help="Also learn from this many procedural models of the network's class (more shapes than a few CAD meshes).")
 @click.option("--threads", type=click.IntRange(min=1), default=None, help="PyTorch CPU threads [default: its own].")
-@click.option("--overwrite", is_flag=True, help="Train again even when NET/depth_net.npz has these settings.")
+@click.option("--overwrite", is_flag=True, help="Replace NET/depth_net.npz (without it, one with these settings is kept "
+                                              "and one with others refused).")
 @json_option
 @quiet_option
-def learn_depth_command(net, views, epochs, seed, channels, threads, overwrite, as_json, quiet):
+def learn_depth_command(net, views, epochs, seed, channels, procedural, threads, overwrite, as_json, quiet):
     """Train the learned depth of network NET (beyond the paper; needs PyTorch).
 
     A U-Net from a view's image and mask to its depth, trained on new renders of the network's
@@ -107,11 +110,11 @@ def learn_depth_command(net, views, epochs, seed, channels, threads, overwrite, 
     """
     from ..reconstruct.learned_depth import DepthNet, learn_network_depth
 
-    path = learn_network_depth(net, views=views, epochs=epochs, seed=seed, channels=channels, threads=threads,
-                               overwrite=overwrite, progress=not quiet)
+    path = learn_network_depth(net, views=views, epochs=epochs, seed=seed, channels=channels, procedural=procedural,
+                               threads=threads, overwrite=overwrite, progress=not quiet)
     info = DepthNet.load(path).info
-    r = {"file": str(path), **{k: info.get(k) for k in ("views", "epochs", "seed", "channels", "maps", "models",
-                                                          "seconds")},
+    r = {"file": str(path), **{k: info.get(k) for k in ("views", "epochs", "seed", "channels", "procedural",
+                                                          "maps", "models", "seconds")},
          "final_loss": (info.get("loss") or [None])[-1]}
     emit(r, as_json, lambda r: [f"learned depth: {r['maps']} maps of {len(r['models'])} models, {r['epochs']} epochs, "
                                 f"final loss {r['final_loss']} ({r['seconds']} s); {r['file']}"])

@@ -4,7 +4,9 @@ Modules: :mod:`.observation` (the observation matrix of the paper's figure 3), :
 (synthetic inlier extrapolation), :mod:`.recon` (resampling weights, factorization, read-back,
 xy-snapping, on plain arrays), :mod:`.pipeline` (:func:`reconstruct` from a network directory and an
 image, returning a :class:`Reconstruction`), :mod:`.depth_transfer` (beyond the paper, opt-in: the
-training objects' true depth carried to the target through its matches).
+training objects' true depth carried to the target through its matches) and :mod:`.learned_depth`
+(beyond the paper, opt-in: a U-Net trained on renders of the network's training models predicts
+the target's depth from its image and mask).
 """
 
 from __future__ import annotations

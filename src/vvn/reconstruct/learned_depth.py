@@ -47,8 +47,8 @@ import numpy as np
 from ..errors import VvnError
 
 __all__ = ["NET_FILE", "SIZE", "DepthMaps", "DepthNet", "box_input", "depth_maps", "training_views",
-           "train_depth_net", "forward", "predict_depth", "learn_network_depth", "ensure_depth_net",
-           "load_depth_net"]
+           "procedural_views", "train_depth_net", "forward", "predict_depth", "network_models", "learn_network_depth",
+           "ensure_depth_net", "load_depth_net"]
 
 #: the trained net's file in a network directory
 NET_FILE = "depth_net.npz"
@@ -197,6 +197,19 @@ def training_views(collection, views: int = 40, seed: int = 11, progress: bool =
     if not out:
         raise VvnError("the learned depth: no render of the network's models")
     return out
+
+
+def procedural_views(class_name: str, models: int, views: int = 40, seed: int = 1011, progress: bool = False) -> list:
+    """Renders of ``models`` procedural models of ``class_name`` (:mod:`vvn.sources.procedural`, seed
+    ``seed``: other models than any collection made with another seed), ``views`` each: more shapes to
+    learn from than a few CAD meshes give."""
+    from ..sources.procedural import PROCEDURAL_CLASSES, make_procedural_collection
+
+    if class_name not in PROCEDURAL_CLASSES:
+        raise VvnError(f"no procedural {class_name!r} models to learn the depth from (classes: "
+                       f"{', '.join(PROCEDURAL_CLASSES)})")
+    return make_procedural_collection(class_name, models * views, seed=seed, views_per_model=views,
+                                      progress=progress).instances
 
 
 # ---------------------------------------------------------------- inference (NumPy)
@@ -373,50 +386,71 @@ def train_depth_net(maps: DepthMaps, epochs: int = 12, seed: int = 11, channels:
 
 # ---------------------------------------------------------------- the network's net
 
+def network_models(net_dir: str | os.PathLike) -> tuple[str, list[str]]:
+    """``(class, sorted model ids)`` of a stored network's collection: what its learned depth must
+    have been trained on (the net depends on the models, not on the graph or its features)."""
+    from ..collection import read_manifest
+    from ..network.model import read_network_settings
+
+    st = read_network_settings(net_dir)
+    cdir = st.get("collection")
+    if not cdir or not Path(cdir).is_dir():
+        raise VvnError(f"{net_dir}: the network's collection {cdir!r} is missing (the learned depth trains on "
+                       "renders of its models)")
+    entries = read_manifest(cdir)["instances"]
+    return str(st.get("class", "")), sorted({str(e.get("source_id", e["id"])) for e in entries})
+
+
 def learn_network_depth(net_dir: str | os.PathLike, views: int = 40, epochs: int = 12, seed: int = 11,
-                        channels: int = 24, threads: int | None = None, overwrite: bool = False,
+                        channels: int = 24, procedural: int = 0, threads: int | None = None, overwrite: bool = False,
                         progress: bool = True) -> Path:
     """Train the learned depth of a stored network on renders of its models; write ``NET/depth_net.npz``.
 
     The network's collection (``Network.settings["collection"]``) must be procedural or CAD renders
-    (:func:`training_views`). An existing file made with the same settings is kept unless
-    ``overwrite``. Returns the file's path.
+    (:func:`training_views`). ``procedural`` > 0 adds that many procedural models of the network's
+    class (:func:`procedural_views`, ``views`` each; not the network's models, no test model). An existing file made with the same settings is kept, one made with
+    others is refused, unless ``overwrite``. Returns the file's path.
     """
     from ..collection import load_collection
-    from ..network.model import load_network
+    from ..network.model import read_network_settings
 
-    net = load_network(net_dir, mmap=True, edges=False)
+    cls, models = network_models(net_dir)
     out = Path(net_dir) / NET_FILE
-    want = {"views": views, "epochs": epochs, "seed": seed, "channels": channels,
-            "graph_sha256": net.settings.get("graph_sha256")}
+    want = {"views": views, "epochs": epochs, "seed": seed, "channels": channels, "procedural": procedural,
+            "class": cls, "models": models}
     if out.is_file() and not overwrite:
         old = DepthNet.load(out).info
         if all(old.get(k) == v for k, v in want.items()):
             return out
-    cdir = net.settings.get("collection")
-    if not cdir or not Path(cdir).is_dir():
-        raise VvnError(f"{net_dir}: the network's collection {cdir!r} is missing (the learned depth trains on "
-                       "renders of its models)")
-    col = load_collection(cdir, with_truth=False)
+        raise VvnError(f"{out}: a learned depth trained with other settings or on other models (use --overwrite "
+                       "to replace it)")
+    col = load_collection(read_network_settings(net_dir)["collection"], with_truth=False)
     if progress:
         print(f"learned depth: rendering {views} views of each of the network's "
               f"{len({i.source_id for i in col.instances})} models", file=sys.stderr, flush=True)
-    maps = depth_maps(training_views(col, views, seed, progress=progress))
+    insts = training_views(col, views, seed, progress=progress)
+    if procedural > 0:
+        insts = insts + procedural_views(col.class_name, procedural, views, seed=1000 + seed, progress=progress)
+    maps = depth_maps(insts)
     dnet = train_depth_net(maps, epochs=epochs, seed=seed, channels=channels, threads=threads, progress=progress,
-                           info=dict(want, models=sorted({i.source_id for i in col.instances})))
+                           info=want)
     dnet.save(out)
     return out
 
 
 def ensure_depth_net(net_dir: str | os.PathLike, progress: bool = True) -> Path:
-    """``NET/depth_net.npz`` as it is when it was trained for this network's graph (whatever its
-    training settings: ``vvn network learn-depth`` chose them), else trained with the defaults."""
-    from ..network.model import read_network_settings
-
+    """``NET/depth_net.npz`` as it is when it was trained on this network's models (whatever its
+    training settings: ``vvn network learn-depth`` chose them; a net of another network on the same
+    models may be copied in), else trained with the defaults."""
     f = Path(net_dir) / NET_FILE
-    if f.is_file() and DepthNet.load(f).info.get("graph_sha256") == read_network_settings(net_dir).get("graph_sha256"):
+    if f.is_file() and _trained_on(DepthNet.load(f), net_dir):
         return f
     return learn_network_depth(net_dir, overwrite=True, progress=progress)
+
+
+def _trained_on(dn: DepthNet, net_dir) -> bool:
+    cls, models = network_models(net_dir)
+    return dn.info.get("models") == models and dn.info.get("class", cls) == cls
 
 
 _NETS: dict[str, DepthNet] = {}  # read once per file version
@@ -434,10 +468,9 @@ def load_depth_net(net) -> DepthNet:
     key = f"{f.resolve()}:{f.stat().st_mtime_ns}"
     if key not in _NETS:
         dn = DepthNet.load(f)
-        sha = dn.info.get("graph_sha256")
-        if sha is not None and sha != net.settings.get("graph_sha256"):
-            raise VvnError(f"{f}: learned depth of another network (rebuilt since? run `vvn network learn-depth "
-                           f"{path} --overwrite`)")
+        if not _trained_on(dn, path):
+            raise VvnError(f"{f}: learned depth trained on other models than this network's (run `vvn network "
+                           f"learn-depth {path} --overwrite`)")
         _NETS.clear()
         _NETS[key] = dn
     return _NETS[key]
