@@ -67,7 +67,8 @@ def reconstruct_cmd(net, image_path, mask_path, box, viewpoint, hypotheses, choi
     photo = load_photo(image_path, mask_path, parse_box(box))
     st = ReconstructionSettings(inliers=inliers, resampling=resampling, mirror=mirror, solver=solver,
                                 snapping=None if snapping == "auto" else snapping == "on", silhouette=silhouette,
-                                depth_transfer=depth_transfer, learned_depth=learned_depth, **match_loss_settings(robust_scale, match_quantile))
+                                depth_transfer=depth_transfer, learned_depth=learned_depth,
+                                **match_loss_settings(robust_scale, match_quantile))
     res = run_photo(Aligner(net, DockSettings(prior=dock_prior)), photo, viewpoint=vp, hypotheses=hypotheses, settings=st, class_name=class_name,
                     choice=choice)
     rec = res.reconstruction
