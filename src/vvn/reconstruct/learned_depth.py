@@ -170,7 +170,9 @@ def training_views(collection, views: int = 40, seed: int = 11, progress: bool =
     :func:`vvn.sources.procedural.make_procedural_collection` with the collection's seed (model k's
     shape derives from (seed, k), so the same models; ``views`` viewpoints per model, as the
     generator deals them), CAD by :func:`vvn.sources.cad.make_cad_collection` with ``seed`` and the
-    collection's viewpoint ranges. Only the collection's models are kept. Other collections
+    collection's viewpoint ranges. Only the collection's models are kept (the generators make every
+    model of the parent collection, a split's test models too; those renders are dropped unread,
+    their truth never reaches the training). Other collections
     (photographs, imported ones) cannot be rendered again: an error says so.
     """
     meta = collection.meta or {}
