@@ -323,6 +323,10 @@ def test_eval_recon_and_reconstruct_use_the_learned_depth(tmp_path):
                                   "--threads", "1", "-q"])
     assert r.exit_code == 0 and "learned depth: " in r.output, r.output
     mtime = (net / ld.NET_FILE).stat().st_mtime_ns
+    # the extra procedural models' seed (1000 + seed) must not be the collection's own (seed 4): its test models
+    r = CliRunner().invoke(main, ["network", "learn-depth", str(net), "--procedural", "1", "--seed", "-996",
+                                  "--overwrite", "-q"])
+    assert r.exit_code == 2 and "another --seed" in r.output and (net / ld.NET_FILE).stat().st_mtime_ns == mtime
     r = CliRunner().invoke(main, [*base, "--out", str(tmp_path / "R"), "--learned-depth", "1", "--overwrite"])
     assert r.exit_code == 0, r.output
     assert (net / ld.NET_FILE).stat().st_mtime_ns == mtime  # the trained net is used, not retrained

@@ -410,8 +410,10 @@ def learn_network_depth(net_dir: str | os.PathLike, views: int = 40, epochs: int
 
     The network's collection (``Network.settings["collection"]``) must be procedural or CAD renders
     (:func:`training_views`). ``procedural`` > 0 adds that many procedural models of the network's
-    class (:func:`procedural_views`, ``views`` each; not the network's models, no test model). An existing file made with the same settings is kept, one made with
-    others is refused, unless ``overwrite``. Returns the file's path.
+    class (:func:`procedural_views` with seed ``1000 + seed``, ``views`` each; refused when the
+    network's own collection is procedural with that seed: its models, a split's test models
+    among them, would come back). An existing file made with the same settings is kept, one made
+    with others is refused, unless ``overwrite``. Returns the file's path.
     """
     from ..collection import load_collection
     from ..network.model import read_network_settings
@@ -430,6 +432,10 @@ def learn_network_depth(net_dir: str | os.PathLike, views: int = 40, epochs: int
     if progress:
         print(f"learned depth: rendering {views} views of each of the network's "
               f"{len({i.source_id for i in col.instances})} models", file=sys.stderr, flush=True)
+    meta = col.meta or {}
+    if procedural > 0 and meta.get("source") == "procedural" and int(meta.get("seed", -1)) == 1000 + seed:
+        raise VvnError(f"{net_dir}: the network's collection is procedural with seed {1000 + seed}, the seed of the "
+                       "extra procedural models: choose another --seed")
     insts = training_views(col, views, seed, progress=progress)
     if procedural > 0:
         insts = insts + procedural_views(col.class_name, procedural, views, seed=1000 + seed, progress=progress)
