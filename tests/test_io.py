@@ -176,6 +176,23 @@ def test_stale_partials_of_a_killed_run_are_removed_by_the_next(tmp_path):
     assert left == sorted(["C", other.name, live.name])
 
 
+def test_a_json_record_rewritten_by_the_next_run_removes_a_killed_writers_leftover(tmp_path):
+    """A killed write of a manifest leaves ``.manifest.json.PID-TOKEN.partial``; the next write of the
+    same record removes it (the resumed pipeline rewrites its manifest every run)."""
+    out = tmp_path / "manifest.json"
+    code = (
+        "import os; from vvn import io as vio\n"
+        f"with vio.atomic_write({str(out)!r}, 'w') as f:\n"
+        "    f.write('{'); f.flush(); os._exit(9)\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], env={**os.environ})
+    assert r.returncode == 9 and [p for p in tmp_path.iterdir() if vio.is_temp_name(p.name)]
+    other = tmp_path / ".other.json.99999999-0000abcd.partial"
+    other.write_text("")
+    vio.write_json(out, {"a": 1})
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["manifest.json", other.name])
+
+
 def test_remove_stale_temps_walks_a_tree(tmp_path):
     (tmp_path / "a" / "b").mkdir(parents=True)
     (tmp_path / "a" / "b" / ".0.0.99999999-00000000.partial").write_bytes(b"")

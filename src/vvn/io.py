@@ -270,8 +270,11 @@ def write_json(path: str | os.PathLike, obj: Any, *, indent: int | None = 1, sor
     ``default`` converts objects JSON cannot hold (e.g. ``float`` for numpy scalars);
     ``nonfinite_as_null`` writes NaN and infinities as ``null`` (for reports, where they mean "no
     value"). Otherwise a non-finite number, or an unconvertible object, is a :class:`VvnError`
-    naming the path, and nothing is written.
+    naming the path, and nothing is written. Leftovers of killed writers of ``path`` are removed
+    first (:func:`remove_stale`): a record rewritten on every run (a collection's manifest) would
+    otherwise keep a killed run's temporary file beside it for good.
     """
+    remove_stale(path)
     if nonfinite_as_null:
         obj = _null_nonfinite(json.loads(json.dumps(obj, default=default)))
     try:
