@@ -19,7 +19,7 @@ blue are the image's points, red the mirror's.
 Usage::
 
     .venv/bin/python benchmarks/demo_views.py --out out/demo-views --png docs/img/demo_top.png [--reuse] [--true-camera] \
-        [--depth-transfer 0.5] [--learned-depth 1]
+        [--depth-transfer 0.5] [--learned-depth 1 [--learned-depth-mirror solved,reflect]]
 
 Prints one JSON object: the scores of each reconstruction.
 """
@@ -56,6 +56,8 @@ def main() -> None:
                     help="add today's reconstruction with depth transfer W from the training exemplars")
     ap.add_argument("--learned-depth", type=float, default=None, metavar="W",
                     help="add today's reconstruction with the learned depth W (trained first when the network has none)")
+    ap.add_argument("--learned-depth-mirror", default="solved", metavar="MODES",
+                    help="with --learned-depth: one column per mirror mode (comma-separated: solved, follow, reflect)")
     a = ap.parse_args()
     loose = ReconstructionSettings(robust_scale=10.0, match_quantile=None, silhouette=False)  # before session 6
     runs = {"paper": DemoSettings(build=BuildSettings(prior="tps"), dock=DockSettings(prior="box"), reconstruction=loose),
@@ -85,8 +87,10 @@ def main() -> None:
         from vvn.reconstruct.learned_depth import ensure_depth_net
 
         ensure_depth_net(dirs["depth"] / "network")
-        columns.append((f"learned depth {a.learned_depth:g}", "depth",
-                        ReconstructionSettings(learned_depth=a.learned_depth), False))
+        for mode in [m.strip() for m in a.learned_depth_mirror.split(",") if m.strip()]:
+            label = f"learned depth {a.learned_depth:g}" + ("" if mode == "solved" else f", mirror {mode}")
+            columns.append((label, "depth", ReconstructionSettings(learned_depth=a.learned_depth,
+                                                                   learned_depth_mirror=mode), False))
     col = load_collection(dirs["depth"] / "collection")
     summary = json.loads((dirs["depth"] / "summary.json").read_text())
     aligners = {name: Aligner(d / "network", runs[name].dock) for name, d in dirs.items()}

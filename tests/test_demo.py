@@ -26,6 +26,11 @@ def test_demo_runs_the_whole_pipeline(tmp_path):
     page = (out / "report.html").read_text()
     assert page.count("vvn-viewer-") >= 2 and "Match colours" in page and "<script src" not in page
     assert len(list(out.glob("alignment_*.png"))) == 2
+    # the packaged class prior of the learned depth serves the demo's network (no model of the demo's)
+    assert s["learned_depth"]["weight"] == 1.0 and s["learned_depth"]["procedural_seed"] == 1011
+    assert (out / "network" / "depth_net.npz").exists()
+    assert all(rec["settings"]["learned_depth"] == 1.0
+               for rec in (json.loads(Path(r["files"]["json"]).read_text()) for r in s["reconstructions"]))
     # refuses to overwrite without --overwrite, as a one-line user error
     r2 = CliRunner().invoke(main, ["demo", "--out", str(out), "--instances", "30"])
     assert r2.exit_code == 2 and "already exists" in r2.output
@@ -40,3 +45,12 @@ def test_demo_refuses_to_delete_a_foreign_folder(tmp_path):
     f.write_text("x")
     r = CliRunner().invoke(main, ["demo", "--out", str(f)])
     assert r.exit_code == 2 and ("not a directory" in r.output or "is a file" in r.output)
+
+
+def test_demo_of_a_class_without_a_packaged_prior_goes_without_the_learned_depth(tmp_path):
+    from vvn.demo import DemoSettings, _install_depth_prior
+
+    summary, logs = {}, []
+    rs = _install_depth_prior(tmp_path, DemoSettings(class_name="chair"), summary, logs.append)
+    assert rs.learned_depth == 0.0 and "'chair'" in summary["learned_depth"]["why_off"]
+    assert any("learned depth off" in m for m in logs) and not (tmp_path / "depth_net.npz").exists()

@@ -50,7 +50,14 @@ class DemoSettings:
     build : the network build (k, features, warp prior); dock : the docking settings (number of
         objects, prior); reconstruction : the reconstruction settings; workers : precompute
         processes. The paper's priors:
-        ``DemoSettings(build=BuildSettings(prior="tps"), dock=DockSettings(prior="box"))``.
+        ``DemoSettings(build=BuildSettings(prior="tps"), dock=DockSettings(prior="box"),
+        reconstruction=ReconstructionSettings())``.
+
+    The default reconstruction adds the learned depth (``learned_depth=1``, beyond the paper) with
+    the class prior the package ships (:func:`vvn.reconstruct.learned_depth.packaged_prior`: a
+    U-Net trained on renders of 100 procedural cars of another seed, none of the demo's), installed
+    in the demo's network; for a class without one, or a collection of the prior's own seed, the
+    demo says so and reconstructs without it.
     """
 
     class_name: str = "car"
@@ -60,7 +67,7 @@ class DemoSettings:
     reconstructions: int = 2
     build: BuildSettings = BuildSettings()
     dock: DockSettings = DockSettings()
-    reconstruction: ReconstructionSettings = ReconstructionSettings()
+    reconstruction: ReconstructionSettings = ReconstructionSettings(learned_depth=1.0)
     workers: int = DEFAULT_WORKERS
 
 
@@ -106,6 +113,7 @@ def _run(out: Path, st: DemoSettings, log: Callable[[str], None], progress: bool
     log(f"[3/6] network on {len(train)} training images and their mirrors ({backend} features, k={st.build.k})")
     net_dir = build_network(tdir, out / "network", st.build, workers=st.workers, overwrite=True, progress=progress)
 
+    rec_settings = _install_depth_prior(net_dir, st, summary, log)
     net = load_network(net_dir, mmap=True, edges=True)
     summary["network"] = {"objects": net.num_objects, "nodes": net.num_nodes, "edges": int(len(net.edge_src)),
                           "k": int(net.settings["k"]), "alpha": net.alpha}
@@ -119,13 +127,41 @@ def _run(out: Path, st: DemoSettings, log: Callable[[str], None], progress: bool
         alignment_figure(aligned[inst.id][0], out / f"alignment_{inst.id}.png", test_image=inst.image, network=net,
                          collection=train)
 
-    summary["reconstructions"], clouds = _reconstruct(out, tests, aligner, aligned, col, log, st.reconstruction)
+    summary["reconstructions"], clouds = _reconstruct(out, tests, aligner, aligned, col, log, rec_settings)
     summary["seconds"] = round(time.perf_counter() - t0, 1)
     vio.write_json(out / "summary.json", summary, default=float, nonfinite_as_null=True)
     align_errs = {inst.id: _transfer_errors(aligned[inst.id][0].original, inst, net, by_id) for inst in tests}
     report = demo_report(out, summary, camera_errors=cam_plot, alignment_errors=align_errs, clouds=clouds)
     log(f"done in {summary['seconds']} s: open {report} (pictures in {out}/: collection.png, alignment_*.png, recon_*/)")
     return summary
+
+
+def _install_depth_prior(net_dir: Path, st: DemoSettings, summary: dict, log) -> ReconstructionSettings:
+    """With ``st.reconstruction.learned_depth``: the packaged class prior installed in the network
+    (recorded in ``summary["learned_depth"]``), or the settings without the learned depth when the
+    class has none or the prior saw this collection's models."""
+    from dataclasses import replace
+
+    from .reconstruct.learned_depth import DepthNet, depth_net_refusal, install_depth_net, packaged_prior
+
+    rs = st.reconstruction
+    if rs.learned_depth <= 0:
+        return rs
+    prior = packaged_prior(st.class_name)
+    why = None if prior is not None else f"no class prior is packaged for {st.class_name!r}"
+    if why is None:
+        why = depth_net_refusal(DepthNet.load(prior), net_dir)
+    if why is not None:
+        log(f"      learned depth off: {why}")
+        summary["learned_depth"] = {"weight": 0.0, "why_off": why}
+        return replace(rs, learned_depth=0.0)
+    install_depth_net(net_dir, prior, overwrite=True)
+    info = DepthNet.load(prior).info
+    summary["learned_depth"] = {"weight": rs.learned_depth, "mirror": rs.learned_depth_mirror, "prior": prior.name,
+                                **{k: info.get(k) for k in ("class", "procedural", "procedural_seed", "views", "epochs")}}
+    log(f"      learned depth {rs.learned_depth:g}: the packaged prior ({info.get('procedural')} procedural "
+        f"{info.get('class')} models of seed {info.get('procedural_seed')}, none of this collection's)")
+    return rs
 
 
 def _transfer_errors(a, inst, net, by_id) -> dict[str, np.ndarray]:

@@ -196,6 +196,42 @@ def test_learned_depth_in_the_pipeline_moves_only_the_target_depth(scene, target
         reconstruct_from_alignment(net, al, target.image, st, descriptors=descs, mask=target.mask)
 
 
+def test_the_mirror_points_follow_or_reflect_the_learned_depth(scene, target):
+    """``learned_depth_mirror``: "follow" moves each mirror point as its source's target point, mirrored;
+    "reflect" makes it the exact mirror image of that target point about one plane x = c."""
+    from vvn.geometry.rotations import MIRROR
+
+    net = make_network(scene)
+    al, descs, _ = exact_alignment(target, scene, net, noise=2.0, seed=1)
+    dn = _channel_net(0, 32)
+    run = {mode: reconstruct_from_alignment(net, al, target.image, ReconstructionSettings(
+        learned_depth=1.0, learned_depth_mirror=mode, silhouette=False), descriptors=descs, mask=target.mask,
+        depth_net=dn) for mode in ("solved", "follow", "reflect")}
+    base = reconstruct_from_alignment(net, al, target.image, ReconstructionSettings(silhouette=False),
+                                      descriptors=descs, mask=target.mask)
+    t, m = run["solved"].target, run["solved"].mirror
+    assert m.sum() > 20
+    for mode in ("follow", "reflect"):  # the target points are the same in every mode
+        np.testing.assert_allclose(run[mode].object_points[t], run["solved"].object_points[t])
+    np.testing.assert_array_equal(run["solved"].object_points[m], base.object_points[m])
+    # follow: every mirror point that moved, moved along the mirrored line of sight of the target camera
+    d = run["follow"].object_points[m] - base.object_points[m]
+    moved = np.linalg.norm(d, axis=1) > 1e-9
+    assert moved.mean() > 0.5
+    axis = MIRROR @ run["solved"].camera.R[2]
+    np.testing.assert_allclose(np.cross(d[moved], axis), 0.0, atol=1e-9)
+    # reflect: each mirror point copies y, z of one target point, and Y_x + X_x is one constant 2c
+    X, Y = run["reflect"].object_points[t], run["reflect"].object_points[m]
+    assert np.abs(Y - base.object_points[m]).max() > 1e-6
+    key = {tuple(np.round(x[1:], 9)): x[0] for x in X}
+    pairs = [(y[0], key[tuple(np.round(y[1:], 9))]) for y in Y if tuple(np.round(y[1:], 9)) in key]
+    assert len(pairs) > 0.8 * len(Y)
+    sums = np.array([a + b for a, b in pairs])
+    assert np.ptp(sums) < 1e-9 * max(1.0, np.abs(X).max())
+    with pytest.raises(VvnError, match="learned_depth_mirror"):
+        ReconstructionSettings(learned_depth_mirror="mirror")
+
+
 def test_training_without_pytorch_says_how_to_install_it(monkeypatch):
     monkeypatch.setitem(sys.modules, "torch", None)  # import torch -> ImportError
     maps = ld.DepthMaps(np.zeros((2, 8, 8, 4), np.float32), np.zeros((2, 8, 8), np.float32), np.ones((2, 8, 8), bool))
@@ -277,10 +313,14 @@ def test_a_network_learns_its_depth_from_renders_of_its_models(tmp_path, shared)
     assert r.exit_code == 2 and "--overwrite" in r.output and f.stat().st_mtime_ns == mtime, r.output
     dn = ld.load_depth_net(load_network(out))
     assert (dn.info["class"], dn.info["models"]) == ("car", sorted(col.source_ids[:2]))
-    # a net trained on other models is refused (it depends on the models, not on the graph)
-    ld.DepthNet(dn.params, dn.size, dict(dn.info, models=["car01"])).save(f)
+    # a net trained on a model outside the network (here one the network left out) is refused; one
+    # trained on a part of its models serves it (it depends on the models, not on the graph)
+    ld.DepthNet(dn.params, dn.size, dict(dn.info, models=sorted(col.source_ids[1:3]))).save(f)
     with pytest.raises(VvnError, match="other models"):
         ld.load_depth_net(load_network(out))
+    ld.DepthNet(dn.params, dn.size, dict(dn.info, models=sorted(col.source_ids[1:2]))).save(f)
+    assert ld.load_depth_net(load_network(out)).info["models"] == sorted(col.source_ids[1:2])
+    ld.DepthNet(dn.params, dn.size, dict(dn.info, models=sorted(col.source_ids[1:3]))).save(f)
     with pytest.raises(VvnError, match="--overwrite"):
         ld.learn_network_depth(out, views=2, epochs=1, channels=2, threads=1, progress=False)
     # a collection that cannot be rendered again, and a missing file
@@ -340,10 +380,69 @@ def test_eval_recon_and_reconstruct_use_the_learned_depth(tmp_path):
     vp = f"{inst.truth.azimuth},{inst.truth.elevation},{inst.truth.theta}"
     args = ["reconstruct", str(net), "--image", str(c / f"images/{inst.id}.png"), "--mask", str(c / f"masks/{inst.id}.png"),
             "--viewpoint", vp, "--json"]
-    r = CliRunner().invoke(main, [*args, "--learned-depth", "1", "--out", str(tmp_path / "rec")])
+    r = CliRunner().invoke(main, [*args, "--learned-depth", "1", "--learned-depth-mirror", "reflect",
+                                  "--out", str(tmp_path / "rec")])
     assert r.exit_code == 0, r.output
-    assert json.loads(r.output)["settings"]["learned_depth"] == 1.0
+    got = json.loads(r.output)["settings"]
+    assert got["learned_depth"] == 1.0 and got["learned_depth_mirror"] == "reflect"
+    r = CliRunner().invoke(main, [*args, "--learned-depth", "1", "--learned-depth-mirror", "nope",
+                                  "--out", str(tmp_path / "rec-bad")])
+    assert r.exit_code == 2 and "nope" in r.output and not (tmp_path / "rec-bad").exists()
+    dn = ld.DepthNet.load(net / ld.NET_FILE)
     (net / ld.NET_FILE).unlink()
     r = CliRunner().invoke(main, [*args, "--learned-depth", "1", "--out", str(tmp_path / "rec-none")])
     assert r.exit_code == 2 and "learn-depth" in r.output and len(r.output.strip().splitlines()) == 1, r.output
     assert not (tmp_path / "rec-none").exists()
+    # a class prior (no network model, procedural models of another seed) may serve the network: --from installs it
+    def prior(name, **info):
+        f = tmp_path / name
+        ld.DepthNet(dn.params, dn.size, dict(dn.info, models=[], procedural=3, **info)).save(f)
+        return str(f)
+
+    install = ["network", "learn-depth", str(net), "-q", "--from"]
+    for f, why in ((prior("own-seed.npz", procedural_seed=4), "seed 4"),  # the collection's own seed: its test models
+                   (prior("chair.npz", procedural_seed=1011, **{"class": "chair"}), "another class"),
+                   (str(tmp_path / "none.npz"), "no such")):
+        r = CliRunner().invoke(main, [*install, f])
+        assert r.exit_code == 2 and why in r.output and len(r.output.strip().splitlines()) == 1, r.output
+        assert not (net / ld.NET_FILE).exists()
+    good = prior("prior.npz", procedural_seed=1011)
+    r = CliRunner().invoke(main, [*install, good])
+    assert r.exit_code == 0 and ld.DepthNet.load(net / ld.NET_FILE).info["procedural_seed"] == 1011, r.output
+    r = CliRunner().invoke(main, [*install, good])  # the same net again: kept
+    assert r.exit_code == 0, r.output
+    r = CliRunner().invoke(main, [*install, prior("prior2.npz", procedural_seed=1012)])
+    assert r.exit_code == 2 and "--overwrite" in r.output
+    r = CliRunner().invoke(main, [*args, "--learned-depth", "1", "--out", str(tmp_path / "rec-prior")])
+    assert r.exit_code == 0, r.output
+
+
+def test_the_packaged_car_prior_predicts_the_depth_of_other_cars():
+    """The class prior shipped with the package (benchmarks/make_depth_prior.py) was trained on
+    procedural cars of seed 1011 only; on cars of another seed its maps follow the true depth."""
+    f = ld.packaged_prior("car")
+    assert f is not None and ld.packaged_prior("no-such-class") is None
+    dn = ld.DepthNet.load(f)
+    assert (dn.info["class"], dn.info["models"], dn.info["procedural"], dn.info["procedural_seed"]) == ("car", [], 100, 1011)
+    maps = ld.depth_maps(ld.procedural_views("car", 8, views=1, seed=3))  # 8 other cars, one view each
+    corr = [np.corrcoef(ld.forward(dn, x)[v], d[v])[0, 1] for x, d, v in zip(maps.x, maps.depth, maps.valid)]
+    flat = [np.corrcoef(x[..., 1][v], d[v])[0, 1] for x, d, v in zip(maps.x, maps.depth, maps.valid)]
+    assert np.median(corr) > 0.9, corr  # a depth, not an image channel
+    assert np.median(corr) > np.median(np.abs(flat)) + 0.3, (corr, flat)
+
+
+def test_a_separate_test_collection_the_net_was_trained_on_is_refused():
+    from types import SimpleNamespace as NS
+
+    dn = ld.DepthNet({}, 64, {"class": "car", "models": ["car01"], "procedural": 10, "procedural_seed": 1011})
+
+    def col(source, seed, *ids):
+        return NS(meta={"source": source, "seed": seed, "class": "car"}, instances=[NS(source_id=i) for i in ids])
+
+    ld.check_unseen(dn, col("procedural", 0, "car000"), "T")  # other procedural cars: fine
+    ld.check_unseen(dn, col("procedural", 0, "car01"), "T")  # a procedural id is not a CAD mesh
+    ld.check_unseen(dn, col("cad", 0, "car02"), "T")
+    with pytest.raises(VvnError, match="T: .*seed 1011"):
+        ld.check_unseen(dn, col("procedural", 1011, "car000"), "T")
+    with pytest.raises(VvnError, match="T: .*car01"):
+        ld.check_unseen(dn, col("cad", 0, "car01", "car02"), "T")

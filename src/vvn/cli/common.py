@@ -123,7 +123,14 @@ def depth_transfer_option(f: Callable) -> Callable:
 def learned_depth_option(f: Callable) -> Callable:
     """``--learned-depth W``: move the target's points W of the way to the depth a U-Net trained on renders
     of the network's training models predicts (``ReconstructionSettings.learned_depth``; needs
-    ``NET/depth_net.npz``, ``vvn network learn-depth``)."""
+    ``NET/depth_net.npz``, ``vvn network learn-depth``); ``--learned-depth-mirror`` says what the mirror
+    points do (``ReconstructionSettings.learned_depth_mirror``)."""
+    from ..reconstruct.recon import LEARNED_DEPTH_MIRROR
+
+    f = click.option("--learned-depth-mirror", type=click.Choice(LEARNED_DEPTH_MIRROR), default="solved",
+                     show_default=True,
+                     help="With --learned-depth, the mirror points: as solved, following their target points, "
+                          "or reflected from them about the symmetry plane.")(f)
     return click.option("--learned-depth", type=click.FloatRange(0, 1), default=0.0, show_default=True,
                         help="Share of the way each target point moves towards the depth predicted by the "
                              "network's learned depth (vvn network learn-depth; 0 = off).")(f)

@@ -15,18 +15,23 @@ __all__ = ["register"]
 @click.option("--instances", type=click.IntRange(min=12), default=120, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
 @backend_option
+@click.option("--learned-depth", type=click.FloatRange(0, 1), default=1.0, show_default=True,
+              help="Share of the way the target's points move to the packaged class prior's learned depth "
+                   "(procedural car; beyond the paper); 0 = off.")
 @click.option("--workers", type=click.IntRange(min=1), default=2, show_default=True)
 @overwrite_option("--out (a previous demo output)")
 @json_option
 @quiet_option
-def demo(out, class_name, instances, seed, backend, workers, overwrite, as_json, quiet) -> None:
+def demo(out, class_name, instances, seed, backend, learned_depth, workers, overwrite, as_json, quiet) -> None:
     """Make a procedural collection, build its network, reconstruct held-out objects, score them."""
     from ..demo import DemoSettings, run_demo
     from ..features import make_config
     from ..network.build import BuildSettings
+    from ..reconstruct import ReconstructionSettings
 
     st = DemoSettings(class_name=class_name, instances=instances, seed=seed,
-                      build=BuildSettings(features=make_config(backend)), workers=workers)
+                      build=BuildSettings(features=make_config(backend)), workers=workers,
+                      reconstruction=ReconstructionSettings(learned_depth=learned_depth))
     summary = run_demo(out, st, overwrite=overwrite, progress=not quiet, log=lambda m: click.echo(m, err=as_json))
     if as_json:
         emit(summary, as_json)

@@ -119,7 +119,7 @@ def register(group: click.Group) -> None:
 @quiet_option
 def recon_cmd(path, backend, weights, out, methods, test_fraction, seed, k, max_instances, workers, docking_objects,
               prior, hull_vote, dock_prior, test, pose, robust_scale, match_quantile, silhouette, depth_transfer,
-              learned_depth, overwrite, as_json, quiet) -> None:
+              learned_depth, learned_depth_mirror, overwrite, as_json, quiet) -> None:
     """Shape error of single-image reconstructions against the true surface, with the ablations.
 
     With --test TEST the network is built on all of DIR and TEST's objects are reconstructed; test
@@ -139,7 +139,7 @@ def recon_cmd(path, backend, weights, out, methods, test_fraction, seed, k, max_
                                         progress=not quiet, dock_objects=docking_objects, dock_prior=dock_prior,
                                         overwrite=overwrite, pose=pose,
                                         settings=ReconstructionSettings(silhouette=silhouette, depth_transfer=depth_transfer,
-                                                                        learned_depth=learned_depth,
+                                                                        learned_depth=learned_depth, learned_depth_mirror=learned_depth_mirror,
                                                                         **match_loss_settings(robust_scale, match_quantile)))
     emit({k: v for k, v in rep.items() if k != "per_instance"}, as_json, lambda r: [*_recon_table(r), f"report in {out}"])
 

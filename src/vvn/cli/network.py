@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import click
 
 from .common import (backend_option, emit, json_option, learned_options, learned_settings, prior_option, prior_settings,
                      quiet_option)
+from ..errors import VvnError
 
 __all__ = ["register"]
 
@@ -97,26 +99,44 @@ def build_command(collection, out, k, alpha, alpha_scale, backend, stride, weigh
 @click.option("--procedural", type=click.IntRange(min=0), default=0, show_default=True,
               help="Also learn from this many procedural models of the network's class (more shapes than a few CAD meshes).")
 @click.option("--threads", type=click.IntRange(min=1), default=None, help="PyTorch CPU threads [default: its own].")
+@click.option("--from", "source", metavar="FILE|packaged", default=None,
+              help="Install a trained net instead of training one: another network's depth_net.npz, a class prior, "
+                   "or 'packaged' for the class prior shipped with vvn (procedural cars). Checked against NET's "
+                   "models; no PyTorch needed.")
 @click.option("--overwrite", is_flag=True, help="Replace NET/depth_net.npz (without it, one with these settings is kept "
                                               "and one with others refused).")
 @json_option
 @quiet_option
-def learn_depth_command(net, views, epochs, seed, channels, procedural, threads, overwrite, as_json, quiet):
+def learn_depth_command(net, views, epochs, seed, channels, procedural, threads, source, overwrite, as_json, quiet):
     """Train the learned depth of network NET (beyond the paper; needs PyTorch).
 
     A U-Net from a view's image and mask to its depth, trained on new renders of the network's
     TRAINING models (their true depth; procedural or CAD collections), stored as NET/depth_net.npz
     for `vvn reconstruct --learned-depth` and `vvn eval recon --learned-depth` (NumPy inference).
+    With --from a trained net is installed instead (no training).
     """
-    from ..reconstruct.learned_depth import DepthNet, learn_network_depth
+    from ..network.model import read_network_settings
+    from ..reconstruct.learned_depth import DepthNet, install_depth_net, learn_network_depth, packaged_prior
 
-    path = learn_network_depth(net, views=views, epochs=epochs, seed=seed, channels=channels, procedural=procedural,
-                               threads=threads, overwrite=overwrite, progress=not quiet)
+    if source is not None:
+        if source == "packaged":
+            cls = str(read_network_settings(net).get("class", ""))
+            source = packaged_prior(cls)
+            if source is None:
+                raise VvnError(f"no class prior of the learned depth is packaged for {cls!r} (only: car); "
+                               f"train one with `vvn network learn-depth {net}`")
+        elif not Path(source).is_file():
+            raise VvnError(f"{source}: no such depth net file")
+        path = install_depth_net(net, source, overwrite=overwrite)
+    else:
+        path = learn_network_depth(net, views=views, epochs=epochs, seed=seed, channels=channels, procedural=procedural,
+                                   threads=threads, overwrite=overwrite, progress=not quiet)
     info = DepthNet.load(path).info
     r = {"file": str(path), **{k: info.get(k) for k in ("views", "epochs", "seed", "channels", "procedural",
                                                           "maps", "models", "seconds")},
          "final_loss": (info.get("loss") or [None])[-1]}
-    emit(r, as_json, lambda r: [f"learned depth: {r['maps']} maps of {len(r['models'])} models, {r['epochs']} epochs, "
+    emit(r, as_json, lambda r: [f"learned depth: {r['maps']} maps of {len(r['models'])} network models"
+                                + (f" + {r['procedural']} procedural" if r["procedural"] else "") + f", {r['epochs']} epochs, "
                                 f"final loss {r['final_loss']} ({r['seconds']} s); {r['file']}"])
 
 

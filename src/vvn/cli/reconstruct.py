@@ -40,7 +40,7 @@ __all__ = ["register"]
 @json_option
 def reconstruct_cmd(net, image_path, mask_path, box, viewpoint, hypotheses, choice, dock_prior, out, mirror, inliers,
                     resampling, snapping, solver, robust_scale, match_quantile, silhouette, depth_transfer, learned_depth,
-                    class_name, ascii_ply, overwrite, as_json):
+                    learned_depth_mirror, class_name, ascii_ply, overwrite, as_json):
     """Reconstruct the object in IMAGE using the network NET.
 
     Without --mask the object is segmented by GrabCut (in --box, or in the whole image with a border
@@ -67,7 +67,7 @@ def reconstruct_cmd(net, image_path, mask_path, box, viewpoint, hypotheses, choi
     photo = load_photo(image_path, mask_path, parse_box(box))
     st = ReconstructionSettings(inliers=inliers, resampling=resampling, mirror=mirror, solver=solver,
                                 snapping=None if snapping == "auto" else snapping == "on", silhouette=silhouette,
-                                depth_transfer=depth_transfer, learned_depth=learned_depth,
+                                depth_transfer=depth_transfer, learned_depth=learned_depth, learned_depth_mirror=learned_depth_mirror,
                                 **match_loss_settings(robust_scale, match_quantile))
     res = run_photo(Aligner(net, DockSettings(prior=dock_prior)), photo, viewpoint=vp, hypotheses=hypotheses, settings=st, class_name=class_name,
                     choice=choice)

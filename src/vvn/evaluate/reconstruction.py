@@ -575,9 +575,11 @@ def _run_experiment(collection, out, prepare_network, build, test_fraction, seed
             clouds[inst.id] = (rec.points, rec.colours, rec.mirror)
 
     if settings is not None and settings.learned_depth > 0:
-        from ..reconstruct.learned_depth import ensure_depth_net
+        from ..reconstruct.learned_depth import DepthNet, check_unseen, ensure_depth_net
 
-        ensure_depth_net(prep.net_dir, progress=progress)  # trained once per network (needs PyTorch)
+        f = ensure_depth_net(prep.net_dir, progress=progress)  # trained once per network (needs PyTorch)
+        if test is not None:
+            check_unseen(DepthNet.load(f), traw, str(test))
     aligner = Aligner(prep.net_dir, dock)
     rep = evaluate_reconstruction(tcol, aligner, split=split, methods=methods, settings=settings,
                                   pose=pose, max_instances=max_instances, progress=progress,

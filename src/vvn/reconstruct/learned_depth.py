@@ -24,8 +24,14 @@ models:
    the map of the target's image and mask, read at its grid points, times its box height.
 4. **Fusion**: ``ReconstructionSettings.learned_depth`` = W moves every target point W of the way
    to it along the camera axis (:func:`vvn.reconstruct.depth_transfer.fuse_depth`, the gaps' median
-   removed); the mirror points stay as solved (on the tuning car this beat following the target
-   points: docs/fidelity.md section 2j).
+   removed); the mirror points stay as solved by default (``learned_depth_mirror``: on the tuning
+   car this beat following or reflecting the target points: docs/fidelity.md sections 2j, 2l).
+5. **Class prior** (:func:`learn_procedural_depth`, :func:`install_depth_net`): a net trained on
+   procedural models only (another seed than the network's collection) serves any network of its
+   class; the package ships one for the car (:func:`packaged_prior`), which ``vvn demo`` uses. A
+   net serves a network when it was trained on the network's class, on none but its models and on
+   no procedural model of its collection's seed (:func:`depth_net_refusal`): the network's
+   collection holds no test model.
 
 Chosen on the procedural tuning car (docs/fidelity.md section 2j, session 10's diagnostic
 ``benchmarks/diag_depth_cnn.py``): 40 views per model, 12 epochs, W = 1. It helps where the class has
@@ -48,7 +54,8 @@ from ..errors import VvnError
 
 __all__ = ["NET_FILE", "SIZE", "DepthMaps", "DepthNet", "box_input", "depth_maps", "training_views",
            "procedural_views", "train_depth_net", "forward", "predict_depth", "network_models", "learn_network_depth",
-           "ensure_depth_net", "load_depth_net"]
+           "ensure_depth_net", "load_depth_net", "learn_procedural_depth", "packaged_prior", "install_depth_net", "depth_net_refusal",
+           "check_unseen"]
 
 #: the trained net's file in a network directory
 NET_FILE = "depth_net.npz"
@@ -447,9 +454,9 @@ def learn_network_depth(net_dir: str | os.PathLike, views: int = 40, epochs: int
 
 
 def ensure_depth_net(net_dir: str | os.PathLike, progress: bool = True) -> Path:
-    """``NET/depth_net.npz`` as it is when it was trained on this network's models (whatever its
-    training settings: ``vvn network learn-depth`` chose them; a net of another network on the same
-    models may be copied in), else trained with the defaults."""
+    """``NET/depth_net.npz`` as it is when it may serve this network (:func:`depth_net_refusal`;
+    whatever its training settings: ``vvn network learn-depth`` chose them, or a net of another
+    network on the same models, or a class prior, was installed), else trained with the defaults."""
     f = Path(net_dir) / NET_FILE
     if f.is_file() and _trained_on(DepthNet.load(f), net_dir):
         return f
@@ -457,8 +464,82 @@ def ensure_depth_net(net_dir: str | os.PathLike, progress: bool = True) -> Path:
 
 
 def _trained_on(dn: DepthNet, net_dir) -> bool:
+    """Whether ``dn`` may serve the network: trained on the network's class, on none but the
+    network's models, and on no procedural models of the network's own collection's seed."""
+    return depth_net_refusal(dn, net_dir) is None
+
+
+def depth_net_refusal(dn: DepthNet, net_dir) -> str | None:
+    """Why ``dn`` may not serve the network in ``net_dir`` (None: it may). The network's collection
+    holds no test model (a split's test models are left out of it), so a net trained on its models
+    or a part of them, and on procedural models of another seed, has seen no test model."""
     cls, models = network_models(net_dir)
-    return dn.info.get("models") == models and dn.info.get("class", cls) == cls
+    if dn.info.get("class", cls) != cls:
+        return f"trained on another class ({dn.info.get('class')!r}, the network's {cls!r})"
+    if not set(dn.info.get("models", [])) <= set(models):
+        return "trained on other models than this network's"
+    if int(dn.info.get("procedural", 0)) > 0:
+        from ..collection import read_manifest
+        from ..network.model import read_network_settings
+
+        meta = read_manifest(read_network_settings(net_dir)["collection"]).get("meta") or {}
+        pseed = int(dn.info.get("procedural_seed", 1000 + int(dn.info.get("seed", 11))))
+        if meta.get("source") == "procedural" and int(meta.get("seed", -1)) == pseed:
+            return f"trained on procedural models of seed {pseed}, the network's own collection's"
+    return None
+
+
+def check_unseen(dn: DepthNet, collection, name: str) -> None:
+    """Raise when the net was trained on models of a TEST collection (``vvn eval recon --test``:
+    its models are not the network's): the same procedural seed and class, or a model it named."""
+    meta = collection.meta or {}
+    pseed = int(dn.info.get("procedural_seed", 1000 + int(dn.info.get("seed", 11))))
+    if int(dn.info.get("procedural", 0)) > 0 and meta.get("source") == "procedural" \
+            and int(meta.get("seed", -1)) == pseed and meta.get("class") == dn.info.get("class"):
+        raise VvnError(f"{name}: the learned depth was trained on procedural models of seed {pseed}, this test "
+                       "collection's own: reconstruct it with another net or without --learned-depth")
+    seen = set(dn.info.get("models", [])) & {i.source_id for i in collection.instances}
+    if seen and meta.get("source") == "cad":  # CAD model ids are the meshes' names: the same models
+        raise VvnError(f"{name}: the learned depth was trained on this test collection's models {sorted(seen)[:3]}")
+
+
+def learn_procedural_depth(class_name: str, models: int = 100, views: int = 40, epochs: int = 12, seed: int = 11,
+                           channels: int = 24, threads: int | None = None, progress: bool = True) -> DepthNet:
+    """A class prior: the U-Net trained on renders of ``models`` procedural models of ``class_name``
+    only (:func:`procedural_views`, seed ``1000 + seed``; ``views`` each), no network's models.
+
+    It serves any network of the class whose collection is not procedural with that seed
+    (:func:`install_depth_net`); the package carries one for the car (:func:`packaged_prior`,
+    ``benchmarks/make_depth_prior.py``)."""
+    insts = procedural_views(class_name, models, views, seed=1000 + seed, progress=progress)
+    maps = depth_maps(insts)
+    info = {"views": views, "epochs": epochs, "seed": seed, "channels": channels, "procedural": models,
+            "procedural_seed": 1000 + seed, "class": class_name, "models": []}
+    return train_depth_net(maps, epochs=epochs, seed=seed, channels=channels, threads=threads, progress=progress,
+                           info=info)
+
+
+def packaged_prior(class_name: str) -> Path | None:
+    """The class prior shipped with the package (``vvn/data/depth_prior_<class>.npz``), or None."""
+    f = Path(__file__).resolve().parent.parent / "data" / f"depth_prior_{class_name}.npz"
+    return f if f.is_file() else None
+
+
+def install_depth_net(net_dir: str | os.PathLike, source: str | os.PathLike, overwrite: bool = False) -> Path:
+    """Copy a trained depth net (another network's ``depth_net.npz`` or a class prior) into the
+    network as ``NET/depth_net.npz``, after checking that it may serve it (:func:`depth_net_refusal`).
+    An existing file is replaced only with ``overwrite`` (kept when it is the same net)."""
+    dn = DepthNet.load(source)
+    why = depth_net_refusal(dn, net_dir)
+    if why is not None:
+        raise VvnError(f"{source}: cannot serve the network {net_dir}: {why}")
+    out = Path(net_dir) / NET_FILE
+    if out.is_file() and not overwrite:
+        if DepthNet.load(out).info == dn.info:
+            return out
+        raise VvnError(f"{out}: the network has another learned depth (use --overwrite to replace it)")
+    dn.save(out)
+    return out
 
 
 _NETS: dict[str, DepthNet] = {}  # read once per file version
@@ -477,8 +558,8 @@ def load_depth_net(net) -> DepthNet:
     if key not in _NETS:
         dn = DepthNet.load(f)
         if not _trained_on(dn, path):
-            raise VvnError(f"{f}: learned depth trained on other models than this network's (run `vvn network "
-                           f"learn-depth {path} --overwrite`)")
+            raise VvnError(f"{f}: this learned depth cannot serve the network: {depth_net_refusal(dn, path)} (run "
+                           f"`vvn network learn-depth {path} --overwrite`)")
         _NETS.clear()
         _NETS[key] = dn
     return _NETS[key]

@@ -307,7 +307,7 @@ def _reconstruct_from_alignment(net, alignment, image, settings, descriptors, cl
         pts, object_points = _transfer_depth(net, alignments[0], views, vr, pos, pts, object_points, cam_o,
                                              image0.shape[1], m, settings, depth_bank)
     if settings.learned_depth > 0:
-        pts, object_points = _learned_depth(net, vr, pos, pts, object_points, cam_o, image0, m, settings, depth_net)
+        pts, object_points = _learned_depth(net, vr, views, pos, pts, object_points, cam_o, image0, m, settings, depth_net)
     held = 0
     if settings.silhouette and m is not None:
         pts, moved = hold_in_silhouette(pts, m)
@@ -371,9 +371,9 @@ def _transfer_depth(net, alignment, views, vr, pos, pts, object_points, cam, wid
     return pts, object_points
 
 
-def _learned_depth(net, vr, pos, pts, object_points, cam, image, mask, settings, depth_net):
-    """``settings.learned_depth`` on the first image's target view (:mod:`vvn.reconstruct.learned_depth`;
-    the mirror points stay as solved): (points, object points)."""
+def _learned_depth(net, vr, views, pos, pts, object_points, cam, image, mask, settings, depth_net):
+    """``settings.learned_depth`` on the first image's target view (:mod:`vvn.reconstruct.learned_depth`),
+    its mirror points as ``settings.learned_depth_mirror`` says: (points, object points)."""
     from .depth_transfer import fuse_depth
     from .learned_depth import load_depth_net, predict_depth
 
@@ -383,8 +383,18 @@ def _learned_depth(net, vr, pos, pts, object_points, cam, image, mask, settings,
     target = vr.view == 0
     z = np.full(int(vr.index[target].max()) + 1 if target.any() else 0, np.nan)
     z[vr.index[target]] = predict_depth(dn, image, mask, pos[target])
+    mode = settings.learned_depth_mirror
+    has_mirror = len(views) > 1 and views[1].mirror_of == 0
+    px, mirror = pos, None
+    if mode == "follow" and has_mirror:
+        mirror = vr.view == 1
+        px = pos.copy()
+        px[mirror, 0] = image.shape[1] - 1 - px[mirror, 0]  # the target pixel each was mirrored from
     pts, object_points, _ = fuse_depth(pts, object_points, cam, target, vr.index, z, float(settings.learned_depth),
-                                       pos, None)
+                                       px, mirror)
+    if mode == "reflect" and has_mirror:
+        object_points = symmetric_hidden_side(object_points, vr.view, vr.index, views[:2])
+        pts = cam.to_camera_frame(object_points)
     return pts, object_points
 
 

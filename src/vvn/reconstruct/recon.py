@@ -62,6 +62,7 @@ __all__ = [
     "NO_SNAPPING_CLASSES",
     "METHODS",
     "SOLVERS",
+    "LEARNED_DEPTH_MIRROR",
     "ReconstructionSettings",
     "method_settings",
     "snapping_default",
@@ -80,6 +81,7 @@ NO_SNAPPING_CLASSES = ("aeroplane", "bicycle")
 
 #: Solvers of :func:`solve_views`.
 SOLVERS = ("anchored", "factorize")
+LEARNED_DEPTH_MIRROR = ("solved", "follow", "reflect")  # ReconstructionSettings.learned_depth_mirror
 
 #: The ablation methods of the evaluation; "flat" puts the target's points on one depth plane;
 #: "snapping" forces xy-snapping on (differs from "full" only for aeroplane and bicycle).
@@ -167,11 +169,16 @@ class ReconstructionSettings:
     learned_depth : beyond the paper: the share in [0, 1] of the way each target point moves, along
         the target camera's axis, towards the depth a U-Net trained on renders of the network's
         TRAINING models predicts from the target's image and mask (:mod:`vvn.reconstruct.learned_depth`;
-        the mirror points stay as solved). Needs ``NET/depth_net.npz`` (``vvn network learn-depth``:
+        the mirror points as ``learned_depth_mirror`` says). Needs ``NET/depth_net.npz`` (``vvn network learn-depth``:
         procedural or CAD collections, PyTorch to train; inference is NumPy) and the target's mask.
         0 = off (default). 1 on the procedural tuning car (docs/fidelity.md section 2j): Chamfer -22%;
         no help on chairs, on CAD sets with a few meshes nor across classes: not a default. Applied
         after ``depth_transfer`` when both are set.
+    learned_depth_mirror : what the mirror points do under ``learned_depth``: "solved" (default: they
+        stay as the factorization left them), "follow" (each moves as the target point nearest its
+        source pixel, mirrored, as under ``depth_transfer``) or "reflect" (each is replaced by the
+        mirror image of that target point about the object's symmetry plane,
+        :func:`vvn.reconstruct.pipeline.symmetric_hidden_side`, after the target points moved).
     mirror : use the mirrored target image as a second view.
     solver : "anchored" (default) or "factorize", see :func:`solve_views`.
     robust_scale : "anchored" only: scale (pixels of the 150-px frames) of the Cauchy reweighting of
@@ -206,6 +213,7 @@ class ReconstructionSettings:
     depth_transfer_k: int = 5
     depth_transfer_pose: float = 30.0
     learned_depth: float = 0.0
+    learned_depth_mirror: str = "solved"
     mirror: bool = True
     solver: str = "anchored"
     robust_scale: float | None = 2.0
@@ -246,6 +254,9 @@ class ReconstructionSettings:
             raise VvnError(f"depth_transfer_pose setting must be in (0, 180] degrees, got {self.depth_transfer_pose!r}")
         if not (np.isfinite(self.learned_depth) and 0 <= self.learned_depth <= 1):
             raise VvnError(f"learned_depth setting must be in [0, 1], got {self.learned_depth!r}")
+        if self.learned_depth_mirror not in LEARNED_DEPTH_MIRROR:
+            raise VvnError(f"learned_depth_mirror setting must be one of {', '.join(LEARNED_DEPTH_MIRROR)}, "
+                           f"got {self.learned_depth_mirror!r}")
         if self.anisotropic_network and self.solver != "anchored":
             raise VvnError("anisotropic_network setting needs the anchored solver")
         if self.solver not in SOLVERS:

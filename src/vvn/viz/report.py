@@ -343,6 +343,11 @@ def demo_report(out: str | os.PathLike, summary: Mapping[str, Any], *, camera_er
                       "against every training object, by their true viewpoint difference.")
 
     rep.section("Reconstructions")
+    if summary.get("learned_depth"):
+        rep.mapping_table(summary["learned_depth"], "The learned depth (beyond the paper): each target point moved "
+                                                    "'weight' of the way to the depth of the packaged class prior, a "
+                                                    "U-Net trained on renders of procedural models of another seed "
+                                                    "(none of this collection's).")
     rows = []
     for rec in summary.get("reconstructions", []):
         f, fl = rec.get("full", {}), rec.get("flat", {})
