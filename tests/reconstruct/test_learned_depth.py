@@ -175,7 +175,7 @@ def test_learned_depth_in_the_pipeline_moves_only_the_target_depth(scene, target
     al, descs, _ = exact_alignment(target, scene, net, noise=2.0, seed=1)
     base = reconstruct_from_alignment(net, al, target.image, descriptors=descs, mask=target.mask)
     dn = _channel_net(0, 32)  # "depth" = the red channel
-    st = ReconstructionSettings(learned_depth=1.0)
+    st = ReconstructionSettings(learned_depth=1.0, learned_depth_mirror="solved")
     rec = reconstruct_from_alignment(net, al, target.image, st, descriptors=descs, mask=target.mask, depth_net=dn)
     t = rec.target
     want = ld.predict_depth(dn, target.image, target.mask, rec.positions[t])
@@ -184,7 +184,8 @@ def test_learned_depth_in_the_pipeline_moves_only_the_target_depth(scene, target
     assert np.ptp(base.points[t, 2] - want) > 1.0  # and was not before
     np.testing.assert_allclose(rec.points[t, :2], base.points[t, :2])  # pixels kept
     np.testing.assert_array_equal(rec.points[rec.mirror], base.points[rec.mirror])  # mirror points as solved
-    half = reconstruct_from_alignment(net, al, target.image, ReconstructionSettings(learned_depth=0.5),
+    half = reconstruct_from_alignment(net, al, target.image, ReconstructionSettings(learned_depth=0.5,
+                                                                                    learned_depth_mirror="solved"),
                                       descriptors=descs, mask=target.mask, depth_net=dn)
     dz_half, dz_full = half.points[t, 2] - base.points[t, 2], rec.points[t, 2] - base.points[t, 2]
     np.testing.assert_allclose(dz_half - np.median(dz_half), 0.5 * (dz_full - np.median(dz_full)), atol=1e-6)
@@ -228,6 +229,7 @@ def test_the_mirror_points_follow_or_reflect_the_learned_depth(scene, target):
     assert len(pairs) > 0.8 * len(Y)
     sums = np.array([a + b for a, b in pairs])
     assert np.ptp(sums) < 1e-9 * max(1.0, np.abs(X).max())
+    assert ReconstructionSettings().learned_depth_mirror == "solved"
     with pytest.raises(VvnError, match="learned_depth_mirror"):
         ReconstructionSettings(learned_depth_mirror="mirror")
 

@@ -25,7 +25,7 @@ models:
 4. **Fusion**: ``ReconstructionSettings.learned_depth`` = W moves every target point W of the way
    to it along the camera axis (:func:`vvn.reconstruct.depth_transfer.fuse_depth`, the gaps' median
    removed); the mirror points stay as solved by default (``learned_depth_mirror``: on the tuning
-   car this beat following or reflecting the target points: docs/fidelity.md sections 2j, 2l).
+   car as good as following or reflecting the target points: docs/fidelity.md sections 2j, 2l).
 5. **Class prior** (:func:`learn_procedural_depth`, :func:`install_depth_net`): a net trained on
    procedural models only (another seed than the network's collection) serves any network of its
    class; the package ships one for the car (:func:`packaged_prior`), which ``vvn demo`` uses. A

@@ -178,7 +178,10 @@ class ReconstructionSettings:
         stay as the factorization left them), "follow" (each moves as the target point nearest its
         source pixel, mirrored, as under ``depth_transfer``) or "reflect" (each is replaced by the
         mirror image of that target point about the object's symmetry plane,
-        :func:`vvn.reconstruct.pipeline.symmetric_hidden_side`, after the target points moved).
+        :func:`vvn.reconstruct.pipeline.symmetric_hidden_side`, after the target points moved). On the
+        procedural tuning car with the packaged prior (session 12, docs/fidelity.md section 2l):
+        Chamfer 0.0163 solved, 0.0164 reflected (0.0146 reflected about the plane of the TRUE
+        camera's yaw, an oracle).
     mirror : use the mirrored target image as a second view.
     solver : "anchored" (default) or "factorize", see :func:`solve_views`.
     robust_scale : "anchored" only: scale (pixels of the 150-px frames) of the Cauchy reweighting of
