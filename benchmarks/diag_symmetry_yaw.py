@@ -41,7 +41,6 @@ def main() -> None:
 
     from vvn.collection import load_collection
     from vvn.evaluate.reconstruction import score_points
-    from vvn.geometry.rotations import rotation_angle_deg
     from vvn.network.align import Aligner
     from vvn.reconstruct import ReconstructionSettings, reconstruct_from_alignment
     from vvn.reconstruct.pipeline import hold_in_silhouette

@@ -538,7 +538,11 @@ def install_depth_net(net_dir: str | os.PathLike, source: str | os.PathLike, ove
         if DepthNet.load(out).info == dn.info:
             return out
         raise VvnError(f"{out}: the network has another learned depth (use --overwrite to replace it)")
-    dn.save(out)
+    import shutil
+
+    tmp = out.with_name(out.name + ".tmp.npz")
+    shutil.copyfile(source, tmp)  # the file as it is (no new compression), swapped in whole
+    os.replace(tmp, out)
     return out
 
 
