@@ -413,6 +413,8 @@ def test_eval_recon_and_reconstruct_use_the_learned_depth(tmp_path):
     assert r.exit_code == 0 and ld.DepthNet.load(net / ld.NET_FILE).info["procedural_seed"] == 1011, r.output
     r = CliRunner().invoke(main, [*install, good])  # the same net again: kept
     assert r.exit_code == 0, r.output
+    r = CliRunner().invoke(main, [*install, str(net / ld.NET_FILE), "--overwrite"])  # the network's own file
+    assert r.exit_code == 0 and ld.DepthNet.load(net / ld.NET_FILE).info["procedural_seed"] == 1011, r.output
     r = CliRunner().invoke(main, [*install, prior("prior2.npz", procedural_seed=1012)])
     assert r.exit_code == 2 and "--overwrite" in r.output
     r = CliRunner().invoke(main, [*args, "--learned-depth", "1", "--out", str(tmp_path / "rec-prior")])

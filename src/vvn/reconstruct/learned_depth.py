@@ -483,17 +483,22 @@ def depth_net_refusal(dn: DepthNet, net_dir) -> str | None:
         from ..network.model import read_network_settings
 
         meta = read_manifest(read_network_settings(net_dir)["collection"]).get("meta") or {}
-        pseed = int(dn.info.get("procedural_seed", 1000 + int(dn.info.get("seed", 11))))
+        pseed = _procedural_seed(dn)
         if meta.get("source") == "procedural" and int(meta.get("seed", -1)) == pseed:
             return f"trained on procedural models of seed {pseed}, the network's own collection's"
     return None
+
+
+def _procedural_seed(dn: DepthNet) -> int:
+    """The seed of the procedural models a net was trained on (``--procedural``: 1000 + its seed)."""
+    return int(dn.info.get("procedural_seed", 1000 + int(dn.info.get("seed", 11))))
 
 
 def check_unseen(dn: DepthNet, collection, name: str) -> None:
     """Raise when the net was trained on models of a TEST collection (``vvn eval recon --test``:
     its models are not the network's): the same procedural seed and class, or a model it named."""
     meta = collection.meta or {}
-    pseed = int(dn.info.get("procedural_seed", 1000 + int(dn.info.get("seed", 11))))
+    pseed = _procedural_seed(dn)
     if int(dn.info.get("procedural", 0)) > 0 and meta.get("source") == "procedural" \
             and int(meta.get("seed", -1)) == pseed and meta.get("class") == dn.info.get("class"):
         raise VvnError(f"{name}: the learned depth was trained on procedural models of seed {pseed}, this test "
@@ -534,7 +539,7 @@ def install_depth_net(net_dir: str | os.PathLike, source: str | os.PathLike, ove
     if why is not None:
         raise VvnError(f"{source}: cannot serve the network {net_dir}: {why}")
     out = Path(net_dir) / NET_FILE
-    if out.is_file() and not overwrite:
+    if out.is_file() and (out.resolve() == Path(source).resolve() or not overwrite):
         if DepthNet.load(out).info == dn.info:
             return out
         raise VvnError(f"{out}: the network has another learned depth (use --overwrite to replace it)")
