@@ -108,7 +108,7 @@ def build_command(collection, out, k, alpha, alpha_scale, backend, stride, weigh
 @json_option
 @quiet_option
 def learn_depth_command(net, views, epochs, seed, channels, procedural, threads, source, overwrite, as_json, quiet):
-    """Train the learned depth of network NET (beyond the paper; needs PyTorch).
+    """Train (or, with --from, install) the learned depth of network NET (beyond the paper; training needs PyTorch).
 
     A U-Net from a view's image and mask to its depth, trained on new renders of the network's
     TRAINING models (their true depth; procedural or CAD collections), stored as NET/depth_net.npz

@@ -562,7 +562,8 @@ def load_depth_net(net) -> DepthNet:
     f = Path(path) / NET_FILE
     if not f.is_file():
         raise VvnError(f"{path}: no learned depth ({NET_FILE}); train it with `vvn network learn-depth {path}` "
-                       "(networks of rendered collections; needs PyTorch)")
+                       "(networks of rendered collections; needs PyTorch), or install the class prior shipped for "
+                       f"cars with `vvn network learn-depth {path} --from packaged`")
     key = f"{f.resolve()}:{f.stat().st_mtime_ns}"
     if key not in _NETS:
         dn = DepthNet.load(f)
