@@ -148,15 +148,14 @@ def _install_depth_prior(net_dir: Path, st: DemoSettings, summary: dict, log) ->
     if rs.learned_depth <= 0:
         return rs
     prior = packaged_prior(st.class_name)
-    why = None if prior is not None else f"no class prior is packaged for {st.class_name!r}"
-    if why is None:
-        why = depth_net_refusal(DepthNet.load(prior), net_dir)
+    dn = DepthNet.load(prior) if prior is not None else None
+    why = f"no class prior is packaged for {st.class_name!r}" if dn is None else depth_net_refusal(dn, net_dir)
     if why is not None:
         log(f"      learned depth off: {why}")
         summary["learned_depth"] = {"weight": 0.0, "why_off": why}
         return replace(rs, learned_depth=0.0)
     install_depth_net(net_dir, prior, overwrite=True)
-    info = DepthNet.load(prior).info
+    info = dn.info
     summary["learned_depth"] = {"weight": rs.learned_depth, "mirror": rs.learned_depth_mirror, "prior": prior.name,
                                 **{k: info.get(k) for k in ("class", "procedural", "procedural_seed", "views", "epochs")}}
     log(f"      learned depth {rs.learned_depth:g}: the packaged prior ({info.get('procedural')} procedural "

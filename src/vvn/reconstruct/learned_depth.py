@@ -398,6 +398,12 @@ def train_depth_net(maps: DepthMaps, epochs: int = 12, seed: int = 11, channels:
 def network_models(net_dir: str | os.PathLike) -> tuple[str, list[str]]:
     """``(class, sorted model ids)`` of a stored network's collection: what its learned depth must
     have been trained on (the net depends on the models, not on the graph or its features)."""
+    cls, models, _ = _network_collection(net_dir)
+    return cls, models
+
+
+def _network_collection(net_dir) -> tuple[str, list[str], dict]:
+    """``(class, sorted model ids, the collection's meta)`` of a stored network, read once."""
     from ..collection import read_manifest
     from ..network.model import read_network_settings
 
@@ -406,8 +412,9 @@ def network_models(net_dir: str | os.PathLike) -> tuple[str, list[str]]:
     if not cdir or not Path(cdir).is_dir():
         raise VvnError(f"{net_dir}: the network's collection {cdir!r} is missing (the learned depth trains on "
                        "renders of its models)")
-    entries = read_manifest(cdir)["instances"]
-    return str(st.get("class", "")), sorted({str(e.get("source_id", e["id"])) for e in entries})
+    man = read_manifest(cdir)
+    models = sorted({str(e.get("source_id", e["id"])) for e in man["instances"]})
+    return str(st.get("class", "")), models, man.get("meta") or {}
 
 
 def learn_network_depth(net_dir: str | os.PathLike, views: int = 40, epochs: int = 12, seed: int = 11,
@@ -458,49 +465,41 @@ def ensure_depth_net(net_dir: str | os.PathLike, progress: bool = True) -> Path:
     whatever its training settings: ``vvn network learn-depth`` chose them, or a net of another
     network on the same models, or a class prior, was installed), else trained with the defaults."""
     f = Path(net_dir) / NET_FILE
-    if f.is_file() and _trained_on(DepthNet.load(f), net_dir):
+    if f.is_file() and depth_net_refusal(DepthNet.load(f), net_dir) is None:
         return f
     return learn_network_depth(net_dir, overwrite=True, progress=progress)
-
-
-def _trained_on(dn: DepthNet, net_dir) -> bool:
-    """Whether ``dn`` may serve the network: trained on the network's class, on none but the
-    network's models, and on no procedural models of the network's own collection's seed."""
-    return depth_net_refusal(dn, net_dir) is None
 
 
 def depth_net_refusal(dn: DepthNet, net_dir) -> str | None:
     """Why ``dn`` may not serve the network in ``net_dir`` (None: it may). The network's collection
     holds no test model (a split's test models are left out of it), so a net trained on its models
     or a part of them, and on procedural models of another seed, has seen no test model."""
-    cls, models = network_models(net_dir)
+    cls, models, meta = _network_collection(net_dir)
     if dn.info.get("class", cls) != cls:
         return f"trained on another class ({dn.info.get('class')!r}, the network's {cls!r})"
     if not set(dn.info.get("models", [])) <= set(models):
         return "trained on other models than this network's"
-    if int(dn.info.get("procedural", 0)) > 0:
-        from ..collection import read_manifest
-        from ..network.model import read_network_settings
-
-        meta = read_manifest(read_network_settings(net_dir)["collection"]).get("meta") or {}
-        pseed = _procedural_seed(dn)
-        if meta.get("source") == "procedural" and int(meta.get("seed", -1)) == pseed:
-            return f"trained on procedural models of seed {pseed}, the network's own collection's"
+    pseed = _seen_procedural_seed(dn, meta)
+    if pseed is not None:
+        return f"trained on procedural models of seed {pseed}, the network's own collection's"
     return None
 
 
-def _procedural_seed(dn: DepthNet) -> int:
-    """The seed of the procedural models a net was trained on (``--procedural``: 1000 + its seed)."""
-    return int(dn.info.get("procedural_seed", 1000 + int(dn.info.get("seed", 11))))
+def _seen_procedural_seed(dn: DepthNet, meta: dict) -> int | None:
+    """The seed of the procedural models ``dn`` was trained on (``--procedural``: 1000 + its seed)
+    when it is the seed of the procedural collection of the same class that ``meta`` describes."""
+    pseed = int(dn.info.get("procedural_seed", 1000 + int(dn.info.get("seed", 11))))
+    same = meta.get("source") == "procedural" and int(meta.get("seed", -1)) == pseed \
+        and meta.get("class", dn.info.get("class")) == dn.info.get("class")
+    return pseed if int(dn.info.get("procedural", 0)) > 0 and same else None
 
 
 def check_unseen(dn: DepthNet, collection, name: str) -> None:
     """Raise when the net was trained on models of a TEST collection (``vvn eval recon --test``:
     its models are not the network's): the same procedural seed and class, or a model it named."""
     meta = collection.meta or {}
-    pseed = _procedural_seed(dn)
-    if int(dn.info.get("procedural", 0)) > 0 and meta.get("source") == "procedural" \
-            and int(meta.get("seed", -1)) == pseed and meta.get("class") == dn.info.get("class"):
+    pseed = _seen_procedural_seed(dn, meta)
+    if pseed is not None:
         raise VvnError(f"{name}: the learned depth was trained on procedural models of seed {pseed}, this test "
                        "collection's own: reconstruct it with another net or without --learned-depth")
     seen = set(dn.info.get("models", [])) & {i.source_id for i in collection.instances}
@@ -567,8 +566,9 @@ def load_depth_net(net) -> DepthNet:
     key = f"{f.resolve()}:{f.stat().st_mtime_ns}"
     if key not in _NETS:
         dn = DepthNet.load(f)
-        if not _trained_on(dn, path):
-            raise VvnError(f"{f}: this learned depth cannot serve the network: {depth_net_refusal(dn, path)} (run "
+        why = depth_net_refusal(dn, path)
+        if why is not None:
+            raise VvnError(f"{f}: this learned depth cannot serve the network: {why} (run "
                            f"`vvn network learn-depth {path} --overwrite`)")
         _NETS.clear()
         _NETS[key] = dn
