@@ -572,10 +572,12 @@ def _camera_from_json(d: Any, where: str) -> Camera:
     return Camera(R=R, s=s, t=t)
 
 
-def load_collection(path: str | os.PathLike, with_truth: bool = True) -> Collection:
-    """Read a collection directory written by :func:`save_collection` (exact round trip)."""
+def load_collection(path: str | os.PathLike, with_truth: bool = True, ids: Iterable[str] | None = None) -> Collection:
+    """Read a collection directory written by :func:`save_collection` (exact round trip); with ``ids``,
+    only those instances (in the manifest's order; every entry's id is still checked)."""
     root = Path(path)
     m = read_manifest(root)
+    ids = None if ids is None else set(ids)
     names = list(m["keypoint_names"])
     Z = len(names)
     instances = []
@@ -588,6 +590,8 @@ def load_collection(path: str | os.PathLike, with_truth: bool = True) -> Collect
         if not isinstance(iid, str) or not iid or "/" in iid or iid in seen:
             raise VvnError(f"{mpath}: instance #{n}: missing, bad or duplicate 'id' ({iid!r})")
         seen.add(iid)
+        if ids is not None and iid not in ids:
+            continue
         where = f"{mpath}: instance {iid}"
         missing = [k for k in ("source_id", "height", "width", "image", "mask", "keypoints") if k not in e]
         if missing:

@@ -53,11 +53,13 @@ class DemoSettings:
         ``DemoSettings(build=BuildSettings(prior="tps"), dock=DockSettings(prior="box"),
         reconstruction=ReconstructionSettings())``.
 
-    The default reconstruction adds the learned depth (``learned_depth=1``, beyond the paper) with
-    the class prior the package ships (:func:`vvn.reconstruct.learned_depth.packaged_prior`: a
-    U-Net trained on renders of 100 procedural cars of another seed, none of the demo's), installed
-    in the demo's network; for a class without one, or a collection of the prior's own seed, the
-    demo says so and reconstructs without it.
+    The default reconstruction is the library's (``ReconstructionSettings()``): its learned depth
+    (beyond the paper) is automatic, the class prior the package ships
+    (:func:`vvn.reconstruct.learned_depth.packaged_prior`: a U-Net trained on renders of 100
+    procedural cars of another seed, none of the demo's) weighed per object by its error on the
+    demo's network images; for a class without one, or a collection of the prior's own seed, the
+    demo says so and reconstructs without it. A fixed ``learned_depth`` W > 0 installs the prior in
+    the demo's network and moves every object's points W of the way.
     """
 
     class_name: str = "car"
@@ -67,7 +69,7 @@ class DemoSettings:
     reconstructions: int = 2
     build: BuildSettings = BuildSettings()
     dock: DockSettings = DockSettings()
-    reconstruction: ReconstructionSettings = ReconstructionSettings(learned_depth=1.0)
+    reconstruction: ReconstructionSettings = ReconstructionSettings()
     workers: int = DEFAULT_WORKERS
 
 
@@ -115,6 +117,8 @@ def _run(out: Path, st: DemoSettings, log: Callable[[str], None], progress: bool
 
     rec_settings = _install_depth_prior(net_dir, st, summary, log)
     net = load_network(net_dir, mmap=True, edges=True)
+    if rec_settings.learned_depth_auto:
+        _auto_depth_summary(net, summary, log)
     summary["network"] = {"objects": net.num_objects, "nodes": net.num_nodes, "edges": int(len(net.edge_src)),
                           "k": int(net.settings["k"]), "alpha": net.alpha}
 
@@ -145,7 +149,9 @@ def _install_depth_prior(net_dir: Path, st: DemoSettings, summary: dict, log) ->
     from .reconstruct.learned_depth import DepthNet, depth_net_refusal, install_depth_net, packaged_prior
 
     rs = st.reconstruction
-    if rs.learned_depth <= 0:
+    if rs.learned_depth_auto or rs.learned_depth_share <= 0:
+        if not rs.learned_depth_auto:
+            summary["learned_depth"] = {"weight": 0.0, "why_off": "--learned-depth 0"}
         return rs
     prior = packaged_prior(st.class_name)
     dn = DepthNet.load(prior) if prior is not None else None
@@ -161,6 +167,25 @@ def _install_depth_prior(net_dir: Path, st: DemoSettings, summary: dict, log) ->
     log(f"      learned depth {rs.learned_depth:g}: the packaged prior ({info.get('procedural')} procedural "
         f"{info.get('class')} models of seed {info.get('procedural_seed')}, none of this collection's)")
     return rs
+
+
+def _auto_depth_summary(net, summary: dict, log) -> None:
+    """``summary["learned_depth"]`` of the automatic learned depth: which net, its error on the
+    network's images (:func:`vvn.reconstruct.learned_depth.auto_depth_net`); each reconstruction adds
+    its weight."""
+    from .reconstruct.learned_depth import auto_depth_net
+
+    auto = auto_depth_net(net)
+    if auto.net is None:
+        log(f"      learned depth off: {auto.why_off}")
+        summary["learned_depth"] = {"weight": "auto", "why_off": auto.why_off}
+        return
+    info = auto.net.info
+    summary["learned_depth"] = {"weight": "auto", "source": auto.source, "network_error_rms": float(np.sqrt(auto.mse)),
+                                **{k: info.get(k) for k in ("class", "procedural", "procedural_seed", "views", "epochs")}}
+    log(f"      learned depth auto: the {'packaged prior' if auto.source == 'prior' else 'network net'} "
+        f"({info.get('procedural')} procedural {info.get('class')} models of seed {info.get('procedural_seed')}, none "
+        f"of this collection's), error {np.sqrt(auto.mse):.3f} box heights on the network's images")
 
 
 def _transfer_errors(a, inst, net, by_id) -> dict[str, np.ndarray]:
@@ -190,6 +215,7 @@ def _reconstruct(out: Path, tests, aligner, aligned, col, log,
         full = score_reconstruction(rec, inst.truth)
         flat = score_reconstruction(flat_reconstruction(rec), inst.truth)
         rows.append({"instance": inst.id, "points": int(len(rec.points)),
+                     "learned_depth_weight": float(rec.learned_depth_weight),
                      "files": {k: str(v) for k, v in files.items()},
                      "full": full.to_json(), "flat": flat.to_json()})
         clouds[inst.id] = (rec.points, rec.colours, rec.mirror)

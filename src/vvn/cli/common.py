@@ -36,6 +36,7 @@ __all__ = [
     "silhouette_option",
     "depth_transfer_option",
     "learned_depth_option",
+    "LearnedDepthType",
     "emit",
     "json_option",
     "overwrite_option",
@@ -120,20 +121,44 @@ def depth_transfer_option(f: Callable) -> Callable:
                              "5 most similar training objects (rendered collections only; 0 = off).")(f)
 
 
+class LearnedDepthType(click.ParamType):
+    """``auto`` or a share in [0, 1]."""
+
+    name = "auto|W"
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            v = float(value)
+        elif str(value).strip().lower() == "auto":
+            return "auto"
+        else:
+            try:
+                v = float(value)
+            except ValueError:
+                self.fail(f"{value!r} is neither 'auto' nor a number in [0, 1]", param, ctx)
+        if not 0 <= v <= 1:
+            self.fail(f"{value!r} is not in [0, 1]", param, ctx)
+        return v
+
+
 def learned_depth_option(f: Callable) -> Callable:
-    """``--learned-depth W``: move the target's points W of the way to the depth a U-Net trained on renders
-    of the network's training models predicts (``ReconstructionSettings.learned_depth``; needs
-    ``NET/depth_net.npz``, ``vvn network learn-depth``); ``--learned-depth-mirror`` says what the mirror
-    points do (``ReconstructionSettings.learned_depth_mirror``)."""
+    """``--learned-depth auto|W``: move the target's points towards the depth a U-Net trained on renders
+    predicts (``ReconstructionSettings.learned_depth``): ``auto`` (default) by a share chosen per target
+    from the net's error on the network's own images and the class prior where the network has no net
+    of its own; W a fixed share (needs ``NET/depth_net.npz``, ``vvn network learn-depth``; 0 = off).
+    ``--learned-depth-mirror`` says what the mirror points do (``ReconstructionSettings.learned_depth_mirror``)."""
     from ..reconstruct.recon import LEARNED_DEPTH_MIRROR
 
     f = click.option("--learned-depth-mirror", type=click.Choice(LEARNED_DEPTH_MIRROR), default="solved",
                      show_default=True,
                      help="With --learned-depth, the mirror points: as solved, following their target points, "
                           "or reflected from them about the symmetry plane.")(f)
-    return click.option("--learned-depth", type=click.FloatRange(0, 1), default=0.0, show_default=True,
-                        help="Share of the way each target point moves towards the depth predicted by the "
-                             "network's learned depth (vvn network learn-depth; 0 = off).")(f)
+    return click.option("--learned-depth", type=LearnedDepthType(), default="auto", show_default=True,
+                        help="Move each target point towards the depth the learned depth predicts: 'auto' = by "
+                             "a share chosen per target from the net's error on the network's own images (the "
+                             "packaged class prior where the network has no net that saw none of its models; "
+                             "off where there is none); a number = that fixed share (needs the network's own "
+                             "net: vvn network learn-depth; 0 = off).")(f)
 
 
 def match_loss_settings(robust_scale: float | None = None, match_quantile: float | None = None) -> dict:

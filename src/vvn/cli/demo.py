@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from .common import backend_option, emit, json_option, overwrite_option, quiet_option
+from .common import LearnedDepthType, backend_option, emit, json_option, overwrite_option, quiet_option
 
 __all__ = ["register"]
 
@@ -15,9 +15,10 @@ __all__ = ["register"]
 @click.option("--instances", type=click.IntRange(min=12), default=120, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
 @backend_option
-@click.option("--learned-depth", type=click.FloatRange(0, 1), default=1.0, show_default=True,
-              help="Share of the way the target's points move to the packaged class prior's learned depth "
-                   "(procedural car; beyond the paper); 0 = off.")
+@click.option("--learned-depth", type=LearnedDepthType(), default="auto", show_default=True,
+              help="The packaged class prior's learned depth (procedural car; beyond the paper): 'auto' = each "
+                   "object's points moved by a share chosen from the prior's error on the network's images; a "
+                   "number = that fixed share; 0 = off.")
 @click.option("--workers", type=click.IntRange(min=1), default=2, show_default=True)
 @overwrite_option("--out (a previous demo output)")
 @json_option

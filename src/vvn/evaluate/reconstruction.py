@@ -61,6 +61,7 @@ Metrics (all lengths divided by the diagonal of the reference surface's bounding
 from __future__ import annotations
 
 import os
+import sys
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Callable, Sequence
@@ -448,6 +449,7 @@ def evaluate_reconstruction(
         raise VvnError(f"{col.path or col.class_name}: no test instances to reconstruct")
     per_instance: dict[str, dict] = {}
     failures: dict[str, str] = {}
+    sources: dict[str, set] = {}
     bar = progress_bar(test_ids, desc="reconstruct", unit="obj", progress=progress)
     for iid in bar:
         inst = col[iid]
@@ -479,6 +481,9 @@ def evaluate_reconstruction(
                     scores[m]["silhouette_held_share"] = recs[m].held_share
                 else:  # real photos: what can be said without a true surface
                     scores[m] = truthless_scores(recs[m])
+                scores[m]["learned_depth_weight"] = float(recs[m].learned_depth_weight)
+                if recs[m].learned_depth_source:
+                    sources.setdefault(m, set()).add(recs[m].learned_depth_source)
         except VvnError as exc:
             failures[iid] = str(exc)
             continue
@@ -498,6 +503,7 @@ def evaluate_reconstruction(
         "metrics": list(METRICS),
         "pose": pose,
         "instances_without_truth": truthless,
+        "learned_depth_source": {m: sorted(v) for m, v in sources.items()},
         "settings": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(base).items()},
     }
 
@@ -574,13 +580,23 @@ def _run_experiment(collection, out, prepare_network, build, test_fraction, seed
             save_reconstruction(rec, Path(out) / "examples" / inst.id, image=inst.image, overwrite=True)
             clouds[inst.id] = (rec.points, rec.colours, rec.mirror)
 
-    if settings is not None and settings.learned_depth > 0:
+    if settings is not None and settings.learned_depth_share > 0:
         from ..reconstruct.learned_depth import DepthNet, check_unseen, ensure_depth_net
 
         f = ensure_depth_net(prep.net_dir, progress=progress)  # trained once per network (needs PyTorch)
         if test is not None:
             check_unseen(DepthNet.load(f), traw, str(test))
     aligner = Aligner(prep.net_dir, dock)
+    if (settings or ReconstructionSettings()).learned_depth_auto and test is not None:
+        from ..reconstruct.learned_depth import auto_depth_net, check_unseen
+
+        auto = auto_depth_net(aligner.network)
+        if auto.net is not None:
+            try:
+                check_unseen(auto.net, traw, str(test))
+            except VvnError as exc:  # the automatic learned depth steps aside; a fixed share would refuse
+                print(f"warning: {exc}; the learned depth is off", file=sys.stderr)
+                settings = replace(settings or ReconstructionSettings(), learned_depth=0.0)
     rep = evaluate_reconstruction(tcol, aligner, split=split, methods=methods, settings=settings,
                                   pose=pose, max_instances=max_instances, progress=progress,
                                   on_reconstruction=keep)

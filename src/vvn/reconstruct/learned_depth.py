@@ -26,6 +26,15 @@ models:
    to it along the camera axis (:func:`vvn.reconstruct.depth_transfer.fuse_depth`, the gaps' median
    removed); the mirror points stay as solved by default (``learned_depth_mirror``: on the tuning
    car as good as following or reflecting the target points: docs/fidelity.md sections 2j, 2l).
+   ``learned_depth = "auto"`` (the default since session 13) weighs the two estimates by their
+   errors, per target: W = 1 - n / var(gap) in [0, 1] (:func:`auto_weight`), with n the net's mean
+   squared depth error on a seeded sample of the NETWORK's images (renders of its training models,
+   their true depth: :func:`network_depth_error`, cached in ``NET/depth_net_error.json``) and
+   var(gap) the variance of the gap between the net's depth and the reconstruction's on the target
+   itself (their errors' variances add when independent). The net is the network's
+   ``depth_net.npz`` when it was trained on none of the network's models (its error there is then
+   measured out of sample), else the class prior (:func:`auto_depth_net`); without either, or
+   without truth in the network's collection (photographs), the learned depth is off.
 5. **Class prior** (:func:`learn_procedural_depth`, :func:`install_depth_net`): a net trained on
    procedural models only (another seed than the network's collection) serves any network of its
    class; the package ships one for the car (:func:`packaged_prior`), which ``vvn demo`` uses. A
@@ -37,7 +46,8 @@ Chosen on the procedural tuning car (docs/fidelity.md section 2j, session 10's d
 ``benchmarks/diag_depth_cnn.py``): 40 views per model, 12 epochs, W = 1. It helps where the class has
 many training models (procedural cars: acceptance Chamfer -29%, depth scale 0.99) and not where it
 has a few meshes (CAD sets) or thin parts (chairs), and a net trained on one class is useless on
-another: it is a setting, off by default.
+another. The automatic weight (docs/fidelity.md section 2m, chosen on the two procedural tuning
+cars) keeps most of the gain where the net is good and little of the harm where it is not.
 """
 
 from __future__ import annotations
@@ -52,13 +62,19 @@ import numpy as np
 
 from ..errors import VvnError
 
-__all__ = ["NET_FILE", "SIZE", "DepthMaps", "DepthNet", "box_input", "depth_maps", "training_views",
+__all__ = ["NET_FILE", "ERROR_FILE", "AUTO", "SIZE", "AutoDepth", "network_depth_error", "auto_depth_net", "auto_weight", "DepthMaps", "DepthNet", "box_input", "depth_maps", "training_views",
            "procedural_views", "train_depth_net", "forward", "predict_depth", "network_models", "learn_network_depth",
            "ensure_depth_net", "load_depth_net", "learn_procedural_depth", "packaged_prior", "install_depth_net", "depth_net_refusal",
            "check_unseen"]
 
 #: the trained net's file in a network directory
 NET_FILE = "depth_net.npz"
+#: the cache of :func:`network_depth_error` in a network directory
+ERROR_FILE = "depth_net_error.json"
+#: ``ReconstructionSettings.learned_depth``'s automatic weight (:func:`auto_weight`)
+AUTO = "auto"
+#: network images the automatic weight measures the net's error on
+ERROR_SAMPLE = 64
 #: side of the box-resampled input and output maps (a multiple of 8)
 SIZE = 64
 _LEVELS = ("e1", "e2", "e3", "e4")
@@ -573,3 +589,151 @@ def load_depth_net(net) -> DepthNet:
         _NETS.clear()
         _NETS[key] = dn
     return _NETS[key]
+
+
+# ---------------------------------------------------------------- the automatic weight
+
+@dataclass(frozen=True)
+class AutoDepth:
+    """What ``learned_depth = "auto"`` uses on a network (:func:`auto_depth_net`).
+
+    Attributes
+    ----------
+    net : the depth net, or None (off).
+    mse : its mean squared depth error on the network's images, in box heights squared (None: off).
+    source : where the net came from: ``"network"`` (NET/depth_net.npz), ``"prior"`` (the packaged
+        class prior) or ``""``.
+    why_off : why there is none ("" when there is).
+    """
+
+    net: DepthNet | None
+    mse: float | None
+    source: str = ""
+    why_off: str = ""
+
+
+def _sha256(path: Path) -> str:
+    import hashlib
+
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def network_depth_error(net_file: str | os.PathLike, net_dir: str | os.PathLike, sample: int = ERROR_SAMPLE,
+                        seed: int = 0) -> dict:
+    """The depth error of the net in ``net_file`` on ``sample`` images of the network in ``net_dir``
+    (drawn with ``seed`` among its collection's instances with truth: renders of the TRAINING models).
+
+    For every image: the net's map (:func:`forward`) against the true depth map (:func:`depth_maps`),
+    over the valid pixels, the error's median removed (depth has no origin). Returns ``{"mse": mean
+    squared error in box heights squared, "rms", "correlation": mean per-image correlation, "images",
+    "net_sha256"}``, cached in ``NET/depth_net_error.json`` by the net file's hash (written through a
+    temporary name; a read-only network is measured again each time). Raises when the network's
+    collection is missing or holds no truth (photographs).
+    """
+    import json
+
+    from ..collection import load_collection, read_manifest
+    from ..network.model import read_network_settings
+
+    net_dir = Path(net_dir)
+    sha = _sha256(Path(net_file))
+    cache = net_dir / ERROR_FILE
+    key = f"{sha}:{sample}:{seed}"
+    old = {}
+    if cache.is_file():
+        try:
+            old = json.loads(cache.read_text())
+        except (OSError, ValueError):
+            old = {}
+        if isinstance(old, dict) and isinstance(old.get(key), dict):
+            return old[key]
+    cdir = read_network_settings(net_dir).get("collection")
+    if not cdir or not Path(cdir).is_dir():
+        raise VvnError(f"{net_dir}: the network's collection {cdir!r} is missing (the learned depth's error is "
+                       "measured on its images)")
+    man = read_manifest(cdir)
+    ids = [e["id"] for e in man["instances"] if isinstance(e, dict) and e.get("truth")]
+    if not ids:
+        raise VvnError(f"{cdir}: no truth (the learned depth's error is measured on renders of the training models)")
+    rng = np.random.default_rng(seed)
+    pick = {ids[i] for i in rng.choice(len(ids), min(sample, len(ids)), replace=False)}
+    dn = DepthNet.load(net_file)
+    maps = depth_maps(load_collection(cdir, with_truth=True, ids=pick).instances, dn.size)
+    sq, cor = [], []
+    for x, d, v in zip(maps.x, maps.depth, maps.valid):
+        p = forward(dn, x)
+        e = (p - d)[v]
+        sq.append(float(np.mean((e - np.median(e)) ** 2)))
+        cor.append(float(np.corrcoef(p[v], d[v])[0, 1]) if v.sum() > 2 and np.std(d[v]) > 0 else float("nan"))
+    res = {"mse": float(np.mean(sq)), "rms": float(np.sqrt(np.mean(sq))), "correlation": float(np.nanmean(cor)),
+           "images": len(sq), "net_sha256": sha}
+    try:
+        tmp = cache.with_name(cache.name + f".{os.getpid()}.tmp")
+        tmp.write_text(json.dumps({**(old if isinstance(old, dict) else {}), key: res}, indent=1))
+        os.replace(tmp, cache)
+    except OSError:
+        pass
+    return res
+
+
+_AUTO: dict[str, AutoDepth] = {}
+
+
+def auto_depth_net(net, class_name: str | None = None) -> AutoDepth:
+    """The net and its error for ``learned_depth = "auto"`` on a stored network (read once per file
+    versions): ``NET/depth_net.npz`` when it may serve the network (:func:`depth_net_refusal`) and was
+    trained on none of its models, else the packaged prior of the network's class when it may serve;
+    its error on the network's images by :func:`network_depth_error`. Off (``net`` None, ``why_off``
+    says why) without a stored network, a net, or truth in the network's collection. ``class_name``:
+    default the network's ``settings["class"]``."""
+    path = getattr(net, "path", None)
+    if path is None:
+        return AutoDepth(None, None, "", "not a stored network")
+    own = Path(path) / NET_FILE
+    stamp = lambda f: f"{f}:{f.stat().st_mtime_ns}" if f.is_file() else f"{f}:-"  # noqa: E731
+    cls = class_name if class_name is not None else str(net.settings.get("class", ""))
+    prior = packaged_prior(cls) if cls else None
+    key = f"{Path(path).resolve()}|{stamp(own)}|{stamp(prior) if prior else '-'}"
+    if key in _AUTO:
+        return _AUTO[key]
+    chosen, source, why = None, "", "no learned depth for this network's class"
+    if own.is_file():
+        dn = DepthNet.load(own)
+        refusal = depth_net_refusal(dn, path)
+        if refusal is None and not dn.info.get("models"):
+            chosen, source = own, "network"
+        else:
+            why = (f"{own}: {refusal}" if refusal else f"{own} was trained on the network's own models (its "
+                   "error there cannot be measured out of sample; use --learned-depth W)")
+    if chosen is None and prior is not None:
+        refusal = depth_net_refusal(DepthNet.load(prior), path)
+        if refusal is None:
+            chosen, source = prior, "prior"
+        else:
+            why = f"the {cls} prior {refusal}"
+    out = AutoDepth(None, None, "", why)
+    if chosen is not None:
+        try:
+            err = network_depth_error(chosen, path)
+            out = AutoDepth(DepthNet.load(chosen), float(err["mse"]), source)
+        except VvnError as e:
+            out = AutoDepth(None, None, "", str(e))
+    _AUTO.clear()
+    _AUTO[key] = out
+    return out
+
+
+def auto_weight(predicted: np.ndarray, solved: np.ndarray, box_height: float, mse: float) -> float:
+    """The share of the way to the learned depth for one target: ``1 - mse / var(gap)`` clipped to
+    [0, 1], where gap (K,) = (``predicted`` - ``solved``) / ``box_height`` (pixels: the net's depth and
+    the reconstruction's at the target's points; NaN ignored) with its median removed, and ``mse``
+    the net's error on the network's images (:func:`network_depth_error`, box heights squared).
+
+    With independent errors of variances n (net) and r (reconstruction) var(gap) = n + r and the
+    best share is r / (n + r) = 1 - n / var(gap). 0 when fewer than 3 points or no gap."""
+    g = (np.asarray(predicted, np.float64) - np.asarray(solved, np.float64)) / float(box_height)
+    g = g[np.isfinite(g)]
+    if len(g) < 3:
+        return 0.0
+    var = float(np.mean((g - np.median(g)) ** 2))
+    return float(np.clip(1.0 - float(mse) / var, 0.0, 1.0)) if var > 0 else 0.0

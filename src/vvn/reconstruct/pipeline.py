@@ -65,6 +65,10 @@ class Reconstruction:
     settings : the settings used.
     class_name : the object class (decides the snapping default).
     held : points the silhouette hold moved into the target's mask (``settings.silhouette``).
+    learned_depth_weight : the share of the way the target points moved to the learned depth
+        (``settings.learned_depth``: the fixed share, or the automatic one; 0 when off).
+    learned_depth_source : the net that gave it: "network" (NET/depth_net.npz), "prior" (the
+        packaged class prior), or why the automatic learned depth was off ("" when not asked for).
     """
 
     points: np.ndarray
@@ -85,6 +89,8 @@ class Reconstruction:
     settings: ReconstructionSettings = field(default_factory=ReconstructionSettings)
     class_name: str = ""
     held: int = 0
+    learned_depth_weight: float = 0.0
+    learned_depth_source: str = ""
 
     def __post_init__(self) -> None:
         if self.image_index is None:
@@ -115,6 +121,7 @@ class Reconstruction:
             "iterations": self.iterations,
             "snapped": self.snapped,
             "silhouette_held_points": int(self.held),
+            "learned_depth": {"weight": float(self.learned_depth_weight), "source": self.learned_depth_source},
             "method": self.method,
             "class": self.class_name,
             "camera": self.camera.to_json(),
@@ -175,11 +182,13 @@ def reconstruct_from_alignment(
     method : a label stored in the result.
     mask : (H, W) bool mask of the (first) target image, or None: with ``settings.silhouette`` every
         point is then held inside it (:func:`hold_in_silhouette`); None leaves the points as solved.
-        ``settings.depth_transfer`` and ``settings.learned_depth`` need it too.
+        ``settings.depth_transfer`` and ``settings.learned_depth`` need it too (the automatic learned
+        depth is off without it).
     depth_bank : the network's :class:`vvn.reconstruct.depth_transfer.DepthBank` for
         ``settings.depth_transfer``; None reads ``NET/depth_bank.npz`` of the stored network.
-    depth_net : the network's :class:`vvn.reconstruct.learned_depth.DepthNet` for
-        ``settings.learned_depth``; None reads ``NET/depth_net.npz`` of the stored network.
+    depth_net : the network's :class:`vvn.reconstruct.learned_depth.DepthNet` for a fixed
+        ``settings.learned_depth``; None reads ``NET/depth_net.npz`` of the stored network. The
+        automatic one (``"auto"``) finds its own (:func:`vvn.reconstruct.learned_depth.auto_depth_net`).
 
     BLAS is limited to one thread meanwhile: every product here is small or thin, and BLAS threads
     only contend for the cores (see ``benchmarks/bench_reconstruct.py``).
@@ -299,15 +308,20 @@ def _reconstruct_from_alignment(net, alignment, image, settings, descriptors, cl
         pos[sel] = v.positions[vr.index[sel]] / scales[t] + offsets[t]
     image0 = np.asarray(images[0])
     m = None
-    if mask is not None and (settings.silhouette or settings.depth_transfer > 0 or settings.learned_depth > 0):
+    learned = settings.learned_depth_auto or settings.learned_depth_share > 0
+    if mask is not None and (settings.silhouette or settings.depth_transfer > 0 or learned):
         m = np.asarray(mask, bool)
         if m.shape != image0.shape[:2]:
             raise VvnError(f"mask shape {m.shape} differs from image shape {image0.shape[:2]}")
     if settings.depth_transfer > 0:
         pts, object_points = _transfer_depth(net, alignments[0], views, vr, pos, pts, object_points, cam_o,
                                              image0.shape[1], m, settings, depth_bank)
-    if settings.learned_depth > 0:
-        pts, object_points = _learned_depth(net, vr, views, pos, pts, object_points, cam_o, image0, m, settings, depth_net)
+    ld_weight, ld_source = 0.0, ""
+    if settings.learned_depth_auto and m is None:
+        ld_source = "off: no target mask"
+    elif learned:
+        pts, object_points, ld_weight, ld_source = _learned_depth(net, cls, vr, views, pos, pts, object_points, cam_o,
+                                                                  image0, m, settings, depth_net)
     held = 0
     if settings.silhouette and m is not None:
         pts, moved = hold_in_silhouette(pts, m)
@@ -347,6 +361,8 @@ def _reconstruct_from_alignment(net, alignment, image, settings, descriptors, cl
         settings=settings,
         class_name=cls,
         held=held,
+        learned_depth_weight=ld_weight,
+        learned_depth_source=ld_source,
     )
 
 
@@ -371,18 +387,32 @@ def _transfer_depth(net, alignment, views, vr, pos, pts, object_points, cam, wid
     return pts, object_points
 
 
-def _learned_depth(net, vr, views, pos, pts, object_points, cam, image, mask, settings, depth_net):
+def _learned_depth(net, cls, vr, views, pos, pts, object_points, cam, image, mask, settings, depth_net):
     """``settings.learned_depth`` on the first image's target view (:mod:`vvn.reconstruct.learned_depth`),
-    its mirror points as ``settings.learned_depth_mirror`` says: (points, object points)."""
-    from .depth_transfer import fuse_depth
-    from .learned_depth import load_depth_net, predict_depth
+    its mirror points as ``settings.learned_depth_mirror`` says: (points, object points, the share
+    used, the net's source or why the automatic one was off)."""
+    from .depth_transfer import box_grid, fuse_depth
+    from .learned_depth import auto_depth_net, auto_weight, load_depth_net, predict_depth
 
     if mask is None:
         raise VvnError("the learned depth needs the target's mask")
-    dn = load_depth_net(net) if depth_net is None else depth_net
     target = vr.view == 0
-    z = np.full(int(vr.index[target].max()) + 1 if target.any() else 0, np.nan)
+    if settings.learned_depth_auto:
+        auto = auto_depth_net(net, cls)
+        if auto.net is None:
+            return pts, object_points, 0.0, f"off: {auto.why_off}"
+        dn, source = auto.net, auto.source
+    else:
+        dn, source = (load_depth_net(net) if depth_net is None else depth_net), "network"
+    if not target.any():
+        return pts, object_points, 0.0, source
+    z = np.full(int(vr.index[target].max()) + 1, np.nan)
     z[vr.index[target]] = predict_depth(dn, image, mask, pos[target])
+    if settings.learned_depth_auto:
+        _, _, (_, y0, _, y1) = box_grid(mask, dn.size)
+        weight = auto_weight(z[vr.index[target]], pts[target, 2], y1 - y0, auto.mse)
+    else:
+        weight = settings.learned_depth_share
     mode = settings.learned_depth_mirror
     has_mirror = len(views) > 1 and views[1].mirror_of == 0
     px, mirror = pos, None
@@ -390,12 +420,13 @@ def _learned_depth(net, vr, views, pos, pts, object_points, cam, image, mask, se
         mirror = vr.view == 1
         px = pos.copy()
         px[mirror, 0] = image.shape[1] - 1 - px[mirror, 0]  # the target pixel each was mirrored from
-    pts, object_points, _ = fuse_depth(pts, object_points, cam, target, vr.index, z, float(settings.learned_depth),
-                                       px, mirror)
+    if weight <= 0:
+        return pts, object_points, 0.0, source
+    pts, object_points, _ = fuse_depth(pts, object_points, cam, target, vr.index, z, float(weight), px, mirror)
     if mode == "reflect" and has_mirror:
         object_points = symmetric_hidden_side(object_points, vr.view, vr.index, views[:2])
         pts = cam.to_camera_frame(object_points)
-    return pts, object_points
+    return pts, object_points, float(weight), source
 
 
 _EDGE_CACHE: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}

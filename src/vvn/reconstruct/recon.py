@@ -82,6 +82,7 @@ NO_SNAPPING_CLASSES = ("aeroplane", "bicycle")
 #: Solvers of :func:`solve_views`.
 SOLVERS = ("anchored", "factorize")
 LEARNED_DEPTH_MIRROR = ("solved", "follow", "reflect")  # ReconstructionSettings.learned_depth_mirror
+LEARNED_DEPTH_AUTO = "auto"  # ReconstructionSettings.learned_depth: the share chosen per target
 
 #: The ablation methods of the evaluation; "flat" puts the target's points on one depth plane;
 #: "snapping" forces xy-snapping on (differs from "full" only for aeroplane and bicycle).
@@ -167,13 +168,18 @@ class ReconstructionSettings:
     depth_transfer_pose : degrees; exemplars are chosen among the network objects within this
         viewpoint difference of the target (the nearest ``depth_transfer_k`` when fewer are).
     learned_depth : beyond the paper: the share in [0, 1] of the way each target point moves, along
-        the target camera's axis, towards the depth a U-Net trained on renders of the network's
-        TRAINING models predicts from the target's image and mask (:mod:`vvn.reconstruct.learned_depth`;
-        the mirror points as ``learned_depth_mirror`` says). Needs ``NET/depth_net.npz`` (``vvn network learn-depth``:
-        procedural or CAD collections, PyTorch to train; inference is NumPy) and the target's mask.
-        0 = off (default). 1 on the procedural tuning car (docs/fidelity.md section 2j): Chamfer -22%;
-        no help on chairs, on CAD sets with a few meshes nor across classes: not a default. Applied
-        after ``depth_transfer`` when both are set.
+        the target camera's axis, towards the depth a U-Net trained on renders of procedural or of the
+        network's TRAINING models predicts from the target's image and mask (:mod:`vvn.reconstruct.learned_depth`;
+        the mirror points as ``learned_depth_mirror`` says), or ``"auto"`` (default, session 13): the
+        share chosen per target by the two estimates' errors, ``1 - n / var(gap)``, with n the net's
+        error on the network's own images (:func:`vvn.reconstruct.learned_depth.auto_weight`), from
+        ``NET/depth_net.npz`` when it saw none of the network's models, else the packaged class
+        prior (cars); off without one, without truth in the network's collection, or without the
+        target's mask (``Reconstruction.learned_depth_source`` says). A fixed share > 0 needs
+        ``NET/depth_net.npz`` (``vvn network learn-depth``: PyTorch to train, inference is NumPy) and the
+        mask; 0 = off. On the procedural tuning cars (docs/fidelity.md section 2m) auto lowers Chamfer
+        by 24% and 10% (a fixed 1: 27%, 16%); where the net is poor (CAD cars) it stays near 0.
+        Applied after ``depth_transfer`` when both are set.
     learned_depth_mirror : what the mirror points do under ``learned_depth``: "solved" (default: they
         stay as the factorization left them), "follow" (each moves as the target point nearest its
         source pixel, mirrored, as under ``depth_transfer``) or "reflect" (each is replaced by the
@@ -215,7 +221,7 @@ class ReconstructionSettings:
     depth_transfer: float = 0.0
     depth_transfer_k: int = 5
     depth_transfer_pose: float = 30.0
-    learned_depth: float = 0.0
+    learned_depth: float | str = "auto"
     learned_depth_mirror: str = "solved"
     mirror: bool = True
     solver: str = "anchored"
@@ -255,8 +261,14 @@ class ReconstructionSettings:
             raise VvnError(f"depth_transfer_k setting must be an integer >= 1, got {self.depth_transfer_k!r}")
         if not (0 < self.depth_transfer_pose <= 180):
             raise VvnError(f"depth_transfer_pose setting must be in (0, 180] degrees, got {self.depth_transfer_pose!r}")
-        if not (np.isfinite(self.learned_depth) and 0 <= self.learned_depth <= 1):
-            raise VvnError(f"learned_depth setting must be in [0, 1], got {self.learned_depth!r}")
+        if self.learned_depth != LEARNED_DEPTH_AUTO:
+            try:
+                ok = not isinstance(self.learned_depth, (bool, str)) and 0 <= float(self.learned_depth) <= 1
+            except (TypeError, ValueError):
+                ok = False
+            if not ok:
+                raise VvnError(f"learned_depth setting must be 'auto' or in [0, 1], got {self.learned_depth!r}")
+            object.__setattr__(self, "learned_depth", float(self.learned_depth))
         if self.learned_depth_mirror not in LEARNED_DEPTH_MIRROR:
             raise VvnError(f"learned_depth_mirror setting must be one of {', '.join(LEARNED_DEPTH_MIRROR)}, "
                            f"got {self.learned_depth_mirror!r}")
@@ -266,6 +278,16 @@ class ReconstructionSettings:
             raise VvnError(f"solver setting must be one of {', '.join(SOLVERS)}, got {self.solver!r}")
         if self.robust_scale is not None and not (np.isfinite(self.robust_scale) and self.robust_scale > 0):
             raise VvnError(f"robust_scale setting must be > 0 or None, got {self.robust_scale!r}")
+
+    @property
+    def learned_depth_auto(self) -> bool:
+        """Whether the learned depth's share is chosen per target (``learned_depth == "auto"``)."""
+        return self.learned_depth == LEARNED_DEPTH_AUTO
+
+    @property
+    def learned_depth_share(self) -> float:
+        """The fixed share of the learned depth (0 when off or automatic)."""
+        return 0.0 if self.learned_depth_auto else float(self.learned_depth)
 
     def snap(self, class_name: str | None) -> bool:
         """Whether to xy-snap for this class."""

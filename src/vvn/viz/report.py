@@ -345,16 +345,20 @@ def demo_report(out: str | os.PathLike, summary: Mapping[str, Any], *, camera_er
     rep.section("Reconstructions")
     if summary.get("learned_depth"):
         rep.mapping_table(summary["learned_depth"], "The learned depth (beyond the paper): each target point moved "
-                                                    "'weight' of the way to the depth of the packaged class prior, a "
+                                                    "a share of the way to the depth of the packaged class prior, a "
                                                     "U-Net trained on renders of procedural models of another seed "
-                                                    "(none of this collection's).")
+                                                    "(none of this collection's): 'auto' = per object, 1 - n / var(gap), "
+                                                    "n the prior's error on the network's images (network_error_rms, "
+                                                    "box heights), gap its depth minus the reconstruction's on the "
+                                                    "object (the share used: the table below).")
     rows = []
     for rec in summary.get("reconstructions", []):
         f, fl = rec.get("full", {}), rec.get("flat", {})
         rows.append((rec["instance"], rec.get("points"), f.get("chamfer"), fl.get("chamfer"), f.get("depth_error"),
-                     fl.get("depth_error")))
+                     fl.get("depth_error"), rec.get("learned_depth_weight")))
     if rows:
-        rep.table(("instance", "points", "chamfer", "chamfer (flat)", "depth error", "depth error (flat)"), rows,
+        rep.table(("instance", "points", "chamfer", "chamfer (flat)", "depth error", "depth error (flat)",
+                   "learned depth share"), rows,
                   "Shape error against the true visible surface, over the bounding-box diagonal (lower is better); "
                   "'flat' puts every point at the mean depth.")
     for rec in summary.get("reconstructions", []):

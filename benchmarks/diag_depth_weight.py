@@ -1,0 +1,97 @@
+"""Diagnostic (session 13): the learned depth's weight from its own error on the network's images.
+
+The learned depth and the reconstruction are two estimates of the target's visible depth. With
+independent errors of variance ``n`` (the net) and ``r`` (the reconstruction) the best share of the
+way to the net is ``r / (r + n)``. Neither is known at test time, but both can be had without the
+test's truth: ``n`` is the net's error on the NETWORK's images (renders of the training models,
+whose truth the method may use), and ``r + n`` is the variance of the gap between the two
+estimates on the target itself, so ``W = 1 - n / var(gap)``, clipped to [0, 1], per target.
+
+This patches :func:`vvn.reconstruct.pipeline._learned_depth` to use that weight and runs ``vvn eval
+recon`` (``--learned-depth 1``) on an existing evaluation directory whose network holds a net
+(``NET/depth_net.npz``) trained on none of its models (a class prior).
+
+Usage::
+
+    .venv/bin/python benchmarks/diag_depth_weight.py out/fid/tune-car40 --out out/s5/or-car
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import replace
+
+import numpy as np
+
+
+def main() -> None:
+    from vvn.cli import main as cli_main
+    from vvn.collection import load_collection
+    from vvn.network.model import read_network_settings
+    from vvn.reconstruct import learned_depth as ld
+    from vvn.reconstruct import pipeline
+    from vvn.reconstruct.depth_transfer import box_grid
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("collection")
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--sample", type=int, default=64)
+    ap.add_argument("--json", default=None)
+    ap.add_argument("--rule", choices=("ivar", "better"), default="ivar",
+                    help="ivar: W = 1 - n / var(gap); better: W = 1 when the net's error is the smaller (var(gap) > 2 n), else 0")
+    a = ap.parse_args()
+    net_dir = f"{a.out}/net"
+    dn = ld.DepthNet.load(f"{net_dir}/{ld.NET_FILE}")
+    col = load_collection(read_network_settings(net_dir)["collection"], with_truth=True)
+    rng = np.random.default_rng(0)
+    pick = rng.choice(len(col.instances), min(a.sample, len(col.instances)), replace=False)
+    maps = ld.depth_maps([col.instances[i] for i in sorted(pick)], dn.size)
+    errs = []
+    for x, d, v in zip(maps.x, maps.depth, maps.valid):
+        e = (ld.forward(dn, x) - d)[v]
+        errs.append(np.mean((e - np.median(e)) ** 2))
+    noise = float(np.mean(errs))
+    print(f"net error on {len(errs)} network images: rms {np.sqrt(noise):.4f} box heights", file=sys.stderr)
+    weights = []
+    orig = pipeline._learned_depth
+
+    def patched(net, vr, views, pos, pts, object_points, cam, image, mask, settings, depth_net):
+        target = vr.view == 0
+        z = ld.predict_depth(ld.load_depth_net(net) if depth_net is None else depth_net, image, mask, pos[target])
+        _, _, (x0, y0, x1, y1) = box_grid(mask, dn.size)
+        gap = (z - pts[target, 2]) / (y1 - y0)
+        gap = gap[np.isfinite(gap)]
+        var = float(np.mean((gap - np.median(gap)) ** 2))
+        w = float(np.clip(1 - noise / var, 0, 1)) if var > 0 else 0.0
+        if a.rule == "better":
+            w = float(var > 2 * noise)
+        weights.append(w)
+        return orig(net, vr, views, pos, pts, object_points, cam, image, mask, replace(settings, learned_depth=w),
+                    depth_net)
+
+    pipeline._learned_depth = patched
+    sys.argv = ["vvn", "eval", "recon", a.collection, "--out", a.out, "--methods", "full", "--learned-depth", "1",
+                "--overwrite", "--json", "-q", "--workers", "1"]
+    import contextlib
+    import io
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        try:
+            cli_main()
+        except SystemExit:
+            pass
+    rep = json.loads(buf.getvalue())
+    m = rep["methods"]["full"] if "methods" in rep else rep
+    out = {"rule": a.rule, "noise_rms": np.sqrt(noise), "weights": weights, "mean_weight": float(np.mean(weights)),
+           "chamfer": m.get("chamfer"), "depth_scale": m.get("depth_scale"), "rotation_deg": m.get("rotation_deg")}
+    print(json.dumps(out, indent=1))
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump({"summary": out, "report": rep}, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
