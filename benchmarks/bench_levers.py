@@ -114,12 +114,19 @@ VARIANTS = {k: (v if k == "default" or "anchor_targets" in v else {"anchor_targe
 
 def reconstruction_base(text: str) -> dict:
     """ReconstructionSettings keywords from ``key=value,...`` (``none`` for None; numbers as floats,
-    ``true``/``false`` for booleans): the base every variant is applied over (``--base``)."""
+    ``true``/``false`` for booleans, anything else a string: ``learned_depth=auto``): the base every
+    variant is applied over (``--base``; ``learned_depth=0`` gives the defaults before session 13)."""
     out = {}
     for item in filter(None, text.split(",")):
         k, v = item.split("=", 1)
         low = v.strip().lower()
-        out[k] = None if low == "none" else True if low == "true" else False if low == "false" else float(v)
+        if low in ("none", "true", "false"):
+            out[k] = {"none": None, "true": True, "false": False}[low]
+            continue
+        try:
+            out[k] = float(v)
+        except ValueError:
+            out[k] = v.strip()
     return out
 
 

@@ -9,11 +9,13 @@ match), session 6-8's (robust scale 2 px, the cheapest 75% of the matches, no si
 (session 9: the points held in the mask), today's docked and anchored with the TRUE test camera
 instead of the keypoint-estimated one (ORACLE, ``--true-camera``), and today's with depth transfer
 from the training exemplars (``--depth-transfer W``, session 10: the TRAINING objects' true depth,
-stored with the network; opt-in), and today's with the learned depth (``--learned-depth W``, session
-11: the U-Net of :mod:`vvn.reconstruct.learned_depth`, trained on new renders of the demo network's
-TRAINING models when the network has none, PyTorch; opt-in). For each it renders the truth
+stored with the network; opt-in), and today's with the learned depth at a fixed share (``--learned-depth W``,
+sessions 11-12: the U-Net of :mod:`vvn.reconstruct.learned_depth`, the packaged class prior installed
+in the demo's network when it has no net). For each it renders the truth
 (the same grid points at their true surface points, after the scale and translation fit of the
-evaluation), then each reconstruction, from the side (azimuth 90) and from above (elevation 90);
+evaluation), then each reconstruction (the columns up to session 12 without the learned depth; the
+last, "today", the defaults since session 13: the learned depth of the packaged prior at the
+automatic weight), from the side (azimuth 90) and from above (elevation 90);
 blue are the image's points, red the mirror's.
 
 Usage::
@@ -59,7 +61,8 @@ def main() -> None:
     ap.add_argument("--learned-depth-mirror", default="solved", metavar="MODES",
                     help="with --learned-depth: one column per mirror mode (comma-separated: solved, follow, reflect)")
     a = ap.parse_args()
-    loose = ReconstructionSettings(robust_scale=10.0, match_quantile=None, silhouette=False)  # before session 6
+    off = {"learned_depth": 0.0}  # the columns before session 13: no learned depth
+    loose = ReconstructionSettings(robust_scale=10.0, match_quantile=None, silhouette=False, **off)  # before session 6
     runs = {"paper": DemoSettings(build=BuildSettings(prior="tps"), dock=DockSettings(prior="box"), reconstruction=loose),
             "depth": DemoSettings()}
     dirs = {}
@@ -70,10 +73,10 @@ def main() -> None:
         dirs[name] = d
     # (label, network run, reconstruction settings, dock with the true camera)
     columns = [("paper's priors", "paper", loose, False), ("depth priors", "depth", loose, False),
-               ("session 6-8", "depth", ReconstructionSettings(silhouette=False), False),
-               ("today", "depth", ReconstructionSettings(), False)]
+               ("session 6-8", "depth", ReconstructionSettings(silhouette=False, **off), False),
+               ("session 9-12", "depth", ReconstructionSettings(**off), False)]
     if a.true_camera:
-        columns.append(("today, true camera", "depth", ReconstructionSettings(), True))
+        columns.append(("session 9-12, true camera", "depth", ReconstructionSettings(**off), True))
     if a.depth_transfer is not None:
         from vvn.network.model import read_network_settings
         from vvn.reconstruct.depth_transfer import BANK_FILE, write_depth_bank
@@ -82,15 +85,18 @@ def main() -> None:
         if not (net_dir / BANK_FILE).exists():  # a run from before session 10: its training truth's bank
             write_depth_bank(net_dir, read_network_settings(net_dir)["collection"])
         columns.append((f"depth transfer {a.depth_transfer:g}", "depth",
-                        ReconstructionSettings(depth_transfer=a.depth_transfer), False))
+                        ReconstructionSettings(depth_transfer=a.depth_transfer, **off), False))
     if a.learned_depth is not None:
-        from vvn.reconstruct.learned_depth import ensure_depth_net
+        from vvn.reconstruct.learned_depth import NET_FILE, install_depth_net, packaged_prior
 
-        ensure_depth_net(dirs["depth"] / "network")
+        net_dir = dirs["depth"] / "network"
+        if not (net_dir / NET_FILE).exists():  # the packaged prior, as `vvn demo --learned-depth W` installs it
+            install_depth_net(net_dir, packaged_prior(runs["depth"].class_name))
         for mode in [m.strip() for m in a.learned_depth_mirror.split(",") if m.strip()]:
             label = f"learned depth {a.learned_depth:g}" + ("" if mode == "solved" else f", mirror {mode}")
             columns.append((label, "depth", ReconstructionSettings(learned_depth=a.learned_depth,
                                                                    learned_depth_mirror=mode), False))
+    columns.append(("today (learned depth auto)", "depth", ReconstructionSettings(), False))
     col = load_collection(dirs["depth"] / "collection")
     summary = json.loads((dirs["depth"] / "summary.json").read_text())
     aligners = {name: Aligner(d / "network", runs[name].dock) for name, d in dirs.items()}
@@ -107,7 +113,8 @@ def main() -> None:
             rec = reconstruct_from_alignment(aligner.network, al, inst.image, st, descriptors=descs,
                                              class_name=col.class_name, mask=inst.mask)
             sc = score_reconstruction(rec, inst.truth)
-            out[label][iid] = {"chamfer": sc.chamfer, "rotation_deg": sc.rotation_deg, "depth_scale": sc.depth_scale}
+            out[label][iid] = {"chamfer": sc.chamfer, "rotation_deg": sc.rotation_deg, "depth_scale": sc.depth_scale,
+                               "learned_depth_weight": rec.learned_depth_weight}
             pts, mirror, target = rec.points, rec.mirror, rec.target
             tru = true_points(rec.positions, mirror, inst.truth)
             ok = np.isfinite(tru).all(1) & np.isfinite(pts).all(1)

@@ -26,11 +26,18 @@ def test_demo_runs_the_whole_pipeline(tmp_path):
     page = (out / "report.html").read_text()
     assert page.count("vvn-viewer-") >= 2 and "Match colours" in page and "<script src" not in page
     assert len(list(out.glob("alignment_*.png"))) == 2
-    # the packaged class prior of the learned depth serves the demo's network (no model of the demo's)
-    assert s["learned_depth"]["weight"] == 1.0 and s["learned_depth"]["procedural_seed"] == 1011
-    assert (out / "network" / "depth_net.npz").exists()
-    assert all(rec["settings"]["learned_depth"] == 1.0
-               for rec in (json.loads(Path(r["files"]["json"]).read_text()) for r in s["reconstructions"]))
+    # the library's default: the automatic learned depth with the packaged class prior (no model of
+    # the demo's), weighed by its error on the demo's network images; nothing installed in the network
+    ld = s["learned_depth"]
+    assert ld["weight"] == "auto" and ld["source"] == "prior" and ld["procedural_seed"] == 1011
+    assert 0 < ld["network_error_rms"] < 0.2, ld
+    assert not (out / "network" / "depth_net.npz").exists() and (out / "network" / "depth_net_error.json").exists()
+    recs = [json.loads(Path(r["files"]["json"]).read_text()) for r in s["reconstructions"]]
+    assert all(rec["settings"]["learned_depth"] == "auto" for rec in recs)
+    assert all(rec["learned_depth"]["weight"] == r["learned_depth_weight"] and rec["learned_depth"]["source"] == "prior"
+               for rec, r in zip(recs, s["reconstructions"]))
+    assert any(r["learned_depth_weight"] > 0 for r in s["reconstructions"])
+    assert "learned depth share" in page
     # refuses to overwrite without --overwrite, as a one-line user error
     r2 = CliRunner().invoke(main, ["demo", "--out", str(out), "--instances", "30"])
     assert r2.exit_code == 2 and "already exists" in r2.output
@@ -48,9 +55,18 @@ def test_demo_refuses_to_delete_a_foreign_folder(tmp_path):
 
 
 def test_demo_of_a_class_without_a_packaged_prior_goes_without_the_learned_depth(tmp_path):
-    from vvn.demo import DemoSettings, _install_depth_prior
+    from types import SimpleNamespace as NS
 
-    summary, logs = {}, []
-    rs = _install_depth_prior(tmp_path, DemoSettings(class_name="chair"), summary, logs.append)
+    from vvn.demo import DemoSettings, _auto_depth_summary, _install_depth_prior
+    from vvn.reconstruct import ReconstructionSettings
+
+    summary, logs = {}, []  # a fixed share: the prior would be installed; there is none for chairs
+    rs = _install_depth_prior(tmp_path, DemoSettings(class_name="chair",
+                                                     reconstruction=ReconstructionSettings(learned_depth=1.0)),
+                              summary, logs.append)
     assert rs.learned_depth == 0.0 and "'chair'" in summary["learned_depth"]["why_off"]
     assert any("learned depth off" in m for m in logs) and not (tmp_path / "depth_net.npz").exists()
+    summary, logs = {}, []  # the default (auto): off, and the summary says why
+    _auto_depth_summary(NS(path=tmp_path, settings={"class": "chair"}), summary, logs.append)
+    assert summary["learned_depth"]["weight"] == "auto" and "class" in summary["learned_depth"]["why_off"]
+    assert any("learned depth off" in m for m in logs)

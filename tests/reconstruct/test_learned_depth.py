@@ -450,3 +450,107 @@ def test_a_separate_test_collection_the_net_was_trained_on_is_refused():
         ld.check_unseen(dn, col("procedural", 1011, "car000"), "T")
     with pytest.raises(VvnError, match="T: .*car01"):
         ld.check_unseen(dn, col("cad", 0, "car01", "car02"), "T")
+
+
+# ---------------------------------------------------------------- the automatic weight (session 13)
+
+def test_auto_weight_is_the_reconstructions_share_of_the_gap_variance():
+    """W = 1 - n / var(gap): the gap (net - reconstruction, over the box height, median removed) has
+    variance n + r when the errors are independent, and r / (n + r) is the best share."""
+    solved = np.array([10.0, 10.0, 10.0, 10.0, 10.0, np.nan])
+    pred = solved + np.array([-4.0, -2.0, 0.0, 2.0, 4.0, 1.0])  # over box height 2: -2..2, mean square 2
+    assert ld.auto_weight(pred, solved, 2.0, 0.5) == pytest.approx(0.75)
+    assert ld.auto_weight(pred + 7.0, solved, 2.0, 0.5) == pytest.approx(0.75)  # the offset does not count
+    assert ld.auto_weight(pred, solved, 2.0, 2.0) == 0.0  # the net as poor as the gap: off
+    assert ld.auto_weight(pred, solved, 2.0, 0.0) == 1.0  # a perfect net: all the way
+    assert ld.auto_weight(solved + 3.0, solved, 2.0, 0.1) == 0.0  # no gap: nothing to move
+    assert ld.auto_weight(pred[:2], solved[:2], 2.0, 0.1) == 0.0  # too few points
+
+
+def test_the_automatic_learned_depth_uses_the_prior_weighed_by_its_error_on_the_network(tmp_path):
+    """The default (``learned_depth="auto"``): on a car network without a net of its own the packaged
+    prior, its error measured on the network's images (cached), each target's share in [0, 1]
+    reported; a net trained on the network's own models is passed over (its error there would be in
+    sample); a class without a prior, or a collection without truth, goes without it and says why."""
+    import shutil
+    from types import SimpleNamespace as NS
+
+    from click.testing import CliRunner
+
+    from vvn.cli import main
+    from vvn.collection import save_collection
+    from vvn.network.model import load_network
+    from vvn.sources.procedural import make_procedural_collection
+
+    assert ReconstructionSettings().learned_depth == "auto"
+    col = make_procedural_collection("car", 12, seed=4, progress=False)
+    c = save_collection(col, tmp_path / "C")
+    base = ["eval", "recon", str(c), "--k", "4", "--methods", "full", "--max-instances", "2", "-q", "--json"]
+    r = CliRunner().invoke(main, [*base, "--out", str(tmp_path / "R")])
+    assert r.exit_code == 0, r.output
+    rep = json.loads((tmp_path / "R" / "report.json").read_text())
+    assert rep["settings"]["learned_depth"] == "auto" and rep["learned_depth_source"] == {"full": ["prior"]}
+    w = [s["full"]["learned_depth_weight"] for s in rep["per_instance"].values()]
+    assert len(w) == 2 and all(0 <= v <= 1 for v in w) and max(w) > 0, w
+    net_dir = tmp_path / "R" / "net"
+    cache = json.loads((net_dir / ld.ERROR_FILE).read_text())
+    (key, err), = cache.items()
+    from vvn.collection import read_manifest
+
+    held = read_manifest(json.loads((net_dir / "settings.json").read_text())["collection"])["instances"]
+    assert err["images"] == min(ld.ERROR_SAMPLE, len(held)) and len(held) < len(col.instances)  # training images only
+    assert err["correlation"] > 0.9 and 0 < err["rms"] < 0.2, err  # procedural cars: the prior's own domain
+    # the cache is read, not recomputed
+    (net_dir / ld.ERROR_FILE).write_text(json.dumps({key: dict(err, mse=123.0)}))
+    assert ld.network_depth_error(ld.packaged_prior("car"), net_dir)["mse"] == 123.0
+    (net_dir / ld.ERROR_FILE).unlink()
+    assert ld.network_depth_error(ld.packaged_prior("car"), net_dir)["mse"] == pytest.approx(err["mse"])
+    net = load_network(net_dir, mmap=True, edges=False)
+    auto = ld.auto_depth_net(net)
+    assert auto.source == "prior" and auto.mse == pytest.approx(err["mse"])
+    # a net trained on the network's own models: passed over for the prior; one trained on none: used
+    prior = ld.DepthNet.load(ld.packaged_prior("car"))
+    models = ld.network_models(net_dir)[1]
+    ld.DepthNet(prior.params, prior.size, dict(prior.info, models=models[:2], procedural=0)).save(net_dir / ld.NET_FILE)
+    auto = ld.auto_depth_net(net)
+    assert auto.source == "prior"
+    shutil.copyfile(ld.packaged_prior("car"), net_dir / ld.NET_FILE)
+    assert ld.auto_depth_net(net).source == "network"
+    # no prior for the class
+    off = ld.auto_depth_net(NS(path=tmp_path / "nowhere", settings={"class": "chair"}))
+    assert off.net is None and "class" in off.why_off
+    assert ld.auto_depth_net(NS(path=None, settings={})).why_off == "not a stored network"
+    # a network whose collection holds no truth (photographs): off, and the reconstruction says why
+    bare = save_collection(col.subset([replace(i, truth=None) for i in col.instances]), tmp_path / "bare")
+    fake = tmp_path / "fake-net"
+    fake.mkdir()
+    st = json.loads((net_dir / "settings.json").read_text())
+    (fake / "settings.json").write_text(json.dumps(dict(st, collection=str(bare))))
+    off = ld.auto_depth_net(NS(path=fake, settings={"class": "car"}))
+    assert off.net is None and "no truth" in off.why_off, off
+    # a fixed share still asks for the network's own file
+    assert ReconstructionSettings(learned_depth=0.5).learned_depth_share == 0.5
+    assert ReconstructionSettings().learned_depth_share == 0.0 and ReconstructionSettings().learned_depth_auto
+    r = CliRunner().invoke(main, [*base, "--out", str(tmp_path / "bad"), "--learned-depth", "sometimes"])
+    assert r.exit_code == 2 and "auto" in r.output and not (tmp_path / "bad").exists()
+
+
+def test_the_automatic_learned_depth_steps_aside_for_a_test_collection_of_the_priors_seed(tmp_path):
+    """``vvn eval recon --test T`` with T procedural of the prior's seed (1011): its models are the
+    prior's training models, so the automatic learned depth is off (a fixed share is refused)."""
+    from click.testing import CliRunner
+
+    from vvn.cli import main
+    from vvn.collection import save_collection
+    from vvn.sources.procedural import make_procedural_collection
+
+    train = save_collection(make_procedural_collection("car", 10, seed=4, progress=False), tmp_path / "C")
+    tcol = make_procedural_collection("car", 2, seed=1011, progress=False)
+    test = save_collection(tcol.subset([replace(i, id=f"t{i.id}") for i in tcol.instances]), tmp_path / "T")
+    r = CliRunner().invoke(main, ["eval", "recon", str(train), "--test", str(test), "--k", "4", "--methods", "full",
+                                  "-q", "--json", "--out", str(tmp_path / "R")])
+    assert r.exit_code == 0, r.output
+    assert "seed 1011" in r.output and "learned depth is off" in r.output
+    rep = json.loads((tmp_path / "R" / "report.json").read_text())
+    assert rep["settings"]["learned_depth"] == 0.0
+    assert all(s["full"]["learned_depth_weight"] == 0 for s in rep["per_instance"].values())
