@@ -39,17 +39,30 @@ def main() -> None:
     ap.add_argument("--out", required=True)
     ap.add_argument("--sample", type=int, default=64)
     ap.add_argument("--json", default=None)
-    ap.add_argument("--rule", choices=("ivar", "better"), default="ivar",
-                    help="ivar: W = 1 - n / var(gap); better: W = 1 when the net's error is the smaller (var(gap) > 2 n), else 0")
+    ap.add_argument("--rule", choices=("ivar", "better", "local"), default="ivar",
+                    help="ivar: W = 1 - n / var(gap); better: W = 1 when the net's error is the smaller (var(gap) > 2 n), "
+                         "else 0; local: ivar with n over the --local network images nearest the target in rotation")
+    ap.add_argument("--local", type=int, default=16)
+    ap.add_argument("--test", default=None, help="a separate test collection (vvn eval recon --test)")
     a = ap.parse_args()
     net_dir = f"{a.out}/net"
-    dn = ld.DepthNet.load(f"{net_dir}/{ld.NET_FILE}")
+    from pathlib import Path
+
+    f = Path(net_dir) / ld.NET_FILE
+    if not f.exists():
+        ld.install_depth_net(net_dir, ld.packaged_prior("car"))
+    dn = ld.DepthNet.load(f)
     col = load_collection(read_network_settings(net_dir)["collection"], with_truth=True)
     rng = np.random.default_rng(0)
     pick = rng.choice(len(col.instances), min(a.sample, len(col.instances)), replace=False)
-    maps = ld.depth_maps([col.instances[i] for i in sorted(pick)], dn.size)
+    if a.rule == "local":
+        pick = np.arange(len(col.instances))
+    insts = [col.instances[i] for i in sorted(pick)]
+    rots = np.stack([i.camera.R for i in insts])
     errs = []
-    for x, d, v in zip(maps.x, maps.depth, maps.valid):
+    for inst in insts:
+        maps = ld.depth_maps([inst], dn.size)
+        x, d, v = maps.x[0], maps.depth[0], maps.valid[0]
         e = (ld.forward(dn, x) - d)[v]
         errs.append(np.mean((e - np.median(e)) ** 2))
     noise = float(np.mean(errs))
@@ -57,23 +70,29 @@ def main() -> None:
     weights = []
     orig = pipeline._learned_depth
 
-    def patched(net, vr, views, pos, pts, object_points, cam, image, mask, settings, depth_net):
+    def patched(net, cls, vr, views, pos, pts, object_points, cam, image, mask, settings, depth_net):
         target = vr.view == 0
         z = ld.predict_depth(ld.load_depth_net(net) if depth_net is None else depth_net, image, mask, pos[target])
         _, _, (x0, y0, x1, y1) = box_grid(mask, dn.size)
         gap = (z - pts[target, 2]) / (y1 - y0)
         gap = gap[np.isfinite(gap)]
         var = float(np.mean((gap - np.median(gap)) ** 2))
-        w = float(np.clip(1 - noise / var, 0, 1)) if var > 0 else 0.0
+        n_t = noise
+        if a.rule == "local":
+            from vvn.geometry.rotations import rotation_angle_deg
+
+            ang = rotation_angle_deg(rots @ cam.R.T)
+            n_t = float(np.mean(np.asarray(errs)[np.argsort(ang)[:a.local]]))
+        w = float(np.clip(1 - n_t / var, 0, 1)) if var > 0 else 0.0
         if a.rule == "better":
             w = float(var > 2 * noise)
         weights.append(w)
-        return orig(net, vr, views, pos, pts, object_points, cam, image, mask, replace(settings, learned_depth=w),
+        return orig(net, cls, vr, views, pos, pts, object_points, cam, image, mask, replace(settings, learned_depth=w),
                     depth_net)
 
     pipeline._learned_depth = patched
     sys.argv = ["vvn", "eval", "recon", a.collection, "--out", a.out, "--methods", "full", "--learned-depth", "1",
-                "--overwrite", "--json", "-q", "--workers", "1"]
+                "--overwrite", "--json", "-q", "--workers", "1"] + (["--test", a.test] if a.test else [])
     import contextlib
     import io
 

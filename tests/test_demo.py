@@ -30,7 +30,7 @@ def test_demo_runs_the_whole_pipeline(tmp_path):
     # the demo's), weighed by its error on the demo's network images; nothing installed in the network
     ld = s["learned_depth"]
     assert ld["weight"] == "auto" and ld["source"] == "prior" and ld["procedural_seed"] == 1011
-    assert 0 < ld["network_error_rms"] < 0.2, ld
+    assert 0 < ld["network_error_rms"] < 0.2 and ld["network_error_correlation"] > 0.9, ld
     assert not (out / "network" / "depth_net.npz").exists() and (out / "network" / "depth_net_error.json").exists()
     recs = [json.loads(Path(r["files"]["json"]).read_text()) for r in s["reconstructions"]]
     assert all(rec["settings"]["learned_depth"] == "auto" for rec in recs)

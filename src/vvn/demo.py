@@ -176,12 +176,14 @@ def _auto_depth_summary(net, summary: dict, log) -> None:
     from .reconstruct.learned_depth import auto_depth_net
 
     auto = auto_depth_net(net)
+    err = {} if auto.error is None else {"network_error_rms": auto.error["rms"],
+                                         "network_error_correlation": auto.error["correlation"]}
     if auto.net is None:
         log(f"      learned depth off: {auto.why_off}")
-        summary["learned_depth"] = {"weight": "auto", "why_off": auto.why_off}
+        summary["learned_depth"] = {"weight": "auto", "why_off": auto.why_off, **err}
         return
     info = auto.net.info
-    summary["learned_depth"] = {"weight": "auto", "source": auto.source, "network_error_rms": float(np.sqrt(auto.mse)),
+    summary["learned_depth"] = {"weight": "auto", "source": auto.source, **err,
                                 **{k: info.get(k) for k in ("class", "procedural", "procedural_seed", "views", "epochs")}}
     log(f"      learned depth auto: the {'packaged prior' if auto.source == 'prior' else 'network net'} "
         f"({info.get('procedural')} procedural {info.get('class')} models of seed {info.get('procedural_seed')}, none "

@@ -507,7 +507,15 @@ def test_the_automatic_learned_depth_uses_the_prior_weighed_by_its_error_on_the_
     assert ld.network_depth_error(ld.packaged_prior("car"), net_dir)["mse"] == pytest.approx(err["mse"])
     net = load_network(net_dir, mmap=True, edges=False)
     auto = ld.auto_depth_net(net)
-    assert auto.source == "prior" and auto.mse == pytest.approx(err["mse"])
+    assert auto.source == "prior" and auto.mse == pytest.approx(err["mse"]) and auto.error == err
+    # a net out of its domain (its depth correlates < AUTO_MIN_CORRELATION with the network's truth): off
+    low = dict(err, correlation=ld.AUTO_MIN_CORRELATION - 0.01)
+    (net_dir / ld.ERROR_FILE).write_text(json.dumps({key: low}))
+    ld._AUTO.clear()
+    off = ld.auto_depth_net(net)
+    assert off.net is None and "correlates 0.89" in off.why_off and off.error["correlation"] == low["correlation"]
+    (net_dir / ld.ERROR_FILE).write_text(json.dumps({key: err}))
+    ld._AUTO.clear()
     # a net trained on the network's own models: passed over for the prior; one trained on none: used
     prior = ld.DepthNet.load(ld.packaged_prior("car"))
     models = ld.network_models(net_dir)[1]
@@ -528,6 +536,9 @@ def test_the_automatic_learned_depth_uses_the_prior_weighed_by_its_error_on_the_
     (fake / "settings.json").write_text(json.dumps(dict(st, collection=str(bare))))
     off = ld.auto_depth_net(NS(path=fake, settings={"class": "car"}))
     assert off.net is None and "no truth" in off.why_off, off
+    (fake / "settings.json").write_text(json.dumps(dict(st, collection=str(tmp_path / "moved"))))  # gone: off, no error
+    off = ld.auto_depth_net(NS(path=fake, settings={"class": "car"}))
+    assert off.net is None and "missing" in off.why_off, off
     # a fixed share still asks for the network's own file
     assert ReconstructionSettings(learned_depth=0.5).learned_depth_share == 0.5
     assert ReconstructionSettings().learned_depth_share == 0.0 and ReconstructionSettings().learned_depth_auto

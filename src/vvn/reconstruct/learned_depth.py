@@ -33,11 +33,13 @@ models:
    var(gap) the variance of the gap between the net's depth and the reconstruction's on the target
    itself (their errors' variances add when independent). The net is the network's
    ``depth_net.npz`` when it was trained on none of the network's models (its error there is then
-   measured out of sample), else the class prior (:func:`auto_depth_net`); without either, or
-   without truth in the network's collection (photographs), the learned depth is off.
+   measured out of sample), else the class prior (:func:`auto_depth_net`); without either, without
+   truth in the network's collection (photographs), or when the net's depth correlates less than
+   ``AUTO_MIN_CORRELATION`` (0.9) with the truth on the network's images (out of its domain: there
+   its errors follow the reconstruction's and any share hurts, as on the CAD cars), it is off.
 5. **Class prior** (:func:`learn_procedural_depth`, :func:`install_depth_net`): a net trained on
    procedural models only (another seed than the network's collection) serves any network of its
-   class; the package ships one for the car (:func:`packaged_prior`), which ``vvn demo`` uses. A
+   class; the package ships one for the car (:func:`packaged_prior`), which the automatic weight uses. A
    net serves a network when it was trained on the network's class, on none but its models and on
    no procedural model of its collection's seed (:func:`depth_net_refusal`): the network's
    collection holds no test model.
@@ -46,8 +48,9 @@ Chosen on the procedural tuning car (docs/fidelity.md section 2j, session 10's d
 ``benchmarks/diag_depth_cnn.py``): 40 views per model, 12 epochs, W = 1. It helps where the class has
 many training models (procedural cars: acceptance Chamfer -29%, depth scale 0.99) and not where it
 has a few meshes (CAD sets) or thin parts (chairs), and a net trained on one class is useless on
-another. The automatic weight (docs/fidelity.md section 2m, chosen on the two procedural tuning
-cars) keeps most of the gain where the net is good and little of the harm where it is not.
+another. The automatic weight (the default since session 13; docs/fidelity.md section 2m, chosen on
+the two procedural tuning cars and a CAD tuning car) keeps most of the gain where the net is good,
+and its gate keeps it off where the net is out of its domain.
 """
 
 from __future__ import annotations
@@ -62,7 +65,8 @@ import numpy as np
 
 from ..errors import VvnError
 
-__all__ = ["NET_FILE", "ERROR_FILE", "AUTO", "SIZE", "AutoDepth", "network_depth_error", "auto_depth_net", "auto_weight", "DepthMaps", "DepthNet", "box_input", "depth_maps", "training_views",
+__all__ = ["NET_FILE", "ERROR_FILE", "AUTO", "AUTO_MIN_CORRELATION", "SIZE", "AutoDepth", "network_depth_error",
+           "auto_depth_net", "auto_weight", "DepthMaps", "DepthNet", "box_input", "depth_maps", "training_views",
            "procedural_views", "train_depth_net", "forward", "predict_depth", "network_models", "learn_network_depth",
            "ensure_depth_net", "load_depth_net", "learn_procedural_depth", "packaged_prior", "install_depth_net", "depth_net_refusal",
            "check_unseen"]
@@ -75,6 +79,11 @@ ERROR_FILE = "depth_net_error.json"
 AUTO = "auto"
 #: network images the automatic weight measures the net's error on
 ERROR_SAMPLE = 64
+#: the automatic weight is used only for a net whose depth correlates at least this much with the
+#: truth on the network's images (mean per image); chosen on the three tuning sets (docs/fidelity.md
+#: section 2m: the procedural tuning cars 0.98 and 0.99 on, the CAD tuning car 0.76 off; any value
+#: in (0.77, 0.98) chooses the same)
+AUTO_MIN_CORRELATION = 0.9
 #: side of the box-resampled input and output maps (a multiple of 8)
 SIZE = 64
 _LEVELS = ("e1", "e2", "e3", "e4")
@@ -604,12 +613,15 @@ class AutoDepth:
     source : where the net came from: ``"network"`` (NET/depth_net.npz), ``"prior"`` (the packaged
         class prior) or ``""``.
     why_off : why there is none ("" when there is).
+    error : :func:`network_depth_error` of the net considered (also when its correlation kept it off),
+        or None.
     """
 
     net: DepthNet | None
     mse: float | None
     source: str = ""
     why_off: str = ""
+    error: dict | None = None
 
 
 def _sha256(path: Path) -> str:
@@ -684,7 +696,8 @@ def auto_depth_net(net, class_name: str | None = None) -> AutoDepth:
     versions): ``NET/depth_net.npz`` when it may serve the network (:func:`depth_net_refusal`) and was
     trained on none of its models, else the packaged prior of the network's class when it may serve;
     its error on the network's images by :func:`network_depth_error`. Off (``net`` None, ``why_off``
-    says why) without a stored network, a net, or truth in the network's collection. ``class_name``:
+    says why) without a stored network, a net, or truth in the network's collection, and when the
+    net's depth correlates less than :data:`AUTO_MIN_CORRELATION` with the truth there. ``class_name``:
     default the network's ``settings["class"]``."""
     path = getattr(net, "path", None)
     if path is None:
@@ -693,9 +706,20 @@ def auto_depth_net(net, class_name: str | None = None) -> AutoDepth:
     stamp = lambda f: f"{f}:{f.stat().st_mtime_ns}" if f.is_file() else f"{f}:-"  # noqa: E731
     cls = class_name if class_name is not None else str(net.settings.get("class", ""))
     prior = packaged_prior(cls) if cls else None
-    key = f"{Path(path).resolve()}|{stamp(own)}|{stamp(prior) if prior else '-'}"
+    key = f"{Path(path).resolve()}|{stamp(Path(path) / 'settings.json')}|{stamp(own)}|{stamp(prior) if prior else '-'}"
     if key in _AUTO:
         return _AUTO[key]
+    try:
+        out = _resolve_auto(path, own, prior, cls)
+    except VvnError as e:  # a missing collection, an unreadable net: the reconstruction goes on without it
+        out = AutoDepth(None, None, "", str(e))
+    _AUTO.clear()
+    _AUTO[key] = out
+    return out
+
+
+def _resolve_auto(path, own: Path, prior: Path | None, cls: str) -> AutoDepth:
+    """:func:`auto_depth_net`'s choice, uncached (VvnError from reading the nets or the collection)."""
     chosen, source, why = None, "", "no learned depth for this network's class"
     if own.is_file():
         dn = DepthNet.load(own)
@@ -711,16 +735,14 @@ def auto_depth_net(net, class_name: str | None = None) -> AutoDepth:
             chosen, source = prior, "prior"
         else:
             why = f"the {cls} prior {refusal}"
-    out = AutoDepth(None, None, "", why)
-    if chosen is not None:
-        try:
-            err = network_depth_error(chosen, path)
-            out = AutoDepth(DepthNet.load(chosen), float(err["mse"]), source)
-        except VvnError as e:
-            out = AutoDepth(None, None, "", str(e))
-    _AUTO.clear()
-    _AUTO[key] = out
-    return out
+    if chosen is None:
+        return AutoDepth(None, None, "", why)
+    err = network_depth_error(chosen, path)
+    if err["correlation"] >= AUTO_MIN_CORRELATION:
+        return AutoDepth(DepthNet.load(chosen), float(err["mse"]), source, "", err)
+    what = "the network's net" if source == "network" else f"the {cls} prior"
+    return AutoDepth(None, None, "", f"{what} correlates {err['correlation']:.2f} with the true depth of the "
+                     f"network's images (< {AUTO_MIN_CORRELATION:g}: outside its domain)", err)
 
 
 def auto_weight(predicted: np.ndarray, solved: np.ndarray, box_height: float, mse: float) -> float:

@@ -174,11 +174,13 @@ class ReconstructionSettings:
         share chosen per target by the two estimates' errors, ``1 - n / var(gap)``, with n the net's
         error on the network's own images (:func:`vvn.reconstruct.learned_depth.auto_weight`), from
         ``NET/depth_net.npz`` when it saw none of the network's models, else the packaged class
-        prior (cars); off without one, without truth in the network's collection, or without the
-        target's mask (``Reconstruction.learned_depth_source`` says). A fixed share > 0 needs
+        prior (cars); off without one, without truth in the network's collection, without the
+        target's mask, or when the net's depth correlates less than 0.9 with the truth of the
+        network's images (``Reconstruction.learned_depth_source`` says). A fixed share > 0 needs
         ``NET/depth_net.npz`` (``vvn network learn-depth``: PyTorch to train, inference is NumPy) and the
         mask; 0 = off. On the procedural tuning cars (docs/fidelity.md section 2m) auto lowers Chamfer
-        by 24% and 10% (a fixed 1: 27%, 16%); where the net is poor (CAD cars) it stays near 0.
+        by 24% and 10% (a fixed 1: 27%, 16%); on the CAD tuning car the prior's correlation (0.76)
+        keeps it off (its per-target share would raise Chamfer by 4%).
         Applied after ``depth_transfer`` when both are set.
     learned_depth_mirror : what the mirror points do under ``learned_depth``: "solved" (default: they
         stay as the factorization left them), "follow" (each moves as the target point nearest its
