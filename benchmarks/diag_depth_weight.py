@@ -7,13 +7,22 @@ test's truth: ``n`` is the net's error on the NETWORK's images (renders of the t
 whose truth the method may use), and ``r + n`` is the variance of the gap between the two
 estimates on the target itself, so ``W = 1 - n / var(gap)``, clipped to [0, 1], per target.
 
-This patches :func:`vvn.reconstruct.pipeline._learned_depth` to use that weight and runs ``vvn eval
-recon`` (``--learned-depth 1``) on an existing evaluation directory whose network holds a net
-(``NET/depth_net.npz``) trained on none of its models (a class prior).
+This patches :func:`vvn.reconstruct.pipeline._learned_depth` to use a weight rule and runs ``vvn eval
+recon`` (``--learned-depth 1``, in-process, one worker) on an existing evaluation directory whose
+network holds a net (``NET/depth_net.npz``) trained on none of its models; the packaged car prior
+is installed when it holds none. Rules (``--rule``): ``ivar`` the formula above with one n (the
+package's ``learned_depth="auto"`` before its correlation gate), ``better`` all or nothing (W = 1
+when var(gap) > 2 n), ``local`` the formula with n over the ``--local`` network images nearest the
+target's camera in rotation. Session 13 compared them on the tuning sets only (docs/fidelity.md
+section 2m).
 
 Usage::
 
-    .venv/bin/python benchmarks/diag_depth_weight.py out/fid/tune-car40 --out out/s5/or-car
+    .venv/bin/python benchmarks/diag_depth_weight.py out/fid/tune-car40 --out out/s5/or-car [--rule ivar|better|local]
+    .venv/bin/python benchmarks/diag_depth_weight.py out/s13/cadtune/train --test out/s13/cadtune/test --out out/s13/cadtune/sift
+
+Prints one JSON object: the rule, the net's rms error on the network images, each target's weight,
+and the mean scores.
 """
 
 from __future__ import annotations
