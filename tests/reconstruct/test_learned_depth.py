@@ -505,6 +505,14 @@ def test_the_automatic_learned_depth_uses_the_prior_weighed_by_its_error_on_the_
     assert ld.network_depth_error(ld.packaged_prior("car"), net_dir)["mse"] == 123.0
     (net_dir / ld.ERROR_FILE).unlink()
     assert ld.network_depth_error(ld.packaged_prior("car"), net_dir)["mse"] == pytest.approx(err["mse"])
+    # vvn reconstruct says what the default learned depth did, in its text and in reconstruction.json
+    inst = next(i for i in col.instances if i.source_id == rep["split"]["test_models"][0])
+    vp = f"{inst.truth.azimuth},{inst.truth.elevation},{inst.truth.theta}"
+    r = CliRunner().invoke(main, ["reconstruct", str(net_dir), "--image", str(c / f"images/{inst.id}.png"), "--mask",
+                                  str(c / f"masks/{inst.id}.png"), "--viewpoint", vp, "--out", str(tmp_path / "rec")])
+    assert r.exit_code == 0 and "learned depth: share" in r.output and "(prior)" in r.output, r.output
+    got = json.loads((tmp_path / "rec" / "reconstruction.json").read_text())["learned_depth"]
+    assert got["source"] == "prior" and 0 <= got["weight"] <= 1
     net = load_network(net_dir, mmap=True, edges=False)
     auto = ld.auto_depth_net(net)
     assert auto.source == "prior" and auto.mse == pytest.approx(err["mse"]) and auto.error == err

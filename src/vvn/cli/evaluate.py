@@ -124,7 +124,9 @@ def recon_cmd(path, backend, weights, out, methods, test_fraction, seed, k, max_
 
     With --test TEST the network is built on all of DIR and TEST's objects are reconstructed; test
     objects without truth (real photos) get the residual and the depth extent instead of shape errors.
-    With --learned-depth the network's learned depth (NET/depth_net.npz) is trained first, with
+    The learned depth is automatic by default (the class prior, or a net of the network that saw
+    none of its models, weighed per object by its error on the network's images); with a fixed
+    --learned-depth W the network's learned depth (NET/depth_net.npz) is trained first, with
     `vvn network learn-depth`'s defaults, when the network has none (PyTorch).
     """
     from ..evaluate.reconstruction import run_reconstruction_experiment
@@ -158,6 +160,9 @@ def _recon_table(rep: dict) -> list[str]:
                      f"rotation {f(s.get('rotation_deg'), '.1f')} deg (mean pitch {f(s.get('tilt_x_deg'), '+.1f')}, "
                      f"yaw {f(s.get('tilt_y_deg'), '+.1f')})  depth scale {f(s.get('depth_scale'), '.2f')} "
                      f"(correlation {f(s.get('depth_correlation'), '.2f')})")
+    for m, srcs in (rep.get("learned_depth_source") or {}).items():
+        w = rep["methods"].get(m, {}).get("learned_depth_weight")
+        lines.append(f"  {m:14s} learned depth: mean share {f(w, '.2f')} ({'; '.join(srcs)})")
     if rep.get("failures"):
         lines.append(f"  not reconstructed: {len(rep['failures'])} ({', '.join(sorted(rep['failures'])[:5])})")
     return lines

@@ -84,6 +84,8 @@ def reconstruct_cmd(net, image_path, mask_path, box, viewpoint, hypotheses, choi
         f"{s['mirror_points']} from its mirror; {s['silhouette_held_points']} moved into the mask), "
         f"residual {s['residual_px']:.2f} px",
         f"  mask: {s['mask_source']}; " + _pose_line(s),
+        f"  learned depth: share {s['learned_depth']['weight']:.2f}"
+        + (f" ({s['learned_depth']['source']})" if s["learned_depth"]["source"] else ""),
         *(f"  {k}: {v}" for k, v in s["files"].items()),
     ])
 
