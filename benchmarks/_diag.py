@@ -1,7 +1,7 @@
 """The preamble the ``diag_*`` scripts share: the command line of a tuning collection and its network.
 
 Every diagnostic takes ``DIR --out OUT [--features F] [--max-instances N] [--robust-scale S]
-[--match-quantile Q] [--no-silhouette]`` (the last three: the reconstruction settings, :func:`settings`) and prepares the network
+[--match-quantile Q] [--no-silhouette] [--learned-depth auto|W]`` (the last four: the reconstruction settings, :func:`settings`) and prepares the network
 as ``vvn eval recon`` does (:func:`vvn.evaluate.setup.prepare_network`; an existing ``--out`` is
 reused), then opens an :class:`vvn.network.align.Aligner` on it.
 """
@@ -20,6 +20,9 @@ def add_loss_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
                     help="share of each view's matches kept [default: the library's; 1 = all]")
     ap.add_argument("--no-silhouette", action="store_true",
                     help="the points as solved, not held in the test mask (the reconstruction before session 9)")
+    ap.add_argument("--learned-depth", default="auto", metavar="auto|W",
+                    help="the reconstruction's learned depth [default: auto, the library's since session 13; "
+                         "0 = off, the reconstruction before session 13]")
     return ap
 
 
@@ -40,7 +43,9 @@ def settings(args, **kw):
     from vvn.cli.common import match_loss_settings
     from vvn.reconstruct import ReconstructionSettings
 
-    base = {**match_loss_settings(args.robust_scale, args.match_quantile), "silhouette": not args.no_silhouette}
+    ld = getattr(args, "learned_depth", "auto")
+    base = {**match_loss_settings(args.robust_scale, args.match_quantile), "silhouette": not args.no_silhouette,
+            "learned_depth": ld if str(ld).strip().lower() == "auto" else float(ld)}
     return ReconstructionSettings(**{**base, **kw})
 
 

@@ -82,7 +82,8 @@ def main() -> None:
             net.save(a.model)
     curve = net.info.get("loss", [])
     kept = []
-    er.evaluate_reconstruction(prep.collection, al, split=prep.split, methods=("full",), settings=_diag.settings(a),
+    # the base its own depth is fused on: the reconstruction without the learned depth (the default since session 13)
+    er.evaluate_reconstruction(prep.collection, al, split=prep.split, methods=("full",), settings=_diag.settings(a, learned_depth=0.0),
                                max_instances=a.max_instances, progress=False,
                                on_reconstruction=lambda inst, rec: kept.append((inst, rec)))
     rows: dict[str, list] = {}

@@ -150,7 +150,8 @@ def main() -> None:
 
     er.reconstruct_from_alignment = reconstruct
     try:
-        er.evaluate_reconstruction(prep.collection, al, split=prep.split, methods=("full",), settings=_diag.settings(a),
+        # the base its own depth is fused on: the reconstruction without the learned depth (the default since session 13)
+        er.evaluate_reconstruction(prep.collection, al, split=prep.split, methods=("full",), settings=_diag.settings(a, learned_depth=0.0),
                                    max_instances=a.max_instances, progress=False,
                                    on_reconstruction=lambda inst, rec: kept.append((inst, rec, seen["alignment"].original)))
     finally:

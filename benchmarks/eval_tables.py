@@ -56,7 +56,7 @@ def main() -> None:
     ap.add_argument("--paper-priors", action="store_true",
                     help="the paper's priors and docking (--prior tps --dock-prior box --docking-objects 10) and "
                          "the reconstruction before session 6 (--robust-scale 10 --match-quantile 1 "
-                         "--no-silhouette), as docs/results.md was made")
+                         "--no-silhouette --learned-depth 0), as docs/results.md was made")
     a = ap.parse_args()
     work = Path(a.work)
     work.mkdir(parents=True, exist_ok=True)
@@ -87,8 +87,10 @@ def main() -> None:
                     args += ["--weights", str(weights)]
                 _run(args)  # writes <name>.align-<feat>/report.json
         if not a.skip_recon:
-            # as docs/results.md was made: also the reconstruction before session 6 (its loss; no silhouette hold)
-            loss = ["--robust-scale", "10", "--match-quantile", "1", "--no-silhouette"] if a.paper_priors else []
+            # as docs/results.md was made: also the reconstruction before session 6 (its loss; no silhouette
+            # hold; no learned depth, the default since session 13)
+            loss = (["--robust-scale", "10", "--match-quantile", "1", "--no-silhouette", "--learned-depth", "0"]
+                    if a.paper_priors else [])
             _run(["eval", "recon", str(cdir), "--out", str(work / f"{name}.recon"), "--json", "-q", "--overwrite",
                   *paper, *loss])
         print(f"[eval_tables] {name} done in {time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
