@@ -36,7 +36,7 @@ models:
    measured out of sample), else the class prior (:func:`auto_depth_net`); without either, without
    truth in the network's collection (photographs), or when the net's depth correlates less than
    ``AUTO_MIN_CORRELATION`` (0.9) with the truth on the network's images (out of its domain: there
-   its errors follow the reconstruction's and any share hurts, as on the CAD cars), it is off.
+   its errors follow the reconstruction's and the shares hurt on average, as on the CAD cars), it is off.
 5. **Class prior** (:func:`learn_procedural_depth`, :func:`install_depth_net`): a net trained on
    procedural models only (another seed than the network's collection) serves any network of its
    class; the package ships one for the car (:func:`packaged_prior`), which the automatic weight uses. A
