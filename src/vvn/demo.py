@@ -141,9 +141,10 @@ def _run(out: Path, st: DemoSettings, log: Callable[[str], None], progress: bool
 
 
 def _install_depth_prior(net_dir: Path, st: DemoSettings, summary: dict, log) -> ReconstructionSettings:
-    """With ``st.reconstruction.learned_depth``: the packaged class prior installed in the network
-    (recorded in ``summary["learned_depth"]``), or the settings without the learned depth when the
-    class has none or the prior saw this collection's models."""
+    """With a fixed ``st.reconstruction.learned_depth`` W > 0: the packaged class prior installed in
+    the network (recorded in ``summary["learned_depth"]``), or the settings without the learned depth
+    when the class has none or the prior saw this collection's models. The automatic one (the
+    default) needs no install (:func:`_auto_depth_summary` records it); 0 is recorded as off."""
     from dataclasses import replace
 
     from .reconstruct.learned_depth import DepthNet, depth_net_refusal, install_depth_net, packaged_prior
