@@ -20,7 +20,9 @@ def add_loss_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
                     help="share of each view's matches kept [default: the library's; 1 = all]")
     ap.add_argument("--no-silhouette", action="store_true",
                     help="the points as solved, not held in the test mask (the reconstruction before session 9)")
-    ap.add_argument("--learned-depth", default="auto", metavar="auto|W",
+    from vvn.reconstruct.recon import parse_learned_depth
+
+    ap.add_argument("--learned-depth", type=parse_learned_depth, default="auto", metavar="auto|W",
                     help="the reconstruction's learned depth [default: auto, the library's since session 13; "
                          "0 = off, the reconstruction before session 13]")
     return ap
@@ -43,9 +45,8 @@ def settings(args, **kw):
     from vvn.cli.common import match_loss_settings
     from vvn.reconstruct import ReconstructionSettings
 
-    ld = getattr(args, "learned_depth", "auto")
     base = {**match_loss_settings(args.robust_scale, args.match_quantile), "silhouette": not args.no_silhouette,
-            "learned_depth": ld if str(ld).strip().lower() == "auto" else float(ld)}
+            "learned_depth": getattr(args, "learned_depth", "auto")}
     return ReconstructionSettings(**{**base, **kw})
 
 

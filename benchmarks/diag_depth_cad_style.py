@@ -53,9 +53,8 @@ def main() -> None:
         for j, (az, el, th) in enumerate(sample_viewpoints(a.views, _derive(pseed, 4, k))):
             insts.append(r.render(float(az), float(el), float(th), instance_id=f"car{k:03d}_v{j:03d}", keypoint_names=names))
     maps = ld.depth_maps(insts)
-    info = {"views": a.views, "epochs": a.epochs, "seed": a.seed, "channels": 24, "procedural": a.models,
-            "procedural_seed": pseed, "class": "car", "models": [],
-            "inputs": "mixed procedural / CAD-style renders" if a.mixed else "CAD-style renders"}
+    info = ld.prior_info("car", a.models, a.views, a.epochs, a.seed,
+                         inputs="mixed procedural / CAD-style renders" if a.mixed else "CAD-style renders")
     dn = ld.train_depth_net(maps, epochs=a.epochs, seed=a.seed, progress=True, info=info)
     dn.save(a.out)
     print(json.dumps(dn.info, indent=1))

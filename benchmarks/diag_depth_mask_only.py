@@ -43,9 +43,7 @@ def main() -> None:
         x = maps.x.copy()
         x[..., :3] = 0.0
         maps = replace(maps, x=x)
-    info = {"views": a.views, "epochs": a.epochs, "seed": a.seed, "channels": 24, "procedural": a.models,
-            "procedural_seed": 1000 + a.seed, "class": a.class_name, "models": [],
-            "inputs": "rgb+mask" if a.rgb else "mask"}
+    info = ld.prior_info(a.class_name, a.models, a.views, a.epochs, a.seed, inputs="rgb+mask" if a.rgb else "mask")
     dn = ld.train_depth_net(maps, epochs=a.epochs, seed=a.seed, progress=True, info=info)
     if not a.rgb:
         w = np.array(dn.params["e1.0.w"], copy=True)

@@ -127,18 +127,13 @@ class LearnedDepthType(click.ParamType):
     name = "auto|W"
 
     def convert(self, value, param, ctx):
-        if isinstance(value, (int, float)) and not isinstance(value, bool):
-            v = float(value)
-        elif str(value).strip().lower() == "auto":
-            return "auto"
-        else:
-            try:
-                v = float(value)
-            except ValueError:
-                self.fail(f"{value!r} is neither 'auto' nor a number in [0, 1]", param, ctx)
-        if not 0 <= v <= 1:
-            self.fail(f"{value!r} is not in [0, 1]", param, ctx)
-        return v
+        from ..errors import VvnError
+        from ..reconstruct.recon import parse_learned_depth
+
+        try:
+            return parse_learned_depth(value)
+        except VvnError as e:
+            self.fail(str(e), param, ctx)
 
 
 def learned_depth_option(f: Callable) -> Callable:

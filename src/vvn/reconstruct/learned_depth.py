@@ -65,18 +65,16 @@ import numpy as np
 
 from ..errors import VvnError
 
-__all__ = ["NET_FILE", "ERROR_FILE", "AUTO", "AUTO_MIN_CORRELATION", "SIZE", "AutoDepth", "network_depth_error",
+__all__ = ["NET_FILE", "ERROR_FILE", "AUTO_MIN_CORRELATION", "SIZE", "AutoDepth", "network_depth_error",
            "auto_depth_net", "auto_weight", "DepthMaps", "DepthNet", "box_input", "depth_maps", "training_views",
            "procedural_views", "train_depth_net", "forward", "predict_depth", "network_models", "learn_network_depth",
-           "ensure_depth_net", "load_depth_net", "learn_procedural_depth", "packaged_prior", "install_depth_net", "depth_net_refusal",
+           "ensure_depth_net", "load_depth_net", "learn_procedural_depth", "prior_info", "packaged_prior", "install_depth_net", "depth_net_refusal",
            "check_unseen"]
 
 #: the trained net's file in a network directory
 NET_FILE = "depth_net.npz"
 #: the cache of :func:`network_depth_error` in a network directory
 ERROR_FILE = "depth_net_error.json"
-#: ``ReconstructionSettings.learned_depth``'s automatic weight (:func:`auto_weight`)
-AUTO = "auto"
 #: network images the automatic weight measures the net's error on
 ERROR_SAMPLE = 64
 #: the automatic weight is used only for a net whose depth correlates at least this much with the
@@ -542,10 +540,16 @@ def learn_procedural_depth(class_name: str, models: int = 100, views: int = 40, 
     ``benchmarks/make_depth_prior.py``)."""
     insts = procedural_views(class_name, models, views, seed=1000 + seed, progress=progress)
     maps = depth_maps(insts)
-    info = {"views": views, "epochs": epochs, "seed": seed, "channels": channels, "procedural": models,
-            "procedural_seed": 1000 + seed, "class": class_name, "models": []}
     return train_depth_net(maps, epochs=epochs, seed=seed, channels=channels, threads=threads, progress=progress,
-                           info=info)
+                           info=prior_info(class_name, models, views, epochs, seed, channels))
+
+
+def prior_info(class_name: str, models: int, views: int, epochs: int, seed: int, channels: int = 24, **extra) -> dict:
+    """The training record of a class prior (procedural models of seed ``1000 + seed`` only, no
+    network's model): what :func:`depth_net_refusal` and :func:`check_unseen` read; ``extra`` adds
+    fields (a diagnostic's inputs)."""
+    return {"views": views, "epochs": epochs, "seed": seed, "channels": channels, "procedural": models,
+            "procedural_seed": 1000 + seed, "class": class_name, "models": [], **extra}
 
 
 def packaged_prior(class_name: str) -> Path | None:
@@ -631,7 +635,7 @@ def _sha256(path: Path) -> str:
 
 
 def network_depth_error(net_file: str | os.PathLike, net_dir: str | os.PathLike, sample: int = ERROR_SAMPLE,
-                        seed: int = 0) -> dict:
+                        seed: int = 0, net: DepthNet | None = None) -> dict:
     """The depth error of the net in ``net_file`` on ``sample`` images of the network in ``net_dir``
     (drawn with ``seed`` among its collection's instances with truth: renders of the TRAINING models).
 
@@ -639,8 +643,9 @@ def network_depth_error(net_file: str | os.PathLike, net_dir: str | os.PathLike,
     over the valid pixels, the error's median removed (depth has no origin). Returns ``{"mse": mean
     squared error in box heights squared, "rms", "correlation": mean per-image correlation, "images",
     "net_sha256"}``, cached in ``NET/depth_net_error.json`` by the net file's hash (written through a
-    temporary name; a read-only network is measured again each time). Raises when the network's
-    collection is missing or holds no truth (photographs).
+    temporary name; a read-only network is measured again each time). ``net``: the file's net when
+    the caller has read it already. Raises when the network's collection is missing or holds no
+    truth (photographs).
     """
     import json
 
@@ -669,7 +674,7 @@ def network_depth_error(net_file: str | os.PathLike, net_dir: str | os.PathLike,
         raise VvnError(f"{cdir}: no truth (the learned depth's error is measured on renders of the training models)")
     rng = np.random.default_rng(seed)
     pick = {ids[i] for i in rng.choice(len(ids), min(sample, len(ids)), replace=False)}
-    dn = DepthNet.load(net_file)
+    dn = DepthNet.load(net_file) if net is None else net
     maps = depth_maps(load_collection(cdir, with_truth=True, ids=pick).instances, dn.size)
     sq, cor = [], []
     for x, d, v in zip(maps.x, maps.depth, maps.valid):
@@ -725,21 +730,22 @@ def _resolve_auto(path, own: Path, prior: Path | None, cls: str) -> AutoDepth:
         dn = DepthNet.load(own)
         refusal = depth_net_refusal(dn, path)
         if refusal is None and not dn.info.get("models"):
-            chosen, source = own, "network"
+            chosen, source = (own, dn), "network"
         else:
             why = (f"{own}: {refusal}" if refusal else f"{own} was trained on the network's own models (its "
                    "error there cannot be measured out of sample; use --learned-depth W)")
     if chosen is None and prior is not None:
-        refusal = depth_net_refusal(DepthNet.load(prior), path)
+        dn = DepthNet.load(prior)
+        refusal = depth_net_refusal(dn, path)
         if refusal is None:
-            chosen, source = prior, "prior"
+            chosen, source = (prior, dn), "prior"
         else:
             why = f"the {cls} prior {refusal}"
     if chosen is None:
         return AutoDepth(None, None, "", why)
-    err = network_depth_error(chosen, path)
+    err = network_depth_error(chosen[0], path, net=chosen[1])
     if err["correlation"] >= AUTO_MIN_CORRELATION:
-        return AutoDepth(DepthNet.load(chosen), float(err["mse"]), source, "", err)
+        return AutoDepth(chosen[1], float(err["mse"]), source, "", err)
     what = "the network's net" if source == "network" else f"the {cls} prior"
     return AutoDepth(None, None, "", f"{what} correlates {err['correlation']:.2f} with the true depth of the "
                      f"network's images (< {AUTO_MIN_CORRELATION:g}: outside its domain)", err)

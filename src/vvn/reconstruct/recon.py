@@ -63,6 +63,8 @@ __all__ = [
     "METHODS",
     "SOLVERS",
     "LEARNED_DEPTH_MIRROR",
+    "LEARNED_DEPTH_AUTO",
+    "parse_learned_depth",
     "ReconstructionSettings",
     "method_settings",
     "snapping_default",
@@ -83,6 +85,20 @@ NO_SNAPPING_CLASSES = ("aeroplane", "bicycle")
 SOLVERS = ("anchored", "factorize")
 LEARNED_DEPTH_MIRROR = ("solved", "follow", "reflect")  # ReconstructionSettings.learned_depth_mirror
 LEARNED_DEPTH_AUTO = "auto"  # ReconstructionSettings.learned_depth: the share chosen per target
+
+
+def parse_learned_depth(text: str) -> float | str:
+    """``ReconstructionSettings.learned_depth`` from text (a command line): ``auto`` (any case) or a
+    number in [0, 1]; VvnError otherwise."""
+    if str(text).strip().lower() == LEARNED_DEPTH_AUTO:
+        return LEARNED_DEPTH_AUTO
+    try:
+        v = float(text)
+    except (TypeError, ValueError):
+        raise VvnError(f"{text!r} is neither 'auto' nor a number in [0, 1]") from None
+    if not 0 <= v <= 1:
+        raise VvnError(f"{text!r} is not in [0, 1]")
+    return v
 
 #: The ablation methods of the evaluation; "flat" puts the target's points on one depth plane;
 #: "snapping" forces xy-snapping on (differs from "full" only for aeroplane and bicycle).
