@@ -167,6 +167,8 @@ def main() -> None:
                     help="network build: DepthPriorSettings fields, e.g. correct=1,hull_vote=0.7")
     ap.add_argument("--variants", default=",".join(VARIANTS))
     ap.add_argument("--max-instances", type=int, default=None)
+    ap.add_argument("--split-seed", type=int, default=0,
+                    help="seed of the split by model (0: the standard split; others: more folds of a tuning set)")
     ap.add_argument("--dense", action="store_true", help="also the dense correspondence error of each variant's matches")
     ap.add_argument("--current", action="store_true",
                     help="each variant's own settings over today's defaults (without it, the variants from "
@@ -190,7 +192,7 @@ def main() -> None:
         bkw["depth_prior"] = depth_prior_settings(a.depth_prior)
     prep = prepare_network(a.collection, a.out,
                            BuildSettings(k=a.k, features=make_config(a.features, weights=a.weights), **bkw),
-                           progress=False)
+                           seed=a.split_seed, progress=False)
     out = {"collection": a.collection, "features": a.features, "k": a.k, "alpha_scale": a.alpha_scale, "prior": a.prior,
            "variants": {}}
     dense_done: dict[str, dict] = {}

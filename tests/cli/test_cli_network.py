@@ -56,7 +56,7 @@ def test_network_build_prior_option(tmp_path):
     assert r.exit_code == 2 and "other settings" in r.output
     r = CliRunner().invoke(main, ["network", "build", d, "--out", str(tmp_path / "net-auto"), "--k", "4",
                                   "--no-precompute", "-q"])
-    assert r.exit_code == 0 and "warp prior: depth (vote hull at 85%)" in r.output, r.output
+    assert r.exit_code == 0 and "warp prior: depth (vote hull at 85%; the hull met" in r.output, r.output
     r = CliRunner().invoke(main, ["network", "build", d, "--out", str(tmp_path / "n"), "--prior", "homography"])
     assert r.exit_code == 2 and "homography" in r.output and "Traceback" not in r.output
     (tmp_path / "net-depth" / HULL_FILE).unlink()
@@ -73,9 +73,20 @@ def test_network_build_hull_vote_option(tmp_path):
     d = str(save_collection(c, tmp_path / "C"))
     r = CliRunner().invoke(main, ["network", "build", d, "--out", str(tmp_path / "n"), "--k", "4", "--hull-vote", "0.6",
                                   "--no-precompute", "-q"])
-    assert r.exit_code == 0 and "warp prior: depth (vote hull at 60%)" in r.output, r.output
-    assert read_network_settings(tmp_path / "n")["prior"]["hull_vote"] == 0.6
+    assert r.exit_code == 0 and "warp prior: depth (vote hull at 60%; the hull met" in r.output, r.output
+    st = read_network_settings(tmp_path / "n")
+    assert st["prior"]["hull_vote"] == 0.6 and st["prior"]["surface"] == "auto"
+    assert st["prior_surface"] == "hull" and st["hull_hit"] > 0.9  # renders of one class: the hull fits
+    # --depth-surface forces the surface; the network says so, and holds no hull
+    r = CliRunner().invoke(main, ["network", "build", d, "--out", str(tmp_path / "kp"), "--k", "4",
+                                  "--depth-surface", "keypoints", "--no-precompute", "-q"])
+    assert r.exit_code == 0 and "warp prior: depth (lifted through the keypoints)" in r.output, r.output
+    st = read_network_settings(tmp_path / "kp")
+    assert st["prior"]["surface"] == st["prior_surface"] == "keypoints" and "hull_hit" not in st
+    assert not (tmp_path / "kp" / "hull.npz").exists()
     for args, msg in ((["--hull-vote", "0.6", "--prior", "tps"], "--hull-vote applies with --prior depth only"),
+                      (["--depth-surface", "hull", "--prior", "tps"], "--depth-surface applies with --prior depth only"),
+                      (["--depth-surface", "voxels"], "voxels"),
                       (["--hull-vote", "1.5"], "--hull-vote")):
         r = CliRunner().invoke(main, ["network", "build", d, "--out", str(tmp_path / "m"), "--k", "4", "-q", *args])
         assert r.exit_code == 2 and msg in r.output and "Traceback" not in r.output, r.output

@@ -215,14 +215,16 @@ HALF = np.array([0.3, 0.2, 0.15])  # a cuboid's half extents
 CORNERS = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]) * HALF
 
 
-def _cuboid_mask(R, size=150):
-    """(size, size) bool: the pixels whose line of sight (camera S, T) meets the cuboid."""
+def _cuboid_mask(R, size=150, half=None):
+    """(size, size) bool: the pixels whose line of sight (camera S, T) meets the cuboid (half extents
+    ``half``, default HALF)."""
+    h = HALF if half is None else np.asarray(half, float)
     ys, xs = np.mgrid[0:size, 0:size]
     xy = (np.stack([xs.ravel(), ys.ravel()], 1) - T) / S
     o = np.c_[xy, np.zeros(len(xy))] @ R  # ray origins, object frame
     d = R[2]
     with np.errstate(divide="ignore", invalid="ignore"):
-        t1, t2 = (-HALF - o) / d, (HALF - o) / d
+        t1, t2 = (-h - o) / d, (h - o) / d
     lo, hi = np.minimum(t1, t2).max(1), np.maximum(t1, t2).min(1)
     return (lo <= hi).reshape(size, size)
 
@@ -266,7 +268,7 @@ def test_hull_lifting_puts_points_on_the_cuboid():
     # the keypoints alone (a cuboid's 8 corners) interpolate depth smoothly; the hull puts every
     # lifted point on the visible faces
     objs = _cuboid_views(24, 22)
-    prior = build_depth_prior(objs, DepthPriorSettings(hull_size=64, hull_vote=1.0, aspect_sd=0.0))
+    prior = build_depth_prior(objs, DepthPriorSettings(hull_size=64, hull_vote=1.0, aspect_sd=0.0, surface="hull"))
     for j in (0, 5):
         P = prior.lifted(j)
         on_face = np.abs(np.abs(P) / HALF - 1.0).min(1) * HALF.min()  # distance to the nearest face plane
@@ -283,7 +285,7 @@ def test_test_view_lifting_without_keypoints_finds_the_cuboid():
     from vvn.network.depth_prior import lift_test_view
 
     objs = _cuboid_views(24, 23)
-    prior = build_depth_prior(objs, DepthPriorSettings(hull_size=64, hull_vote=1.0, aspect_sd=0.0))
+    prior = build_depth_prior(objs, DepthPriorSettings(hull_size=64, hull_vote=1.0, aspect_sd=0.0, surface="hull"))
     R = random_rotations(1, 99)[0]
     mask = _cuboid_mask(R)
     ys, xs = np.nonzero(mask)
@@ -303,7 +305,7 @@ def test_test_view_camera_survives_a_hull_that_lost_thin_parts():
     from vvn.network.depth_prior import lift_test_view
 
     objs = _cuboid_views(24, 24)
-    prior = build_depth_prior(objs, DepthPriorSettings(hull_size=48, hull_vote=1.0, aspect_sd=0.0))
+    prior = build_depth_prior(objs, DepthPriorSettings(hull_size=48, hull_vote=1.0, aspect_sd=0.0, surface="hull"))
     v = prior.hull.votes.copy()
     G = v.shape[0]
     v[:, :, : G // 2] = 0.0  # the lower half (class frame z < 0) carved away
@@ -315,3 +317,58 @@ def test_test_view_camera_survives_a_hull_that_lost_thin_parts():
     P = lift_test_view(prior, R, grid, 3, box=mask_box(mask))
     back = S * P @ R[:2].T + T  # the lifted points seen again: they must come back to the grid
     assert np.median(np.linalg.norm(back - grid, axis=1)) < 3.0
+
+
+def _box_views(halves, rotations):
+    """Network objects each seeing a cuboid of half extents ``halves[n]`` (their masks), all annotated
+    with the keypoints of the one cuboid CORNERS (so the keypoint shape is shared), grid points on
+    the mask."""
+    from vvn.geometry.warps import mask_box
+
+    out = []
+    for n, R in enumerate(rotations):
+        m = _cuboid_mask(R, half=halves[n])
+        ys, xs = np.nonzero(m)
+        grid = np.stack([xs, ys], 1)[::11].astype(float)
+        o = _objects(CORNERS, [R], positions=grid, seed=n)[0]
+        out.append(NetworkObject(f"o{n}", f"o{n}", False, grid, o.descriptors, o.keypoints, mask_box(m), R,
+                                 S, T, 1.0, np.zeros(2), np.array([150, 150]), m))
+    return out
+
+
+def test_hull_hit_share_tells_a_fitting_hull_from_one_carved_from_unlike_instances():
+    from vvn.network.depth_prior import HULL_MIN_HIT, hull_hit_share
+
+    Rs = random_rotations(36, 31)
+    same = _box_views([HALF] * 36, Rs)
+    prior = build_depth_prior(same, DepthPriorSettings(hull_size=48, aspect_sd=0.0))  # surface "auto"
+    assert prior.settings.surface == "hull" and prior.hull is not None
+    assert prior.hull_hit > 0.95
+    # three kinds of "instance": long along x, along y, along z; the votes keep only their common core
+    arms = [np.array([0.35, 0.07, 0.07]), np.array([0.07, 0.35, 0.07]), np.array([0.07, 0.07, 0.35])]
+    unlike = _box_views([arms[n % 3] for n in range(36)], Rs)
+    st = DepthPriorSettings(hull_size=48, aspect_sd=0.0)
+    prior = build_depth_prior(unlike, st)
+    assert prior.hull_hit < HULL_MIN_HIT
+    assert prior.settings.surface == "keypoints" and prior.hull is None
+    hull = carve_hull(unlike, CORNERS, np.ones((36, 3)), st)
+    assert hull_hit_share(hull, Views.of_objects(unlike), np.ones((36, 3))) == pytest.approx(prior.hull_hit)
+    # an explicit surface is kept as it is, and measured by no one
+    forced = build_depth_prior(unlike, DepthPriorSettings(hull_size=48, aspect_sd=0.0, surface="hull"))
+    assert forced.settings.surface == "hull" and forced.hull is not None and forced.hull_hit is None
+
+
+def test_the_network_records_the_surface_auto_chose_and_loads_it_back():
+    from vvn.network.depth_prior import HULL_MIN_HIT, network_depth_prior
+
+    Rs = random_rotations(36, 32)
+    arms = [np.array([0.35, 0.07, 0.07]), np.array([0.07, 0.35, 0.07]), np.array([0.07, 0.07, 0.35])]
+    objs = _box_views([arms[n % 3] for n in range(36)], Rs)
+    st = BuildSettings(k=4, depth_prior=DepthPriorSettings(hull_size=48, aspect_sd=0.0))
+    net = build_graph(objs, st, progress=False, threads=1)
+    assert net.settings["prior"]["surface"] == "auto"  # what was asked (the build's key)
+    assert net.settings["prior_surface"] == "keypoints" and net.settings["hull_hit"] < HULL_MIN_HIT
+    back = network_depth_prior(net)
+    assert back.settings.surface == "keypoints" and back.hull is None
+    with pytest.raises(VvnError, match="automatic depth prior surface"):
+        build_depth_prior(Views.of_network(net), DepthPriorSettings())

@@ -224,9 +224,15 @@ def _plain(obj: Any) -> Any:
 
 
 def prior_option(f: Callable) -> Callable:
-    """``--prior`` and ``--hull-vote``: the network edges' warp prior (:class:`vvn.network.build.BuildSettings`
-    ``prior``) and its vote hull's threshold; the command takes ``prior`` and ``hull_vote``
-    (:func:`prior_settings` turns them into BuildSettings keywords)."""
+    """``--prior``, ``--hull-vote`` and ``--depth-surface``: the network edges' warp prior
+    (:class:`vvn.network.build.BuildSettings` ``prior``), its vote hull's threshold and where it lifts
+    points; the command takes ``prior``, ``hull_vote`` and ``depth_surface`` (:func:`prior_settings`
+    turns them into BuildSettings keywords)."""
+    f = click.option("--depth-surface", type=LibraryChoice("vvn.network.depth_prior", "SURFACES"), default="auto",
+                     show_default=True,
+                     help="Where the depth prior lifts grid points: the vote hull when it meets enough of the "
+                          "network's own lines of sight, else the keypoints' depth (auto); or hull, keypoints, "
+                          "hull_keypoints.")(f)
     f = click.option("--hull-vote", type=click.FloatRange(0, 1, min_open=True), default=None,
                      help="Share of the network's masks a voxel of the depth prior's vote hull needs "
                           "[default: 0.85 for renders, 0.5 for photographs].")(f)
@@ -236,13 +242,15 @@ def prior_option(f: Callable) -> Callable:
                              "paper), or tps, the paper's 2D keypoint warp.")(f)
 
 
-def prior_settings(prior: str, hull_vote: float | None) -> dict:
-    """BuildSettings keywords of ``--prior`` and ``--hull-vote``."""
+def prior_settings(prior: str, hull_vote: float | None, depth_surface: str = "auto") -> dict:
+    """BuildSettings keywords of ``--prior``, ``--hull-vote`` and ``--depth-surface``."""
     from ..network.depth_prior import DepthPriorSettings
 
     if hull_vote is not None and prior != "depth":
         raise click.UsageError("--hull-vote applies with --prior depth only")
-    return {"prior": prior, "depth_prior": DepthPriorSettings(hull_vote=hull_vote)}
+    if depth_surface != "auto" and prior != "depth":
+        raise click.UsageError("--depth-surface applies with --prior depth only")
+    return {"prior": prior, "depth_prior": DepthPriorSettings(hull_vote=hull_vote, surface=depth_surface)}
 
 
 def dock_prior_option(f: Callable) -> Callable:

@@ -71,7 +71,7 @@ def _table(report: dict) -> list[str]:
 @json_option
 @quiet_option
 def align_cmd(path, backend, weights, methods, out, test_fraction, seed, k, siftflow_pairs, workers, dock_rule,
-              docking_objects, prior, hull_vote, dock_prior, test, keypoints, rename, overwrite, as_json, quiet) -> None:
+              docking_objects, prior, hull_vote, depth_surface, dock_prior, test, keypoints, rename, overwrite, as_json, quiet) -> None:
     """Keypoint-transfer error by viewpoint difference (paper eq. 5) for NN, SIFT flow and VVN.
 
     DIR is split by model, or, with --test TEST, is the training collection and TEST the test one.
@@ -83,7 +83,7 @@ def align_cmd(path, backend, weights, methods, out, test_fraction, seed, k, sift
     from ..features import make_config
     from ..network.build import BuildSettings
 
-    build = BuildSettings(k=k, features=make_config(backend, weights=weights), **prior_settings(prior, hull_vote))
+    build = BuildSettings(k=k, features=make_config(backend, weights=weights), **prior_settings(prior, hull_vote, depth_surface))
     st = AlignEvalSettings(build=build, methods=tuple(m.strip() for m in methods.split(",") if m.strip()),
                            test_fraction=test_fraction, seed=seed, siftflow_pairs=siftflow_pairs, workers=workers,
                            dock_rule=dock_rule, dock_objects=docking_objects, dock_prior=dock_prior,
@@ -118,7 +118,7 @@ def register(group: click.Group) -> None:
 @json_option
 @quiet_option
 def recon_cmd(path, backend, weights, out, methods, test_fraction, seed, k, max_instances, workers, docking_objects,
-              prior, hull_vote, dock_prior, test, pose, robust_scale, match_quantile, silhouette, depth_transfer,
+              prior, hull_vote, depth_surface, dock_prior, test, pose, robust_scale, match_quantile, silhouette, depth_transfer,
               learned_depth, learned_depth_mirror, overwrite, as_json, quiet) -> None:
     """Shape error of single-image reconstructions against the true surface, with the ablations.
 
@@ -135,7 +135,7 @@ def recon_cmd(path, backend, weights, out, methods, test_fraction, seed, k, max_
     from ..reconstruct import ReconstructionSettings
 
     out = out or f"{Path(path).resolve()}.eval-recon-{backend}" + (f"-test-{Path(test).name}" if test else "")
-    build = BuildSettings(k=k, features=make_config(backend, weights=weights), **prior_settings(prior, hull_vote))
+    build = BuildSettings(k=k, features=make_config(backend, weights=weights), **prior_settings(prior, hull_vote, depth_surface))
     rep = run_reconstruction_experiment(path, out, build, test_fraction=test_fraction, seed=seed, workers=workers, max_instances=max_instances,
                                         methods=[m.strip() for m in methods.split(",") if m.strip()], test=test,
                                         progress=not quiet, dock_objects=docking_objects, dock_prior=dock_prior,
@@ -178,7 +178,7 @@ def _recon_table(rep: dict) -> list[str]:
 @json_option
 @quiet_option
 def dense_cmd(path, backend, weights, out, test_fraction, seed, k, max_instances, workers, docking_objects, prior,
-              hull_vote, dock_prior, overwrite, as_json, quiet) -> None:
+              hull_vote, depth_surface, dock_prior, overwrite, as_json, quiet) -> None:
     """Dense correspondence error of the network's matches against truth, by viewpoint difference.
 
     Every grid point of every test object, against a truth correspondence in each network object
@@ -192,7 +192,7 @@ def dense_cmd(path, backend, weights, out, test_fraction, seed, k, max_instances
 
     out = out or f"{Path(path).resolve()}.eval-recon-{backend}"
     check_output(Path(out) / "dense.json", overwrite)
-    build = BuildSettings(k=k, features=make_config(backend, weights=weights), **prior_settings(prior, hull_vote))
+    build = BuildSettings(k=k, features=make_config(backend, weights=weights), **prior_settings(prior, hull_vote, depth_surface))
     rep = run_correspondence_experiment(path, out, build, test_fraction=test_fraction, seed=seed, workers=workers,
                                         max_instances=max_instances, progress=not quiet, dock_objects=docking_objects,
                                         dock_prior=dock_prior)

@@ -42,7 +42,7 @@ def network_group() -> None:
 @json_option
 @quiet_option
 def build_command(collection, out, k, alpha, alpha_scale, backend, stride, weights, learned, learned_dim, learned_from,
-                  prior, hull_vote, workers, scheduler, mirrors, precompute, overwrite, as_json, quiet):
+                  prior, hull_vote, depth_surface, workers, scheduler, mirrors, precompute, overwrite, as_json, quiet):
     """Build the network of collection DIR into NET and precompute its point-to-point geodesics.
 
     Running it again with the same settings resumes an interrupted precompute.
@@ -59,7 +59,7 @@ def build_command(collection, out, k, alpha, alpha_scale, backend, stride, weigh
     t0 = time.perf_counter()
     features = cached_config(collection, backend, stride, weights)
     settings = BuildSettings(k=k, alpha=alpha, alpha_scale=alpha_scale, features=features,
-                             **prior_settings(prior, hull_vote),
+                             **prior_settings(prior, hull_vote, depth_surface),
                              **learned_settings(learned, learned_dim, learned_from))
     path = build_network(collection, out, settings, mirrors=mirrors, workers=workers,
                          scheduler=scheduler, precompute=precompute, overwrite=overwrite, progress=not quiet)
@@ -73,7 +73,9 @@ def build_command(collection, out, k, alpha, alpha_scale, backend, stride, weigh
         "alpha": st["alpha"],
         "warps": st["warps"],
         "prior": network_prior_kind(st),
-        "hull_vote": (st.get("prior") or {}).get("hull_vote"),
+        "hull_vote": (st.get("prior") or {}).get("hull_vote") if st.get("prior_surface") != "keypoints" else None,
+        "surface": st.get("prior_surface"),
+        "hull_hit": st.get("hull_hit"),
         "skipped_instances": len(st.get("skipped_instances", [])),
         "learned": st.get("learned_info"),
         "precomputed": (path / "table").is_dir() and precompute,
@@ -82,11 +84,21 @@ def build_command(collection, out, k, alpha, alpha_scale, backend, stride, weigh
     emit(summary, as_json, lambda r: [
         f"network {r['network']}: {r['objects']} objects, {r['nodes']} nodes, {r['edges']} edges "
         f"({r['pairs']} object pairs, alpha {r['alpha']:.4g})",
-        f"  warp prior: {r['prior']}" + (f" (vote hull at {r['hull_vote']:.0%})" if r["hull_vote"] is not None else ""),
+        f"  warp prior: {r['prior']}" + _surface_note(r),
         f"  geodesic table: {'precomputed' if r['precomputed'] else 'not computed (--no-precompute)'}; "
         f"{r['skipped_instances']} instance(s) skipped; {r['seconds']} s",
     ] + ([f"  learned descriptor: trained on {r['learned']['positives']} truth matches of {r['learned']['models']} "
           f"{r['learned']['class']} models"] if r["learned"] else []))
+
+
+def _surface_note(r: dict) -> str:
+    """What the build summary says of the depth prior's surface (and the vote hull's fit)."""
+    fit = f"; the hull met {r['hull_hit']:.0%} of the network's own lines of sight" if r.get("hull_hit") is not None else ""
+    if r.get("surface") == "keypoints":
+        return f" (lifted through the keypoints{fit})"
+    if r.get("hull_vote") is not None:
+        return f" (vote hull at {r['hull_vote']:.0%}{fit})"
+    return ""
 
 
 @network_group.command("learn-depth")

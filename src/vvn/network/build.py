@@ -218,6 +218,10 @@ def build_graph(objects: Sequence[NetworkObject], settings: BuildSettings = Buil
         "warps": stats,
         "prior": _prior_record(settings),
     }
+    if prior is not None:  # the surface the depth prior used ("auto" resolved) and the hull's fit
+        st["prior_surface"] = prior.settings.surface
+        if prior.hull_hit is not None:
+            st["hull_hit"] = float(prior.hull_hit)
     if extra_settings:
         st.update(extra_settings)
     return Network(
@@ -468,7 +472,8 @@ def build_network(
         reuse = True
         if key["learned"] is not None and not (out / LEARNED_FILE).is_file():
             raise VvnError(f"{out}: the learned descriptor {LEARNED_FILE} is missing (use --overwrite to rebuild)")
-        if (key["prior"] or {}).get("surface", "keypoints") != "keypoints" and not (out / HULL_FILE).is_file():
+        surface = old.get("prior_surface") or (key["prior"] or {}).get("surface", "keypoints")
+        if surface != "keypoints" and not (out / HULL_FILE).is_file():
             raise VvnError(f"{out}: the depth prior's vote hull {HULL_FILE} is missing (use --overwrite to rebuild)")
     if not reuse:
         col = load_collection(cpath, with_truth=False)

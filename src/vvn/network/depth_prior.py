@@ -17,12 +17,17 @@ a prior that knows the class's 3D shape and the estimated cameras:
    fitted to its own keypoints by ridge least squares (noise ``noise_px``, prior standard deviation
    ``aspect_sd`` on ``a - 1``), as ``vvn cameras`` models proportions: the axis along the line of
    sight is not seen and stays at the mean.
-3. **Vote hull** (``surface="hull"``, default). The class's visual hull by votes: a cube of
+3. **Vote hull** (``surface="hull"``; the default ``"auto"`` chooses it when it fits, below). The class's visual hull by votes: a cube of
    ``hull_size``^3 voxels around the keypoint shape; a voxel X votes in object j when
    ``diag(a_j) X`` projects into j's mask; it is inside when at least ``hull_vote`` of (up to
    ``hull_views``) objects agree (:func:`carve_hull`). Stored with the network (``NET/hull.npz``).
    The idea is that of the "imprinted" class hulls of Vicente et al. (CVPR 2014): silhouettes and
-   keypoint cameras of many instances of a class.
+   keypoint cameras of many instances of a class. **Whether it fits** (``surface="auto"``, the
+   default since session 14): a hull carved from instances too different from one another (eight CAD
+   chairs: office, folding, arm and plain chairs) keeps only what they all share, the seat, and
+   most network objects' own lines of sight then miss it. :func:`hull_hit_share` measures that on
+   the network's own grid points; below :data:`HULL_MIN_HIT` the prior lifts through the keypoints
+   instead (``"keypoints"``), and the network records which (``prior_surface``, ``hull_hit``).
 4. **Lifting** (:func:`lift_points`). A grid point ``u`` of object i is lifted to the hull's first
    inside point on its line of sight (a line that misses takes the depth of the nearest point whose
    line hits). Without a hull (``surface="keypoints"``), and where nothing hits, the depth is the
@@ -71,6 +76,8 @@ __all__ = [
     "resized_mask",
     "VoteHull",
     "carve_hull",
+    "hull_hit_share",
+    "HULL_MIN_HIT",
     "HULL_FILE",
     "triangulate_keypoint_shape",
     "fit_aspect",
@@ -90,8 +97,19 @@ RENDERED_SOURCES = ("cad", "procedural")
 #: and for photographs (chosen on a tuning split of the car photos' training images, docs/real-photos.md).
 RENDER_HULL_VOTE = 0.85
 PHOTO_HULL_VOTE = 0.5
-#: Where lifted points get their depth (:class:`DepthPriorSettings` ``surface``).
-SURFACES = ("hull", "keypoints", "hull_keypoints")
+#: Where lifted points get their depth (:class:`DepthPriorSettings` ``surface``; ``"auto"`` resolves
+#: to ``"hull"`` or ``"keypoints"`` by :func:`hull_hit_share`).
+SURFACES = ("auto", "hull", "keypoints", "hull_keypoints")
+#: ``surface="auto"`` keeps the vote hull when at least this share of the network objects' own grid
+#: points see it on their line of sight. Chosen on the tuning collections (docs/fidelity.md section
+#: 2n), midway between the CAD tuning chair's 0.48 (where the keypoint surface is better: keypoint
+#: transfer 12-22% lower in every bin, Chamfer -13%) and the CAD aeroplane's 0.58 (where the hull
+#: gives the better shape: Chamfer 0.0351 against 0.0413, though the keypoints transfer better);
+#: the procedural chair 0.74, the CAD tuning car and sofa 0.91 and 0.94, the procedural cars 0.96
+#: keep the hull as before.
+HULL_MIN_HIT = 0.53
+#: Network objects (evenly spaced) :func:`hull_hit_share` looks at.
+HULL_HIT_VIEWS = 80
 #: The vote hull of a network built with the hull depth prior.
 HULL_FILE = "hull.npz"
 
@@ -105,10 +123,12 @@ class DepthPriorSettings:
     noise_px : keypoint noise (resized px) of the proportion fit.
     aspect_sd : prior standard deviation of each axis scale around 1 (0: the mean shape as it is).
     correct : make the prior exact at the shared keypoints (step 5); False (default).
-    surface : where lifted points get their depth: ``"hull"`` (default, the vote hull; the keypoints'
+    surface : where lifted points get their depth: ``"hull"`` (the vote hull; the keypoints'
         depth where a line of sight misses it and no neighbour hits), ``"keypoints"`` (the keypoints'
-        depth alone, no hull) or ``"hull_keypoints"`` (the keypoints' depth, moved back to the
-        hull's first inside point where it lies in front of it).
+        depth alone, no hull), ``"hull_keypoints"`` (the keypoints' depth, moved back to the
+        hull's first inside point where it lies in front of it) or ``"auto"`` (default: ``"hull"``
+        when the carved hull fits the network's objects, :func:`hull_hit_share` >= :data:`HULL_MIN_HIT`,
+        else ``"keypoints"``; resolved by :func:`build_depth_prior`).
     hull_size : voxels along each side of the vote hull's cube.
     hull_vote : the share of the carving views a voxel needs to be inside; None (default): by the
         collection's kind (:func:`collection_hull_vote`, resolved by
@@ -124,7 +144,7 @@ class DepthPriorSettings:
     noise_px: float = 3.0
     aspect_sd: float = 0.15
     correct: bool = False
-    surface: str = "hull"
+    surface: str = "auto"
     hull_size: int = 96
     hull_vote: float | None = None
     hull_views: int = 400
@@ -454,8 +474,9 @@ class DepthPrior:
     ----------
     views : their cameras, keypoints and grid points.
     shape : (Z, 3) mean keypoint shape; aspects : (N, 3) axis scales of each view's shape.
-    settings : the settings it was made with.
+    settings : the settings it was made with (``surface`` resolved: never ``"auto"``).
     hull : the class's vote hull (``settings.surface`` other than ``"keypoints"``), or None.
+    hull_hit : the carved hull's :func:`hull_hit_share` when ``surface="auto"`` chose, else None.
 
     ``lifted(j)`` (M_j, 3) are view j's grid points lifted to its object frame (computed once).
     """
@@ -467,6 +488,7 @@ class DepthPrior:
     duplicate_tol: float = DUPLICATE_TOL
     collinear_tol: float = COLLINEAR_TOL
     hull: VoteHull | None = None
+    hull_hit: float | None = None
 
     def __post_init__(self) -> None:
         self._lifted: dict[int, np.ndarray] = {}
@@ -523,8 +545,13 @@ def build_depth_prior(
 
     With ``settings.surface == "hull"`` the vote hull is carved from the objects' masks
     (:func:`carve_hull`), or given as ``hull`` (a stored network's: :class:`Views` have no masks).
+    ``"auto"`` carves it (or takes ``hull``) and keeps it when :func:`hull_hit_share` reaches
+    :data:`HULL_MIN_HIT`, else lifts through the keypoints; the prior's settings say which.
     """
     views = objects if isinstance(objects, Views) else Views.of_objects(objects)
+    if settings.surface == "auto" and isinstance(objects, Views) and hull is None:
+        raise VvnError("the automatic depth prior surface of a stored network needs its vote hull "
+                       "(or the surface it resolved to)")
     lift_now = not isinstance(objects, Views)
     if len(views.s) < 2:
         raise VvnError(f"the depth prior needs at least 2 network objects, got {len(views.s)}")
@@ -540,11 +567,36 @@ def build_depth_prior(
         hull = carve_hull(objects, shape, aspects, settings)
     elif settings.surface == "keypoints":
         hull = None
-    prior = DepthPrior(views, shape, aspects, settings, duplicate_tol, collinear_tol, hull)
+    hit = None
+    if settings.surface == "auto":
+        hit = hull_hit_share(hull, views, aspects)
+        settings = replace(settings, surface="hull" if hit >= HULL_MIN_HIT else "keypoints")
+        if settings.surface == "keypoints":
+            hull = None
+    prior = DepthPrior(views, shape, aspects, settings, duplicate_tol, collinear_tol, hull, hit)
     if lift_now:  # lift every object's grid now (the edges read them from threads)
         for j in range(len(views.s)):
             prior.lifted(j)
     return prior
+
+
+def hull_hit_share(hull: VoteHull, views: Views, aspects: np.ndarray, max_views: int = HULL_HIT_VIEWS) -> float:
+    """The share of the views' own grid points whose line of sight meets the vote hull (mean over up
+    to ``max_views`` views, evenly spaced; each seen with its camera and proportions ``aspects``
+    (N, 3)). A hull that keeps what the views' masks show is met by nearly all of them (renders of
+    one class: 0.91-0.97); one carved from instances with little in common, much less."""
+    n = len(views.s)
+    pick = np.unique(np.linspace(0, n - 1, min(n, int(max_views))).round().astype(int))
+    shares = []
+    for j in pick:
+        pts = views.positions[j]
+        if len(pts) == 0:
+            continue
+        P = hull.first_hit(views.R[j], float(views.s[j]), views.t[j], pts, aspects[j])
+        shares.append(float(np.isfinite(P).all(1).mean()))
+    if not shares:
+        raise VvnError("the depth prior's views have no grid points")
+    return float(np.mean(shares))
 
 
 def network_prior_kind(net_settings: dict) -> str:
@@ -556,7 +608,9 @@ def network_prior_kind(net_settings: dict) -> str:
 def network_depth_prior(net) -> DepthPrior:
     """The depth prior of a stored network: its own (settings and vote hull) when it was built with
     the depth prior, else the keypoint-surface prior with default settings."""
-    rec = net.settings.get("prior") or {"surface": "keypoints"}
+    rec = dict(net.settings.get("prior") or {"surface": "keypoints"})
+    if net.settings.get("prior_surface"):  # what "auto" resolved to at the build
+        rec["surface"] = net.settings["prior_surface"]
     keys = ("noise_px", "aspect_sd", "correct", "surface", "hull_size", "hull_vote", "hull_views")
     st = DepthPriorSettings(**{k: rec[k] for k in keys if k in rec})
     hull = None
