@@ -103,7 +103,7 @@ SURFACES = ("auto", "hull", "keypoints", "hull_keypoints")
 #: ``surface="auto"`` keeps the vote hull when at least this share of the network objects' own grid
 #: points see it on their line of sight. Chosen on the tuning collections (docs/fidelity.md section
 #: 2n), midway between the CAD tuning chair's 0.48 (where the keypoint surface is better: keypoint
-#: transfer 12-22% lower in every bin, Chamfer -13%) and the CAD aeroplane's 0.58 (where the hull
+#: transfer 7-24% lower in every bin, Chamfer 5% lower over four splits) and the CAD aeroplane's 0.58 (where the hull
 #: gives the better shape: Chamfer 0.0351 against 0.0413, though the keypoints transfer better);
 #: the procedural chair 0.74, the CAD tuning car and sofa 0.91 and 0.94, the procedural cars 0.96
 #: keep the hull as before.
@@ -583,8 +583,9 @@ def build_depth_prior(
 def hull_hit_share(hull: VoteHull, views: Views, aspects: np.ndarray, max_views: int = HULL_HIT_VIEWS) -> float:
     """The share of the views' own grid points whose line of sight meets the vote hull (mean over up
     to ``max_views`` views, evenly spaced; each seen with its camera and proportions ``aspects``
-    (N, 3)). A hull that keeps what the views' masks show is met by nearly all of them (renders of
-    one class: 0.91-0.97); one carved from instances with little in common, much less."""
+    (N, 3)). A hull that keeps what the views' masks show is met by nearly all of them (the car,
+    sofa and car-photo networks: 0.91-0.97); one carved from instances with little in common, much
+    less (the CAD chairs: 0.44-0.48)."""
     n = len(views.s)
     pick = np.unique(np.linspace(0, n - 1, min(n, int(max_views))).round().astype(int))
     shares = []
