@@ -46,7 +46,7 @@ from ..features.extract import FeatureConfig
 from ..features.grid import preprocess
 from ..network.align import Aligner, feature_box
 from ..network.build import BuildSettings
-from ..network.depth_prior import network_prior_kind
+from ..network.depth_prior import network_prior_summary
 from ..network.dock import DockSettings
 from ..pose import POSE_FILE, azimuth_bin, fit_network_pose, load_network_pose, pose_descriptor, topk_accuracy
 from ..progress import bar as progress_bar
@@ -304,7 +304,7 @@ def _evaluate_alignment(collection, out, settings: AlignEvalSettings, *, test=No
         "network": {"objects": net.num_objects, "nodes": net.num_nodes, "k": int(net.settings["k"]),
                     "dock_rule": st.dock_rule, "dock_objects": st.dock_objects,
                     "dock_alpha_scale": st.dock_alpha_scale, "dock_prior": aligner.dock_settings.prior,
-                    "prior": network_prior_kind(net.settings)},
+                    **network_prior_summary(net.settings)},
         "timings_s": {"cameras_network": round(t_build, 2), "methods": round(t_methods, 2)},
     }
     for m in st.methods:

@@ -380,7 +380,7 @@ def run_correspondence_experiment(
     prep = prepare_network(collection, out, build if build is not None else BuildSettings(),
                            test_fraction=test_fraction, seed=seed, workers=workers, progress=progress)
     from ..network.align import Aligner
-    from ..network.depth_prior import network_prior_kind
+    from ..network.depth_prior import network_prior_summary
     from ..network.dock import dock_settings
 
     dock = dock_settings(dock_objects, dock_prior)
@@ -389,7 +389,7 @@ def run_correspondence_experiment(
                                   max_instances=max_instances, progress=progress)
     rep["dock_objects"] = dock.objects
     rep["dock_prior"] = aligner.dock_settings.prior  # "auto" resolved against the network
-    rep["prior"] = network_prior_kind(aligner.network.settings)
+    rep.update(network_prior_summary(aligner.network.settings))
     rep["class"] = prep.collection.class_name
     rep["backend"] = read_network_settings(prep.net_dir)["backend"]
     rep["split"] = {"train_models": prep.split.train_sources, "test_models": prep.split.test_sources}

@@ -78,7 +78,7 @@ from ..geometry.rotations import MIRROR, project_to_so3, rotation_angle_deg, rot
 from ..network.align import POSES, Aligner
 from ..network.build import BuildSettings
 from ..network.model import read_network_settings
-from ..network.depth_prior import network_prior_kind
+from ..network.depth_prior import network_prior_summary
 from ..network.dock import dock_settings
 from ..parallel import DEFAULT_WORKERS
 from .protocol import DEFAULT_SPLIT_SEED, DEFAULT_TEST_FRACTION
@@ -603,7 +603,7 @@ def _run_experiment(collection, out, prepare_network, build, test_fraction, seed
     rep["pose"] = pose
     rep["dock_objects"] = dock.objects
     rep["dock_prior"] = aligner.dock_settings.prior  # "auto" resolved against the network
-    rep["prior"] = network_prior_kind(aligner.network.settings)
+    rep.update(network_prior_summary(aligner.network.settings))
     rep["split"] = ({"train_models": prep.split.train_sources, "test_models": prep.split.test_sources} if test is None
                     else {"train_collection": str(collection), "test_collection": str(test),
                           "test_cameras": "resected against the training collection's mean shape (its frame)"})

@@ -85,6 +85,7 @@ __all__ = [
     "build_depth_prior",
     "network_depth_prior",
     "network_prior_kind",
+    "network_prior_summary",
     "docking_camera",
     "lift_test_view",
 ]
@@ -604,6 +605,17 @@ def network_prior_kind(net_settings: dict) -> str:
     """The warp prior a network's edges were built with, from its ``settings.json``: ``"depth"``, or
     ``"tps"`` (the paper's; such networks, and those built before the depth prior, have no record)."""
     return (net_settings.get("prior") or {}).get("kind", "tps")
+
+
+def network_prior_summary(net_settings: dict) -> dict:
+    """What the evaluations report of a network's warp prior: ``prior`` (:func:`network_prior_kind`),
+    ``prior_surface`` (where the depth prior lifted points, ``"auto"`` resolved; None for the TPS)
+    and ``hull_hit`` (the vote hull's :func:`hull_hit_share` where ``"auto"`` measured it, else None)."""
+    kind = network_prior_kind(net_settings)
+    surface = None
+    if kind == "depth":
+        surface = net_settings.get("prior_surface") or (net_settings.get("prior") or {}).get("surface")
+    return {"prior": kind, "prior_surface": surface, "hull_hit": net_settings.get("hull_hit")}
 
 
 def network_depth_prior(net) -> DepthPrior:
