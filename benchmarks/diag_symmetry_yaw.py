@@ -29,10 +29,12 @@ most views, so it was not made a setting. Session 14 (section 2n): with W = 1 ``
 lowers the yaw error (mean 3.8 -> 2.2 and 4.2 -> 2.9 degrees) and Chamfer (0.0164 -> 0.0155, 0.0191
 -> 0.0181) against reflecting at yaw 0, but under the default automatic share (W about 0.6-0.7) the
 visible depth is too rough for it (0.0165 -> 0.0189, 0.0197 -> 0.0192), and the mirror points as
-solved are as good or better on seed 3 either way: not made a setting. Usage::
+solved are as good or better on seed 3 either way; ``--redock`` (the target camera turned by
+``front_fit``'s yaw read from W = 1, docked and reconstructed again under auto) gives 0.0167 and
+0.0191 against 0.0169 and 0.0190 as solved, the TRUE camera 0.0166 and 0.0181: not made a setting. Usage::
 
     .venv/bin/python benchmarks/diag_symmetry_yaw.py out/fid/tune-car40 --net out/s5/or-car/net --report out/s5/or-car/report.json \
-        [--learned-depth auto] [--curves out/s14/yaw7.json]
+        [--learned-depth auto [--yaw-depth 1 [--redock]]] [--curves out/s14/yaw7.json]
 
 Prints one JSON object: mean Chamfer, depth scale and rotation per rule, and the chosen yaws.
 """
@@ -45,6 +47,12 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+
+
+def _yaw_matrix(yaw: float) -> np.ndarray:
+    """(3, 3) the rotation by ``yaw`` degrees about the object's up axis z (R_true ~ R_est @ it)."""
+    c, s = np.cos(np.deg2rad(yaw)), np.sin(np.deg2rad(yaw))
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def parabola_vertex(yaws, costs) -> float:
@@ -77,6 +85,9 @@ def main() -> None:
     ap.add_argument("--yaw-depth", default=None,
                     help="read the occlusion cost (front, front_fit) from the reconstruction at this learned-depth "
                          "share instead (the yaw then applied to the --learned-depth one)")
+    ap.add_argument("--redock", action="store_true",
+                    help="also turn the target camera by front_fit's yaw, dock and reconstruct again (redock_fit), "
+                         "the same with the TRUE camera (redock_truth, ORACLE), against the mirror points as solved")
     ap.add_argument("--front-tol", type=float, default=1.0,
                     help="grid steps a reflected point may lie in front of the visible surface before it counts")
     ap.add_argument("--curves", default=None, help="write each object's cost against yaw to this JSON file")
@@ -176,11 +187,24 @@ def main() -> None:
             sc = score_points(pts, rec.positions, rec.mirror, rec.target, inst.truth)
             scores[r].append((sc.chamfer, sc.depth_scale, sc.rotation_deg))
             chosen[r].append(round(float(y), 1))
-        print(inst.id, {r: (round(scores[r][-1][0], 4), chosen[r][-1]) for r in rules}, f"true yaw {true_yaw:.1f}",
+        if a.redock:  # the target camera itself turned: docked and reconstructed again (mirror points as solved)
+            R0 = np.asarray(inst.camera.R, np.float64)
+            for r, Rn in (("solved", None), ("redock_fit", R0 @ _yaw_matrix(pick["front_fit"])),
+                          ("redock_truth", np.asarray(inst.truth.camera.R, np.float64))):
+                r2 = rec
+                if Rn is not None:
+                    al2, d2 = aligner.align_views(inst.image, inst.mask, Rn, test_id=inst.id)
+                    r2 = reconstruct_from_alignment(aligner.network, al2, inst.image, st, descriptors=d2,
+                                                    class_name=col.class_name, mask=inst.mask)
+                pts, _ = hold_in_silhouette(r2.points, inst.mask)
+                sc = score_points(pts, r2.positions, r2.mirror, r2.target, inst.truth)
+                scores.setdefault(r, []).append((sc.chamfer, sc.depth_scale, sc.rotation_deg))
+                chosen.setdefault(r, []).append(round(float(pick["front_fit"] if r == "redock_fit" else 0.0), 1))
+        print(inst.id, {r: (round(scores[r][-1][0], 4), chosen[r][-1]) for r in scores}, f"true yaw {true_yaw:.1f}",
               flush=True)
     out = {r: {"chamfer": float(np.mean([s[0] for s in scores[r]])),
                "depth_scale": float(np.mean([s[1] for s in scores[r]])),
-               "rotation_deg": float(np.mean([s[2] for s in scores[r]])), "yaw": chosen[r]} for r in rules}
+               "rotation_deg": float(np.mean([s[2] for s in scores[r]])), "yaw": chosen[r]} for r in scores}
     if a.curves:
         Path(a.curves).write_text(json.dumps({"yaws": yaws.tolist(), "objects": curves}))
     print(json.dumps(out, indent=1))
