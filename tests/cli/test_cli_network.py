@@ -90,3 +90,31 @@ def test_network_build_hull_vote_option(tmp_path):
                       (["--hull-vote", "1.5"], "--hull-vote")):
         r = CliRunner().invoke(main, ["network", "build", d, "--out", str(tmp_path / "m"), "--k", "4", "-q", *args])
         assert r.exit_code == 2 and msg in r.output and "Traceback" not in r.output, r.output
+
+
+def test_a_hull_network_from_before_the_automatic_surface_is_reused_when_its_hull_fits(tmp_path):
+    # a network recorded as built with surface "hull" and no prior_surface (sessions 4-13): the default
+    # "auto" would build the same one when its stored hull meets its own lines of sight, so it is reused
+    import numpy as np
+
+    from vvn.network.depth_prior import HULL_FILE, VoteHull
+    from vvn.network.model import read_network_settings
+
+    c = make_procedural_collection("car", 6, seed=8, progress=False)
+    c.instances = [replace(i, camera=i.truth.camera) for i in c.instances]
+    d = str(save_collection(c, tmp_path / "C"))
+    net = tmp_path / "net"
+    args = ["network", "build", d, "--out", str(net), "--k", "4", "--no-precompute", "-q"]
+    assert CliRunner().invoke(main, args + ["--depth-surface", "hull"]).exit_code == 0
+    st = read_network_settings(net)
+    st.pop("prior_surface")
+    (net / "settings.json").write_text(json.dumps(st))
+    edges = (net / "edges.npz").read_bytes()
+    r = CliRunner().invoke(main, args)
+    assert r.exit_code == 0 and "vote hull at 85%" in r.output, r.output
+    assert (net / "edges.npz").read_bytes() == edges  # reused, not rebuilt
+    # the same record with a hull that meets nothing: "auto" would build another network, so it is refused
+    h = VoteHull.load(net / HULL_FILE)
+    VoteHull(np.zeros_like(h.votes), h.origin, h.step, h.threshold).save(net / HULL_FILE)
+    r = CliRunner().invoke(main, args)
+    assert r.exit_code == 2 and "other settings" in r.output and "Traceback" not in r.output, r.output

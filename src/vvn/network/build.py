@@ -348,6 +348,30 @@ def _prior_record(settings: BuildSettings) -> dict[str, Any] | None:
     return {"kind": settings.prior, **settings.depth_prior.to_json()}
 
 
+def _auto_keeps_hull(old: dict[str, Any], key: dict[str, Any], out: Path) -> bool:
+    """Whether a network built with the vote hull before ``surface="auto"`` existed (its record
+    says ``"hull"``, no ``prior_surface``) is the one ``key`` (``"auto"``, otherwise the same) would
+    build: its stored hull meets :data:`vvn.network.depth_prior.HULL_MIN_HIT` of its own lines of
+    sight, so ``"auto"`` keeps the hull and the same edges. Then it is reused, not refused."""
+    from .depth_prior import HULL_MIN_HIT, VoteHull, Views, hull_hit_share
+    from .model import load_network
+
+    rec, want = (old.get("prior") or {}), (key.get("prior") or {})
+    if old.get("prior_surface") or rec.get("surface") != "hull" or want.get("surface") != "auto":
+        return False
+    if _settings_key(json.loads(json.dumps({**old, "prior": {**rec, "surface": "auto"}}))) != json.loads(json.dumps(key)):
+        return False
+    if not (out / HULL_FILE).is_file():
+        return False
+    net = load_network(out, mmap=True)
+    st = DepthPriorSettings(**{k: rec[k] for k in ("noise_px", "aspect_sd", "correct", "hull_size", "hull_vote",
+                                                   "hull_views") if k in rec}, surface="hull")
+    hull = VoteHull.load(out / HULL_FILE)
+    prior = build_depth_prior(Views.of_network(net), st, duplicate_tol=float(old.get("duplicate_tol", DUPLICATE_TOL)),
+                              collinear_tol=float(old.get("collinear_tol", COLLINEAR_TOL)), hull=hull)
+    return hull_hit_share(hull, prior.views, prior.aspects) >= HULL_MIN_HIT
+
+
 def _settings_key(st: dict[str, Any]) -> dict[str, Any]:
     key = {k: st.get(k) for k in _KEY_FIELDS}
     if isinstance(key["features"], dict):  # compare the base features; "learned" says how it was learned
@@ -466,7 +490,7 @@ def build_network(
     reuse = False
     if out.exists() and not overwrite and (out / "settings.json").exists():
         old = read_network_settings(out)
-        if _settings_key(json.loads(json.dumps(old))) != json.loads(json.dumps(key)):
+        if _settings_key(json.loads(json.dumps(old))) != json.loads(json.dumps(key)) and not _auto_keeps_hull(old, key, out):
             raise VvnError(f"{out}: holds a network of another collection state or other settings "
                            "(use --overwrite to replace it)")
         reuse = True
