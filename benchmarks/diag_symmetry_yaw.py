@@ -120,11 +120,11 @@ def main() -> None:
         src_px[:, 0] = W - 1 - src_px[:, 0]
         tree = cKDTree(rec.positions[t])
         dsrc, k = tree.query(src_px)
-        step = float(np.median(cKDTree(rec.positions[t]).query(rec.positions[t], k=2)[0][:, 1]))
+        step = float(np.median(tree.query(rec.positions[t], k=2)[0][:, 1]))
         ok = dsrc <= 1.5 * step
-        ti = np.flatnonzero(t)
         mi = np.flatnonzero(m)[ok]
-        srcP = P[ti[k[ok]]]
+        src = np.flatnonzero(t)[k[ok]]  # the target point each mirror point comes from
+        srcP = P[src]
         R = rec.camera.R
         out_dist = distance_transform_edt(~np.asarray(inst.mask, bool))
         H, Wm = out_dist.shape
@@ -138,31 +138,31 @@ def main() -> None:
         D = R.T @ Rt  # object-frame rotation between the two
         true_yaw = float(np.rad2deg(np.arctan2(D[1, 0], D[0, 0])))
 
-        def reflect(yaw):
+        def plane(yaw, X):
+            """The symmetry plane turned by ``yaw``: unit normal (camera frame) and the offset read
+            from the mirror points of ``X`` and their sources."""
             c, s = np.cos(np.deg2rad(yaw)), np.sin(np.deg2rad(yaw))
             n = R @ np.array([c, s, 0.0])
             n /= np.linalg.norm(n)
-            d = float(np.median(0.5 * (P[mi] @ n + srcP @ n)))
-            return n, d
+            return n, float(np.median(0.5 * (X[mi] @ n + X[src] @ n)))
+
+        def mirror(S, n, d):
+            return S - 2.0 * (S @ n - d)[:, None] * n[None]
+
+        def pixels(Q):
+            return np.clip(np.rint(Q[:, :2]).astype(int), 0, [Wm - 1, H - 1])
 
         def costs(yaw):
-            n, d = reflect(yaw)
-            Q = srcP - 2.0 * (srcP @ n - d)[:, None] * n[None]
-            xy = np.clip(np.rint(Q[:, :2]).astype(int), 0, [Wm - 1, H - 1])
+            n, d = plane(yaw, P)
+            Q = mirror(srcP, n, d)
+            xy = pixels(Q)
             spill = float(out_dist[xy[:, 1], xy[:, 0]].mean())
-            V = vis - 2.0 * (vis @ n - d)[:, None] * n[None]
-            self_ = float(np.minimum(vtree.query(V)[0], 2.0 * step).mean())
+            self_ = float(np.minimum(vtree.query(mirror(vis, n, d))[0], 2.0 * step).mean())
             # occlusion: a reflected point seen inside the mask must not lie in front of the visible
             # surface there (camera frame: larger z is farther); the surface's depth at its pixel is
             # the nearest visible point's
-            if P1 is not P:
-                n1 = n
-                d1 = float(np.median(0.5 * (P1[mi] @ n1 + P1[ti[k[ok]]] @ n1)))
-                S1 = P1[ti[k[ok]]]
-                Q1 = S1 - 2.0 * (S1 @ n1 - d1)[:, None] * n1[None]
-                xy1 = np.clip(np.rint(Q1[:, :2]).astype(int), 0, [Wm - 1, H - 1])
-            else:
-                Q1, xy1 = Q, xy
+            Q1 = Q if P1 is P else mirror(P1[src], n, plane(yaw, P1)[1])
+            xy1 = pixels(Q1)
             dq, kq = vtree2.query(Q1[:, :2])
             seen = inside[xy1[:, 1], xy1[:, 0]] & (dq <= 1.5 * step)
             ahead = np.where(seen, vis1[kq, 2] - Q1[:, 2] - a.front_tol * step, 0.0)

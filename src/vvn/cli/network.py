@@ -49,7 +49,7 @@ def build_command(collection, out, k, alpha, alpha_scale, backend, stride, weigh
     """
     from ..features import cached_config
     from ..network.build import BuildSettings, build_network
-    from ..network.depth_prior import network_prior_kind
+    from ..network.depth_prior import network_prior_kind, network_surface
     from ..network.model import read_network_settings
 
     if scheduler is not None and workers != 1:
@@ -73,8 +73,8 @@ def build_command(collection, out, k, alpha, alpha_scale, backend, stride, weigh
         "alpha": st["alpha"],
         "warps": st["warps"],
         "prior": network_prior_kind(st),
-        "hull_vote": (st.get("prior") or {}).get("hull_vote") if st.get("prior_surface") != "keypoints" else None,
-        "surface": st.get("prior_surface"),
+        "hull_vote": (st.get("prior") or {}).get("hull_vote") if network_surface(st) != "keypoints" else None,
+        "surface": network_surface(st),
         "hull_hit": st.get("hull_hit"),
         "skipped_instances": len(st.get("skipped_instances", [])),
         "learned": st.get("learned_info"),

@@ -36,7 +36,7 @@ from ..geometry.warps import COLLINEAR_TOL, DUPLICATE_TOL, mask_box
 from ..pose import POSE_FILE, train_network_pose
 from ..progress import bar as progress_bar
 from ..reconstruct.depth_transfer import BANK_FILE, write_depth_bank
-from .depth_prior import HULL_FILE, PRIORS, DepthPriorSettings, build_depth_prior, resized_mask
+from .depth_prior import HULL_FILE, PRIORS, DepthPriorSettings, build_depth_prior, network_surface, resized_mask
 from .edges import (
     DEFAULT_ALPHA_SCALE,
     DEFAULT_K,
@@ -353,7 +353,7 @@ def _auto_keeps_hull(old: dict[str, Any], key: dict[str, Any], out: Path) -> boo
     says ``"hull"``, no ``prior_surface``) is the one ``key`` (``"auto"``, otherwise the same) would
     build: its stored hull meets :data:`vvn.network.depth_prior.HULL_MIN_HIT` of its own lines of
     sight, so ``"auto"`` keeps the hull and the same edges. Then it is reused, not refused."""
-    from .depth_prior import HULL_MIN_HIT, VoteHull, Views, hull_hit_share
+    from .depth_prior import HULL_MIN_HIT, hull_hit_share, network_depth_prior
     from .model import load_network
 
     rec, want = (old.get("prior") or {}), (key.get("prior") or {})
@@ -363,13 +363,8 @@ def _auto_keeps_hull(old: dict[str, Any], key: dict[str, Any], out: Path) -> boo
         return False
     if not (out / HULL_FILE).is_file():
         return False
-    net = load_network(out, mmap=True)
-    st = DepthPriorSettings(**{k: rec[k] for k in ("noise_px", "aspect_sd", "correct", "hull_size", "hull_vote",
-                                                   "hull_views") if k in rec}, surface="hull")
-    hull = VoteHull.load(out / HULL_FILE)
-    prior = build_depth_prior(Views.of_network(net), st, duplicate_tol=float(old.get("duplicate_tol", DUPLICATE_TOL)),
-                              collinear_tol=float(old.get("collinear_tol", COLLINEAR_TOL)), hull=hull)
-    return hull_hit_share(hull, prior.views, prior.aspects) >= HULL_MIN_HIT
+    prior = network_depth_prior(load_network(out, mmap=True))  # its settings, its stored hull
+    return hull_hit_share(prior.hull, prior.views, prior.aspects) >= HULL_MIN_HIT
 
 
 def _settings_key(st: dict[str, Any]) -> dict[str, Any]:
@@ -496,8 +491,7 @@ def build_network(
         reuse = True
         if key["learned"] is not None and not (out / LEARNED_FILE).is_file():
             raise VvnError(f"{out}: the learned descriptor {LEARNED_FILE} is missing (use --overwrite to rebuild)")
-        surface = old.get("prior_surface") or (key["prior"] or {}).get("surface", "keypoints")
-        if surface != "keypoints" and not (out / HULL_FILE).is_file():
+        if network_surface(old) not in (None, "keypoints") and not (out / HULL_FILE).is_file():
             raise VvnError(f"{out}: the depth prior's vote hull {HULL_FILE} is missing (use --overwrite to rebuild)")
     if not reuse:
         col = load_collection(cpath, with_truth=False)

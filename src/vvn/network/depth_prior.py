@@ -86,6 +86,7 @@ __all__ = [
     "network_depth_prior",
     "network_prior_kind",
     "network_prior_summary",
+    "network_surface",
     "docking_camera",
     "lift_test_view",
 ]
@@ -607,23 +608,27 @@ def network_prior_kind(net_settings: dict) -> str:
     return (net_settings.get("prior") or {}).get("kind", "tps")
 
 
+def network_surface(net_settings: dict) -> str | None:
+    """Where a network's depth prior lifted points, from its ``settings.json``: what ``"auto"``
+    resolved to at the build (``prior_surface``), else the recorded surface (networks built before
+    ``"auto"``); None for the paper's TPS."""
+    if network_prior_kind(net_settings) != "depth":
+        return None
+    return net_settings.get("prior_surface") or (net_settings.get("prior") or {}).get("surface", "hull")
+
+
 def network_prior_summary(net_settings: dict) -> dict:
     """What the evaluations report of a network's warp prior: ``prior`` (:func:`network_prior_kind`),
-    ``prior_surface`` (where the depth prior lifted points, ``"auto"`` resolved; None for the TPS)
-    and ``hull_hit`` (the vote hull's :func:`hull_hit_share` where ``"auto"`` measured it, else None)."""
-    kind = network_prior_kind(net_settings)
-    surface = None
-    if kind == "depth":
-        surface = net_settings.get("prior_surface") or (net_settings.get("prior") or {}).get("surface")
-    return {"prior": kind, "prior_surface": surface, "hull_hit": net_settings.get("hull_hit")}
+    ``prior_surface`` (:func:`network_surface`) and ``hull_hit`` (the vote hull's
+    :func:`hull_hit_share` where ``"auto"`` measured it, else None)."""
+    return {"prior": network_prior_kind(net_settings), "prior_surface": network_surface(net_settings),
+            "hull_hit": net_settings.get("hull_hit")}
 
 
 def network_depth_prior(net) -> DepthPrior:
     """The depth prior of a stored network: its own (settings and vote hull) when it was built with
     the depth prior, else the keypoint-surface prior with default settings."""
-    rec = dict(net.settings.get("prior") or {"surface": "keypoints"})
-    if net.settings.get("prior_surface"):  # what "auto" resolved to at the build
-        rec["surface"] = net.settings["prior_surface"]
+    rec = {**(net.settings.get("prior") or {}), "surface": network_surface(net.settings) or "keypoints"}
     keys = ("noise_px", "aspect_sd", "correct", "surface", "hull_size", "hull_vote", "hull_views")
     st = DepthPriorSettings(**{k: rec[k] for k in keys if k in rec})
     hull = None
