@@ -256,3 +256,36 @@ def test_anchored_tolerates_noisy_network_cameras(scene, target):
     views, _ = _views(target, scene, noise=1.0, seed=4)
     sc = _score(solve_views(views, scene.keypoints, pert @ scene.rotations, _weights(target, scene)), views, target)
     assert sc.depth_error < 0.005 and sc.rotation_deg < 1.0
+
+
+def _rz(deg):
+    c, s = np.cos(np.deg2rad(deg)), np.sin(np.deg2rad(deg))
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+@pytest.mark.parametrize("mirror", [True, False])
+def test_target_yaw_recovers_a_turned_docking_camera(scene, target, mirror):
+    """Docked with a camera turned 8 degrees about the object's up axis (its mirror turned the other
+    way), exact matches: held, the cameras stay as given; with ``target_yaw`` the shared yaw is
+    fitted back (within 0.1 degree) and the shape is the true one again."""
+    views, _ = _views(target, scene, mirror=mirror)
+    R = target.truth.camera.R
+    given = np.stack([R @ _rz(-8.0), mirror_rotation(R) @ _rz(8.0)])[: len(views)]
+    assert np.allclose(mirror_rotation(R @ _rz(-8.0)), mirror_rotation(R) @ _rz(8.0))  # M Rz(a) M = Rz(-a)
+    w = _weights(target, scene, T=len(views))
+    held = solve_views(views, scene.keypoints, scene.rotations, w, target_rotations=given)
+    assert np.allclose(held.cameras[0].R, given[0])
+    fit = solve_views(views, scene.keypoints, scene.rotations, w, ReconstructionSettings(target_yaw=20.0),
+                      target_rotations=given)
+    for t in range(len(views)):
+        true_t = R if t == 0 else mirror_rotation(R)
+        assert rotation_angle_deg(fit.cameras[t].R @ true_t.T) < 0.1
+    assert _score(fit, views, target).point_error < 1e-3 < _score(held, views, target).point_error
+
+
+def test_target_yaw_bound_and_setting():
+    with pytest.raises(VvnError, match="target_yaw"):
+        ReconstructionSettings(target_yaw=0.0)
+    with pytest.raises(VvnError, match="target_yaw"):
+        ReconstructionSettings(target_yaw=float("nan"))
+    assert ReconstructionSettings().target_yaw is None  # held at the docking camera (the default)

@@ -163,6 +163,18 @@ class ReconstructionSettings:
         in the "anchored" solver, so that a view whose matches are squeezed along one image axis
         (a per-view systematic error) is absorbed by its camera instead of the shape. False = one
         scale per frame (scaled orthography, the paper's camera model).
+    target_yaw : beyond the paper (session 15, opt-in): a bound in degrees; the "anchored" solver first
+        turns each target view by one yaw about the object's up axis and its mirror view by the
+        opposite one (``M Rz(psi) M = Rz(-psi)``), fitted by resecting them against the shape the
+        network images alone give their points, then solves as usual with the turned rotations
+        held (:func:`anchored_factorization`'s ``yaw_frames``). The keypoint camera errs mostly in
+        azimuth; but the matches were docked with it and partly follow it, so the fitted yaw
+        recovers about 0.4 of a large error per docking (docked again with the turned camera, it
+        converged on one tuning car object: -13.2 degrees found in three rounds) and adds 1-3 degrees of
+        noise where the camera was right (CAD tuning car: mean yaw error 1.5 -> 2.1 degrees); on the
+        sofa and the aeroplane it runs away. Chamfer on seven tuning sets -1.6% to +7.9% (docked
+        again once: -2.5% to +14.8%; docs/fidelity.md section 2o). None = the target views held at
+        their docking rotations (default).
     silhouette : beyond the paper: every point whose image in the (first) target view falls outside
         the target's mask is moved, within the image plane and keeping its depth, to the nearest mask
         pixel (:func:`vvn.reconstruct.pipeline.hold_in_silhouette`): the mask is the projection of the
@@ -235,6 +247,7 @@ class ReconstructionSettings:
     warp_debias: float = 0.0
     anchor_targets: bool = True
     anisotropic_network: bool = False
+    target_yaw: float | None = None
     silhouette: bool = True
     depth_transfer: float = 0.0
     depth_transfer_k: int = 5
@@ -292,6 +305,8 @@ class ReconstructionSettings:
                            f"got {self.learned_depth_mirror!r}")
         if self.anisotropic_network and self.solver != "anchored":
             raise VvnError("anisotropic_network setting needs the anchored solver")
+        if self.target_yaw is not None and not (np.isfinite(self.target_yaw) and 0 < self.target_yaw <= 90):
+            raise VvnError(f"target_yaw setting must be in (0, 90] degrees or None, got {self.target_yaw!r}")
         if self.solver not in SOLVERS:
             raise VvnError(f"solver setting must be one of {', '.join(SOLVERS)}, got {self.solver!r}")
         if self.robust_scale is not None and not (np.isfinite(self.robust_scale) and self.robust_scale > 0):
@@ -511,6 +526,35 @@ def _factorize(W, weights, reference, settings: ReconstructionSettings):
     return factorize(W, weights, **kw)
 
 
+def _rz(psi: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) rotations by ``psi`` (radians, any shape) about z."""
+    psi = np.asarray(psi, np.float64)
+    c, s = np.cos(psi), np.sin(psi)
+    R = np.zeros(psi.shape + (3, 3))
+    R[..., 0, 0], R[..., 0, 1], R[..., 1, 0], R[..., 1, 1], R[..., 2, 2] = c, -s, s, c, 1.0
+    return R
+
+
+def _shared_yaw(R0: np.ndarray, signs: np.ndarray, Gx: np.ndarray, Cx: np.ndarray, w: np.ndarray,
+                grid: np.ndarray) -> float:
+    """The yaw (radians) of the frames ``R0 Rz(sign psi)`` (K, 3, 3) that best fits the shape, each
+    frame's scale at its optimum: the weighted least-squares cost of a frame falls by ``w num^2 / den``
+    (``num = <R2, Gx>``, ``den = <R2 Cx R2^T>``, :func:`anchored_factorization`'s resection
+    statistics, Gx (K, 2, 3), Cx (K, 3, 3), weight sums w (K,)), so the grid value of largest total
+    fall, refined by the parabola through it and its neighbours."""
+    R2 = (R0[None] @ _rz(signs[None, :] * grid[:, None]))[:, :, :2]  # (G, K, 2, 3)
+    num = np.einsum("gkij,kij->gk", R2, Gx)
+    den = np.einsum("gkij,kjl,gkil->gk", R2, Cx, R2)
+    gain = (w[None] * num * num / np.maximum(den, 1e-300)).sum(1)  # (G,)
+    i = int(np.argmax(gain))
+    if 0 < i < len(grid) - 1:
+        a, b, c = gain[i - 1], gain[i], gain[i + 1]
+        d = a - 2.0 * b + c
+        if d < 0:
+            return float(grid[i] + 0.5 * (a - c) / d * (grid[1] - grid[0]))
+    return float(grid[i])
+
+
 def anchored_factorization(
     W: np.ndarray,
     weights: np.ndarray,
@@ -519,6 +563,9 @@ def anchored_factorization(
     robust_scale: float | None = 10.0,
     robust_frames: np.ndarray | None = None,
     anisotropic_frames: np.ndarray | None = None,
+    yaw_frames: np.ndarray | None = None,
+    yaw_groups: np.ndarray | None = None,
+    max_yaw: float = 20.0,
     max_iter: int = 200,
     tol: float = 1e-6,
 ):
@@ -551,6 +598,17 @@ def anchored_factorization(
     anisotropic_frames : (F,) bool frames (anchored ones) whose image x and y get separate scales,
         ``x = diag(kx, ky) s R[:2] X + t`` (beyond the paper, see ``ReconstructionSettings``); None =
         none (every frame one scale).
+    yaw_frames : (F,) signs in {-1, 0, +1}: the anchored frames with a nonzero sign share one yaw
+        ``psi`` about the object's up axis z, ``R_f = R0_f Rz(sign_f psi)`` (``R0_f`` their
+        ``fixed_rotations`` row), fitted with the cameras in every sweep (a grid of 0.25 degrees
+        within ``+-max_yaw``, refined by a parabola through the best three): a target view (+1)
+        and its mirror image (-1, since ``M Rz(psi) M = Rz(-psi)``) turned together (beyond the
+        paper, ``ReconstructionSettings.target_yaw``). The yaw frames do not shape the points
+        (weight 0 in the shape step): they are resected against the shape the other frames give
+        their points, so a point they see needs two other observing frames. None = every
+        anchored rotation as given.
+    yaw_groups : (F,) ints: frames of one group share a yaw, each group its own (default: one group).
+    max_yaw : degrees, the bound of that yaw.
     max_iter, tol : stop after ``max_iter`` sweeps or when the objective decreases by less than
         ``tol`` times its value.
 
@@ -576,6 +634,11 @@ def anchored_factorization(
     rf = np.ones(F, bool) if robust_frames is None else np.asarray(robust_frames, bool).reshape(F)
     an = np.zeros(F, bool) if anisotropic_frames is None else np.asarray(anisotropic_frames, bool).reshape(F) & ~free
     kx, ky = np.ones(F), np.ones(F)  # per-row scale factors of the anisotropic frames (exactly 1 elsewhere)
+    ys = np.zeros(F) if yaw_frames is None else np.sign(np.asarray(yaw_frames, np.float64).reshape(F)) * ~free
+    yf = np.flatnonzero(ys)
+    yg = np.zeros(F, np.int64) if yaw_groups is None else np.asarray(yaw_groups, np.int64).reshape(F)
+    groups = [yf[yg[yf] == g] for g in np.unique(yg[yf])]
+    grid = np.deg2rad(np.arange(-float(max_yaw), float(max_yaw) + 1e-9, 0.25))
     base = obs * w[:, None]
     c = base.copy()
     cs = np.maximum(c.sum(1), 1e-300)
@@ -590,9 +653,11 @@ def anchored_factorization(
     for it in range(1, int(max_iter) + 1):
         # --- shape: per point weighted least squares (the first sweep triangulates from the anchors)
         cc = c
-        if it == 1:
+        if it == 1 or len(yf):
             cc = c.copy()
-            cc[free] = 0.0
+            cc[yf] = 0.0  # the yaw frames are resected against the others' shape, not fitted into it
+            if it == 1:
+                cc[free] = 0.0
         cx, cy = cc * x, cc * y
         if an.any():
             sr0, sr1 = (s * kx)[:, None] * R[:, 0], (s * ky)[:, None] * R[:, 1]
@@ -610,7 +675,7 @@ def anchored_factorization(
         X /= nrm
         s = s * nrm
         # --- cameras: resection of every frame
-        if it == 1:
+        if cc is not c:  # the shape step's weights left frames out; the resection sees them all
             cx, cy = c * x, c * y
         cs = np.maximum(c.sum(1), 1e-300)
         xm, ym = cx.sum(1) / cs, cy.sum(1) / cs
@@ -622,6 +687,8 @@ def anchored_factorization(
             Af = Gx[free] @ np.linalg.pinv(Cx[free])
             Q, _ = project_scaled_stiefel(Af)
             R[free] = complete_rotations(Q)
+        for g in groups:
+            R[g] = Rf[g] @ _rz(ys[g] * _shared_yaw(Rf[g], ys[g], Gx[g], Cx[g], cs[g], grid))
         R2 = R[:, :2]
         num = np.einsum("fij,fij->f", R2, Gx)
         den = np.einsum("fij,fjk,fik->f", R2, Cx, R2)
@@ -726,6 +793,17 @@ def solve_views(
     W = obs.W.reshape(T + N, 2, -1)[rows][:, :, cols].reshape(2 * len(rows), len(cols))
     with _single_thread_blas():
         if settings.solver == "anchored":
+            yaw_kw = {}
+            if settings.target_yaw is not None and np.isfinite(ref[:T]).all():
+                sign = np.array([1.0 if t.mirror_of is None else -1.0 for t in targets] + [0.0] * N)
+                group = np.array([t if v.mirror_of is None else v.mirror_of for t, v in enumerate(targets)] + [-1] * N)
+                yaw_kw = {"yaw_frames": sign[rows], "yaw_groups": group[rows], "max_yaw": settings.target_yaw}
+                ok = (np.isfinite(W[0::2]) & (w[rows][:, None] > 0) & (sign[rows][:, None] == 0)).sum(0) >= 2
+                yfac = anchored_factorization(W[:, ok], w[rows], ref[rows], robust_scale=settings.robust_scale,
+                                              robust_frames=rows >= T, max_iter=settings.max_iter or 200,
+                                              tol=settings.tol or 1e-6, **yaw_kw)
+                ref = ref.copy()
+                ref[rows[rows < T]] = yfac.rotations[rows < T]
             fac = anchored_factorization(W, w[rows], ref[rows], robust_scale=settings.robust_scale,
                                          robust_frames=rows >= T,
                                          anisotropic_frames=(rows >= T) if settings.anisotropic_network else None,
