@@ -131,9 +131,13 @@ def main() -> None:
     ap.add_argument("--render-seed", type=int, default=0, help="seed of the rendered views (another seed: held-out views)")
     ap.add_argument("--min-factorize", type=int, default=None, help="override CameraSettings.min_factorize")
     ap.add_argument("--aspect-sd", type=float, default=None, help="override CameraSettings.aspect_sd")
+    ap.add_argument("--no-hidden-keypoints", action="store_true",
+                    help="CameraSettings.hidden_keypoints off (the keypoint fit alone, before session 15)")
     ap.add_argument("--skip-speed", action="store_true")
     args = ap.parse_args()
     over = {k: v for k, v in (("min_factorize", args.min_factorize), ("aspect_sd", args.aspect_sd)) if v is not None}
+    if args.no_hidden_keypoints:
+        over["hidden_keypoints"] = False
     settings = CameraSettings(**over)
     seeds = [int(s) for s in args.noise_seeds.split(",") if s]
     classes = [c for c in args.classes.split(",") if c]
@@ -173,6 +177,7 @@ def main() -> None:
                 f"seed {args.render_seed}",
         "min_factorize": settings.min_factorize,
         "aspect_sd": settings.aspect_sd,
+        "hidden_keypoints": settings.hidden_keypoints,
         "noise": f"2 px Gaussian + 20% of visible keypoints removed (seeds {seeds})",
         "error": "rotation angle after the best global rotation (robust chordal fit); flip = azimuth off by > 90 deg",
         "classes": table,

@@ -10,9 +10,11 @@ with per-instance proportions (three axis scales, a Gaussian prior of standard d
   leave-one-keypoint-out error of the fit (each visible keypoint predicted from the frame's other
   keypoints with the fitted mean shape; median, in thousandths of the box diagonal): the one
   truth-free score a prior could be chosen by.
-* ``keypoints DIR [DIR ...] [--min-aspects 3,5]`` (session 15): the rotation errors by the frames'
-  number of visible keypoints (3-4, 5, 6 and more), for each ``CameraSettings.min_aspect`` (frames
-  with fewer keypoints keep the mean shape's proportions).
+* ``keypoints DIR [DIR ...] [--variants "hidden_keypoints=false;;min_aspect=5,hidden_keypoints=false"]``
+  (session 15): the rotation errors by the frames' number of visible keypoints (3-4, 5, 6 and
+  more) for each variant of ``CameraSettings`` (``;``-separated, each ``KEY=VALUE,...``, empty =
+  the defaults): by default the keypoint fit alone, today's (hidden keypoints held inside the mask),
+  and rigid fits (``min_aspect`` 5) of the frames with fewer than 5 keypoints.
 * ``copy DIR DEST --aspect-sd S``: DIR copied to DEST with every camera re-estimated with that prior
   (then ``bench_levers.py DEST --out RUN --variants default`` builds and scores a network on them).
 * ``test DIR --out RUN --aspect-sd S``: the network prepared as ``vvn eval recon`` does (DIR's
@@ -104,10 +106,20 @@ def scan(dirs, sds) -> dict:
     return out
 
 
-def by_keypoints(dirs, min_aspects, groups=((3, 4), (5, 5), (6, 99))) -> dict:
+def _camera_settings(text: str) -> dict:
+    """``KEY=VALUE,...`` CameraSettings fields (numbers, ``true``/``false``)."""
+    out = {}
+    for kv in filter(None, text.split(",")):
+        k, v = kv.split("=", 1)
+        out[k.strip()] = {"true": True, "false": False}.get(v.strip().lower(), None)
+        if out[k.strip()] is None:
+            out[k.strip()] = float(v) if "." in v else int(v)
+    return out
+
+
+def by_keypoints(dirs, variants, groups=((3, 4), (5, 5), (6, 99))) -> dict:
     """Rotation errors (median / mean degrees, objects over 15 degrees) by the frames' number of
-    visible keypoints, for each ``CameraSettings.min_aspect`` (frames with fewer keypoints are
-    fitted rigidly, in the mean shape's proportions)."""
+    visible keypoints, for each variant of ``CameraSettings`` (``KEY=VALUE,...``; "" = the defaults)."""
     from vvn.cameras import CameraSettings, camera_errors, fit_class_cameras
     from vvn.collection import load_collection
 
@@ -116,15 +128,15 @@ def by_keypoints(dirs, min_aspects, groups=((3, 4), (5, 5), (6, 99))) -> dict:
         col = load_collection(d)
         nkp = {i.id: int(np.isfinite(i.keypoints).all(1).sum()) for i in col.instances}
         rows = {}
-        for ma in min_aspects:
-            e = camera_errors(col, fit_class_cameras(col, CameraSettings(min_aspect=ma)).cameras)["errors_deg"]
+        for var in variants:
+            e = camera_errors(col, fit_class_cameras(col, CameraSettings(**_camera_settings(var))).cameras)["errors_deg"]
             row = {}
             for lo, hi in groups:
                 v = [x for k, x in e.items() if lo <= nkp[k] <= hi]
                 row[f"{lo}-{hi}"] = {"n": len(v), "median_deg": float(np.median(v)) if v else None,
                                      "mean_deg": float(np.mean(v)) if v else None, "over_15": int(sum(x > 15 for x in v))}
-            rows[str(ma)] = row
-            print(f"{d} min_aspect {ma}: " + " | ".join(
+            rows[var or "default"] = row
+            print(f"{d} {var or 'default'}: " + " | ".join(
                 f"{g} kp: n {r['n']} median {r['median_deg'] or 0:.1f} mean {r['mean_deg'] or 0:.1f} >15 {r['over_15']}"
                 for g, r in row.items()), file=sys.stderr, flush=True)
         out[d] = rows
@@ -264,7 +276,8 @@ def main() -> None:
     p.add_argument("--aspect-sds", default=",".join(f"{s:g}" for s in SDS))
     p = sub.add_parser("keypoints")
     p.add_argument("collections", nargs="+")
-    p.add_argument("--min-aspects", default="3,5", help="CameraSettings.min_aspect values")
+    p.add_argument("--variants", default="hidden_keypoints=false;;min_aspect=5,hidden_keypoints=false",
+                   help="';'-separated CameraSettings variants, each KEY=VALUE,... ('' = the defaults)")
     p = sub.add_parser("copy")
     p.add_argument("collection")
     p.add_argument("dest")
@@ -281,7 +294,7 @@ def main() -> None:
     if a.cmd == "scan":
         out = scan(a.collections, [float(s) for s in a.aspect_sds.split(",") if s])
     elif a.cmd == "keypoints":
-        out = by_keypoints(a.collections, [int(m) for m in a.min_aspects.split(",") if m])
+        out = by_keypoints(a.collections, a.variants.split(";"))
     elif a.cmd == "copy":
         out = copy(a.collection, a.dest, a.aspect_sd)
     elif a.cmd == "test":

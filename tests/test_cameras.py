@@ -283,6 +283,9 @@ def test_cli_stores_cameras_and_reports_errors(tmp_path):
     assert res.exit_code == 2 and "already has cameras (use --overwrite" in res.output
     res = CliRunner().invoke(main, ["cameras", str(path), "--overwrite"])
     assert res.exit_code == 0 and "median" in res.output
+    assert out["hidden_keypoints"] == {"on": True, "moved": 0}  # every frame sees enough keypoints
+    res = CliRunner().invoke(main, ["cameras", str(path), "--overwrite", "--no-hidden-keypoints", "--json"])
+    assert res.exit_code == 0 and json.loads(res.output)["hidden_keypoints"]["on"] is False
 
 
 def test_cli_without_truth(tmp_path):
@@ -301,3 +304,42 @@ def test_cli_bad_directory(tmp_path):
     res = CliRunner().invoke(main, ["cameras", str(tmp_path / "missing")])
     assert res.exit_code == 2
     assert "not a collection directory" in res.output
+
+
+def _box_view(R, size=(200, 300)):
+    """A box's 8 corners (length along x) seen by R: (corners (8, 3), keypoints (8, 2), mask (H, W),
+    camera); the mask is the filled image of the whole box, the keypoints those of the 4 nearest corners."""
+    from scipy.spatial import Delaunay
+
+    X = np.array([[sx * 0.5, sy * 0.2, sz * 0.15] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+    cam = Camera(R, 200.0, np.array([size[1] / 2, size[0] / 2]))
+    q = cam.project(X)
+    gy, gx = np.mgrid[0:size[0], 0:size[1]]
+    mask = (Delaunay(q).find_simplex(np.stack([gx.ravel(), gy.ravel()], 1)) >= 0).reshape(size)
+    kp = q.copy()
+    kp[np.argsort(X @ R[2])[4:]] = np.nan  # the 4 farther corners hidden
+    return X, kp, mask, cam
+
+
+def test_hidden_keypoints_inside_the_mask_find_the_camera():
+    """A view of a box's end: its 4 visible corners (one face, a plane) differ from those a camera
+    turned 25 degrees in azimuth sees by a foreshortening of 9% only, but that camera puts the far
+    corners outside the mask; the check searches again and finds the true camera. A camera that
+    keeps them inside is kept as is (the same object)."""
+    from vvn.cameras import _hold_hidden_keypoints
+
+    R = viewpoint_to_rotation(90.0, 5.0, 0.0)
+    X, kp, mask, cam = _box_view(R)
+    vis = np.isfinite(kp).all(1)
+    ys, xs = np.nonzero(mask)
+    diag = float(np.hypot(np.ptp(xs) + 1, np.ptp(ys) + 1))
+    wrong_R = viewpoint_to_rotation(65.0, 5.0, 0.0)
+    wrong = Camera(wrong_R, 200.0, cam.t)
+    fixed, r = _hold_hidden_keypoints(kp, mask, wrong, X, vis, ~vis, 0.01, 0.02, diag)
+    assert angle(wrong_R, R) > 20.0
+    assert fixed is not wrong and angle(fixed.R, R) < 1.0
+    assert r < 1e-3 and np.allclose(fixed.project(X[vis]), kp[vis], atol=0.5)
+    same, r_same = _hold_hidden_keypoints(kp, mask, cam, X, vis, ~vis, 0.01, 0.02, diag)
+    assert same is cam and np.isnan(r_same)
+    with pytest.raises(VvnError, match="hidden_margin"):
+        CameraSettings(hidden_margin=-0.1)

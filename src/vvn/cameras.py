@@ -52,6 +52,16 @@ consistent class frame, by structure from motion of the class's *mean keypoint s
    refined *untwisted* (:func:`_untwist`); among the solutions within 5% of the lowest robust
    cost, the one whose frames best agree with the visibility cue wins.
 
+7. **Hidden keypoints inside the mask.** A frame with fewer than ``min_factorize`` visible
+   keypoints is barely determined by them (four keypoints on one side of a sofa fit a side view
+   and a view 35 degrees away about equally well). The keypoints it does not see must still
+   project inside its mask's convex hull: where the fitted camera puts them outside by more than
+   ``hidden_margin`` (of the mask box's diagonal), the camera is searched again within 45 degrees
+   of azimuth, 15 of elevation and 6 in-plane (a grid, then Nelder-Mead) on the data term ``n
+   r^2 / sigma^2`` of the rigid mean shape in the frame's proportions plus the squared excess
+   distances over ``sigma^2`` (``sigma``: the median residual of the frames that shape the mean),
+   and the better camera kept (:func:`_hold_hidden_keypoints`).
+
 Instances with fewer than ``min_visible`` (default 3) visible keypoints cannot be resected: their
 camera is ``None`` (so is their mirror's). Instances with ``min_visible`` to ``min_factorize - 1``
 (default 5) visible keypoints do not shape the mean but are fitted to it.
@@ -114,6 +124,15 @@ class CameraSettings:
         ``"exact"``: motions polished to constrained least squares); with several, the refined
         solution with the lowest robust (Cauchy) cost wins.
     max_iter, tol : of the start factorization (the refinement does the fine work).
+    hidden_keypoints : frames that do not shape the mean (fewer than ``min_factorize`` visible
+        keypoints: 8 coordinates for 6 camera and 2 proportion unknowns at 4) are checked against
+        their mask: the keypoints they do not see must still project inside the convex hull of the
+        mask (the mask is the image of the whole object, hidden parts included). A camera that
+        puts them outside by more than ``hidden_margin`` of the mask box's diagonal is searched
+        again nearby (step 7 of the module docstring). Session 15 (docs/fidelity.md section 2o):
+        on the CAD tuning sofa's 3-4-keypoint frames the median error 16.1 -> 7.3 degrees, on the
+        chair's 4.4 -> 4.6 (mean 7.5 -> 6.8). False = the keypoint fit alone.
+    hidden_margin : see ``hidden_keypoints``.
     """
 
     min_visible: int = 3
@@ -129,6 +148,8 @@ class CameraSettings:
     starts: tuple[str, ...] = ("mc",)
     max_iter: int = 500
     tol: float = 1e-4
+    hidden_keypoints: bool = True
+    hidden_margin: float = 0.02
 
     def __post_init__(self) -> None:
         if self.min_visible < 3:
@@ -139,6 +160,8 @@ class CameraSettings:
             raise VvnError(f"cameras: rounds must be >= 1, got {self.rounds}")
         if self.robust_scale < 0 or self.aspect_sd < 0 or not (0 < self.relax < 2):
             raise VvnError("cameras: robust_scale and aspect_sd must be >= 0 and relax in (0, 2)")
+        if not (np.isfinite(self.hidden_margin) and self.hidden_margin >= 0):
+            raise VvnError(f"cameras: hidden_margin must be >= 0, got {self.hidden_margin!r}")
         bad = [s for s in self.starts if s not in ("mc", "exact")]
         if bad or not self.starts:
             raise VvnError(f"cameras: starts must be a non-empty subset of ('mc', 'exact'), got {self.starts!r}")
@@ -161,6 +184,7 @@ class ClassCameras:
         ones), or the median sine of the elevation when no keypoint is missing.
     frame_rotation : (3, 3) rotation G applied to the estimated class frame to match ``reference``
         cameras (identity without references); the aspects act along the axes of the frame before G.
+    hidden_moved : ids of the instances whose camera the hidden-keypoint check replaced (step 7).
     """
 
     cameras: dict[str, Camera | None]
@@ -170,6 +194,7 @@ class ClassCameras:
     weights: dict[str, float] = field(default_factory=dict)
     reversal_score: float = 0.0
     frame_rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+    hidden_moved: list[str] = field(default_factory=list)
 
     def instance_shape(self, instance_id: str) -> np.ndarray:
         """(Z, 3) the mean shape with the instance's fitted proportions: the shape its camera sees."""
@@ -770,7 +795,101 @@ def fit_class_cameras(
         cams[inst.id] = cam
         if mid not in ids:
             cams[mid] = cam.mirrored(inst.width) if cam is not None else None
-    return ClassCameras(cams, X, aspects, residuals, weights, score, G)
+    out = ClassCameras(cams, X, aspects, residuals, weights, score, G)
+    if st.hidden_keypoints:
+        sigma = float(np.median(res[fr.core & fr.usable])) + 1e-12
+        for i, inst in enumerate(insts):
+            if not fr.usable[i] or fr.core[i]:
+                continue
+            hidden = known & ~obs[i]
+            if not hidden.any() or not np.asarray(inst.mask, bool).any():
+                continue
+            new_cam, r = _hold_hidden_keypoints(inst.keypoints, inst.mask, cams[inst.id], out.instance_shape(inst.id),
+                                                obs[i], hidden, sigma, st.hidden_margin, float(fr.diag[i]))
+            if new_cam is not cams[inst.id]:
+                out.hidden_moved.append(inst.id)
+                cams[inst.id] = new_cam
+                residuals[inst.id] = r
+                mid = mirror_id(inst.id)
+                if mid not in ids:
+                    cams[mid] = new_cam.mirrored(inst.width)
+    return out
+
+
+def _hull_outside_distance(mask: np.ndarray) -> np.ndarray:
+    """(H, W) distance (pixels) of every pixel to the convex hull of the mask (0 inside it)."""
+    from scipy.ndimage import distance_transform_edt
+    from scipy.spatial import ConvexHull, Delaunay, QhullError
+
+    pts = np.argwhere(mask)[:, ::-1].astype(np.float64)
+    try:
+        region = Delaunay(pts[ConvexHull(pts).vertices])
+    except (QhullError, ValueError):  # a degenerate mask (a line, a few pixels): the mask itself
+        return distance_transform_edt(~np.asarray(mask, bool))
+    gy, gx = np.mgrid[0:mask.shape[0], 0:mask.shape[1]]
+    inside = region.find_simplex(np.stack([gx.ravel(), gy.ravel()], 1)).reshape(mask.shape) >= 0
+    return distance_transform_edt(~inside)
+
+
+def _hold_hidden_keypoints(keypoints: np.ndarray, mask: np.ndarray, cam: Camera, X: np.ndarray, visible: np.ndarray,
+                           hidden: np.ndarray, sigma: float, margin: float, diag: float) -> tuple[Camera, float]:
+    """Step 7 of the module docstring for one frame: ``(camera, residual)``, the given camera (the
+    same object) when its hidden keypoints project inside the mask's convex hull (within
+    ``margin`` of the box diagonal ``diag``) or no other camera nearby scores better.
+
+    keypoints : (Z, 2) the frame's keypoints (pixels; NaN where not visible); mask : (H, W) bool.
+    X : (Z, 3) the frame's shape (the mean in its proportions, final frame); visible, hidden :
+    (Z,) bool keypoints it sees and known keypoints it does not; sigma : the residual scale
+    (normalised units, as :attr:`ClassCameras.residuals`).
+    """
+    from scipy.optimize import minimize
+    from scipy.spatial.transform import Rotation
+
+    from .geometry.rotations import viewpoint_to_rotation
+
+    out = _hull_outside_distance(np.asarray(mask, bool))
+    H, W = out.shape
+    x = np.asarray(keypoints, np.float64)[visible]
+    Xv, Xh = X[visible], X[hidden]
+    n = float(visible.sum())
+
+    def fit(R):
+        P = Xv @ R[:2].T
+        Pm, xm = P.mean(0), x.mean(0)
+        den = float(((P - Pm) ** 2).sum())
+        sc = float(((P - Pm) * (x - xm)).sum() / den) if den > 0 else 0.0
+        t = xm - sc * Pm
+        r = float(np.sqrt(((sc * P + t - x) ** 2).sum(1).mean())) / diag
+        q = sc * Xh @ R[:2].T + t
+        qi = np.clip(np.rint(q).astype(np.int64), 0, [W - 1, H - 1])
+        beyond = np.hypot(np.maximum(0, np.maximum(-q[:, 0], q[:, 0] - (W - 1))),
+                          np.maximum(0, np.maximum(-q[:, 1], q[:, 1] - (H - 1))))
+        d = np.maximum((out[qi[:, 1], qi[:, 0]] + beyond) / diag - margin, 0.0)
+        excess = float((d * d).sum())
+        cost = (n * r * r + excess) / (sigma * sigma) if sc > 0 else np.inf
+        return cost, excess, sc, t, r
+
+    cost0, excess0, *_ = fit(cam.R)
+    if excess0 == 0.0:
+        return cam, float("nan")
+    a0, e0, t0 = rotation_to_viewpoint(cam.R)
+    best_cost, best_R = cost0, np.asarray(cam.R, np.float64)
+    for da in np.arange(-45.0, 45.1, 3.0):
+        for de in np.arange(-15.0, 15.1, 3.0):
+            for dt in (-6.0, 0.0, 6.0):
+                R = viewpoint_to_rotation(a0 + da, float(np.clip(e0 + de, -90.0, 90.0)), t0 + dt)
+                c = fit(R)[0]
+                if c < best_cost:
+                    best_cost, best_R = c, R
+    R1 = best_R
+    sol = minimize(lambda w: fit(Rotation.from_rotvec(w).as_matrix() @ R1)[0], np.zeros(3), method="Nelder-Mead",
+                   options={"xatol": 1e-4, "fatol": 1e-6, "initial_simplex": np.vstack([np.zeros(3), np.eye(3) * np.deg2rad(2.0)])})
+    if np.isfinite(sol.fun) and sol.fun < best_cost:
+        best_cost, best_R = float(sol.fun), Rotation.from_rotvec(sol.x).as_matrix() @ R1
+    if not best_cost < cost0:
+        return cam, float("nan")
+    _, _, sc, t, r = fit(best_R)
+    return Camera(project_to_so3(best_R), sc, t), r
 
 
 def estimate_cameras(
@@ -866,7 +985,8 @@ def run_cameras(path: str | Path, settings: CameraSettings = CameraSettings(), *
 
     Cameras of the collection's instances are written to its manifest
     (:func:`vvn.collection.update_cameras`); mirrored cameras are derivable
-    (``Collection.mirrored``) and not stored. Returns a summary: ``instances``, ``with_camera`` and,
+    (``Collection.mirrored``) and not stored. Returns a summary: ``instances``, ``with_camera``,
+    ``hidden_keypoints`` (whether step 7 ran, and how many cameras it moved) and,
     when every instance has truth, the errors of :func:`camera_errors` (without the per-instance list),
     else ``checks``: the truth-free checks of :func:`vvn.evaluate.camera_checks.camera_checks`.
     """
@@ -877,6 +997,7 @@ def run_cameras(path: str | Path, settings: CameraSettings = CameraSettings(), *
     out: dict[str, Any] = {
         "instances": len(col),
         "with_camera": int(sum(c is not None for c in own.values())),
+        "hidden_keypoints": {"on": bool(settings.hidden_keypoints), "moved": len(fit.hidden_moved)},
     }
     if not col.has_truth:  # real photos: what can be checked without truth
         from .evaluate.camera_checks import camera_checks

@@ -17,22 +17,26 @@ __all__ = ["register"]
               help="Also draw the collection sorted by estimated azimuth (PNG contact sheet).")
 @click.option("--sheet-max", type=click.IntRange(min=1), default=96, show_default=True,
               help="Instances on the sheet (evenly spaced in the azimuth order).")
+@click.option("--hidden-keypoints/--no-hidden-keypoints", default=True, show_default=True,
+              help="Hold the hidden keypoints of frames with fewer than 5 visible ones inside the convex hull "
+                   "of their mask (session 15); off: the keypoint fit alone.")
 @overwrite_option("cameras already stored in DIR")
 @json_option
-def cameras_command(directory: str, seed: int, sheet: str | None, sheet_max: int, overwrite: bool, as_json: bool) -> None:
+def cameras_command(directory: str, seed: int, sheet: str | None, sheet_max: int, hidden_keypoints: bool,
+                    overwrite: bool, as_json: bool) -> None:
     """Estimate a scaled-orthographic camera for every instance of collection DIR from its
     keypoints (and, implicitly, for its mirror image) and store them in DIR's manifest.
 
     With ground truth present the rotation errors are reported, after the best single global
     rotation between the estimated and the true class frames.
     """
-    from ..cameras import run_cameras
+    from ..cameras import CameraSettings, run_cameras
     from ..collection import read_manifest
     from ..errors import VvnError
 
     if not overwrite and any(e.get("camera") for e in read_manifest(directory)["instances"]):
         raise VvnError(f"{directory}: already has cameras (use --overwrite to replace them)")
-    summary = run_cameras(directory, seed=seed)
+    summary = run_cameras(directory, CameraSettings(hidden_keypoints=hidden_keypoints), seed=seed)
     if sheet is not None:
         from ..collection import load_collection
         from ..evaluate.camera_checks import azimuth_order
@@ -53,6 +57,10 @@ def _lines(directory):
         if "median_rotation_error_deg" in s:
             out.append(f"rotation error (after the best global rotation): median {s['median_rotation_error_deg']:.2f} deg, "
                        f"90th percentile {s['p90_rotation_error_deg']:.2f} deg, front/back flips {100 * s['flip_share']:.1f}%")
+        h = s.get("hidden_keypoints")
+        if h and h["on"] and h["moved"]:
+            out.append(f"cameras of {h['moved']} instance(s) with fewer than 5 visible keypoints searched again: "
+                       "their hidden keypoints fell outside the mask")
         c = s.get("checks")
         if c:
             rp, mp, vis = c["reprojection"], c["mirror_pairs"], c["visibility"]
