@@ -137,7 +137,7 @@ def main() -> None:
     args = ap.parse_args()
     over = {k: v for k, v in (("min_factorize", args.min_factorize), ("aspect_sd", args.aspect_sd)) if v is not None}
     if args.no_hidden_keypoints:
-        over["hidden_keypoints"] = False
+        over["hidden_keypoints"] = "off"
     settings = CameraSettings(**over)
     seeds = [int(s) for s in args.noise_seeds.split(",") if s]
     classes = [c for c in args.classes.split(",") if c]

@@ -10,7 +10,7 @@ with per-instance proportions (three axis scales, a Gaussian prior of standard d
   leave-one-keypoint-out error of the fit (each visible keypoint predicted from the frame's other
   keypoints with the fitted mean shape; median, in thousandths of the box diagonal): the one
   truth-free score a prior could be chosen by.
-* ``keypoints DIR [DIR ...] [--variants "hidden_keypoints=false;;min_aspect=5,hidden_keypoints=false"]``
+* ``keypoints DIR [DIR ...] [--variants "hidden_keypoints=off;;min_aspect=5,hidden_keypoints=off"]``
   (session 15): the rotation errors by the frames' number of visible keypoints (3-4, 5, 6 and
   more) for each variant of ``CameraSettings`` (``;``-separated, each ``KEY=VALUE,...``, empty =
   the defaults): by default the keypoint fit alone, today's (hidden keypoints held inside the mask),
@@ -107,13 +107,17 @@ def scan(dirs, sds) -> dict:
 
 
 def _camera_settings(text: str) -> dict:
-    """``KEY=VALUE,...`` CameraSettings fields (numbers, ``true``/``false``)."""
+    """``KEY=VALUE,...`` CameraSettings fields (numbers, ``true``/``false``, other words as strings)."""
     out = {}
     for kv in filter(None, text.split(",")):
-        k, v = kv.split("=", 1)
-        out[k.strip()] = {"true": True, "false": False}.get(v.strip().lower(), None)
-        if out[k.strip()] is None:
-            out[k.strip()] = float(v) if "." in v else int(v)
+        k, v = (x.strip() for x in kv.split("=", 1))
+        if v.lower() in ("true", "false"):
+            out[k] = v.lower() == "true"
+        else:
+            try:
+                out[k] = float(v) if "." in v else int(v)
+            except ValueError:
+                out[k] = v
     return out
 
 
@@ -276,7 +280,7 @@ def main() -> None:
     p.add_argument("--aspect-sds", default=",".join(f"{s:g}" for s in SDS))
     p = sub.add_parser("keypoints")
     p.add_argument("collections", nargs="+")
-    p.add_argument("--variants", default="hidden_keypoints=false;;min_aspect=5,hidden_keypoints=false",
+    p.add_argument("--variants", default="hidden_keypoints=off;;min_aspect=5,hidden_keypoints=off",
                    help="';'-separated CameraSettings variants, each KEY=VALUE,... ('' = the defaults)")
     p = sub.add_parser("copy")
     p.add_argument("collection")

@@ -283,9 +283,21 @@ def test_cli_stores_cameras_and_reports_errors(tmp_path):
     assert res.exit_code == 2 and "already has cameras (use --overwrite" in res.output
     res = CliRunner().invoke(main, ["cameras", str(path), "--overwrite"])
     assert res.exit_code == 0 and "median" in res.output
-    assert out["hidden_keypoints"] == {"on": True, "moved": 0}  # every frame sees enough keypoints
-    res = CliRunner().invoke(main, ["cameras", str(path), "--overwrite", "--no-hidden-keypoints", "--json"])
-    assert res.exit_code == 0 and json.loads(res.output)["hidden_keypoints"]["on"] is False
+    assert out["hidden_keypoints"] == {"on": False, "moved": 0}  # auto: off for a collection not of renders
+    res = CliRunner().invoke(main, ["cameras", str(path), "--overwrite", "--hidden-keypoints", "on", "--json"])
+    assert res.exit_code == 0 and json.loads(res.output)["hidden_keypoints"] == {"on": True, "moved": 0}
+
+
+def test_hidden_keypoints_setting_by_source():
+    from vvn.cameras import hidden_keypoints_on
+
+    auto = CameraSettings()
+    assert hidden_keypoints_on(auto, {"source": "cad"}) and hidden_keypoints_on(auto, {"source": "procedural"})
+    assert not hidden_keypoints_on(auto, {"source": "coco"}) and not hidden_keypoints_on(auto, None)
+    assert hidden_keypoints_on(CameraSettings(hidden_keypoints="on"), {"source": "coco"})
+    assert not hidden_keypoints_on(CameraSettings(hidden_keypoints="off"), {"source": "cad"})
+    with pytest.raises(VvnError, match="hidden_keypoints"):
+        CameraSettings(hidden_keypoints=True)
 
 
 def test_cli_without_truth(tmp_path):

@@ -52,7 +52,7 @@ consistent class frame, by structure from motion of the class's *mean keypoint s
    refined *untwisted* (:func:`_untwist`); among the solutions within 5% of the lowest robust
    cost, the one whose frames best agree with the visibility cue wins.
 
-7. **Hidden keypoints inside the mask.** A frame with fewer than ``min_factorize`` visible
+7. **Hidden keypoints inside the mask** (collections of renders, ``hidden_keypoints``). A frame with fewer than ``min_factorize`` visible
    keypoints is barely determined by them (four keypoints on one side of a sofa fit a side view
    and a view 35 degrees away about equally well). The keypoints it does not see must still
    project inside its mask's convex hull: where the fitted camera puts them outside by more than
@@ -93,7 +93,12 @@ __all__ = [
     "estimate_cameras",
     "camera_errors",
     "run_cameras",
+    "hidden_keypoints_on",
+    "HIDDEN_KEYPOINTS",
 ]
+
+#: ``CameraSettings.hidden_keypoints`` values.
+HIDDEN_KEYPOINTS = ("auto", "on", "off")
 
 _FLIPX = np.diag([-1.0, 1.0, 1.0])  # F: image x -> -x (as a camera-frame rotation factor)
 _D = np.diag([1.0, 1.0, -1.0])  # depth reversal in the camera frame
@@ -124,14 +129,18 @@ class CameraSettings:
         ``"exact"``: motions polished to constrained least squares); with several, the refined
         solution with the lowest robust (Cauchy) cost wins.
     max_iter, tol : of the start factorization (the refinement does the fine work).
-    hidden_keypoints : frames that do not shape the mean (fewer than ``min_factorize`` visible
-        keypoints: 8 coordinates for 6 camera and 2 proportion unknowns at 4) are checked against
-        their mask: the keypoints they do not see must still project inside the convex hull of the
-        mask (the mask is the image of the whole object, hidden parts included). A camera that
-        puts them outside by more than ``hidden_margin`` of the mask box's diagonal is searched
-        again nearby (step 7 of the module docstring). Session 15 (docs/fidelity.md section 2o):
-        on the CAD tuning sofa's 3-4-keypoint frames the median error 16.1 -> 7.3 degrees, on the
-        chair's 4.4 -> 4.6 (mean 7.5 -> 6.8). False = the keypoint fit alone.
+    hidden_keypoints : "on": frames that do not shape the mean (fewer than ``min_factorize``
+        visible keypoints: 8 coordinates for 6 camera and 2 proportion unknowns at 4) are checked
+        against their mask: the keypoints they do not see must still project inside the convex hull
+        of the mask (the mask is the image of the whole object, hidden parts included). A camera
+        that puts them outside by more than ``hidden_margin`` of the mask box's diagonal is searched
+        again nearby (step 7 of the module docstring). Session 15 (docs/fidelity.md section 2o): on
+        the CAD tuning sofa's 3-4-keypoint frames the median error 15.7 -> 6.7 degrees, on the
+        chair's 4.6 -> 5.2 (mean 6.3 -> 5.1). "off": the keypoint fit alone. "auto" (default): on
+        for collections of renders (``meta["source"]`` "cad" or "procedural"), whose masks are the
+        whole object's image; off for photographs, whose masks miss what other objects and the
+        image border hide (on the car photos the check would turn all 35 of their 3-4-keypoint
+        frames, by 44 degrees at the median, with no truth to say whether for the better).
     hidden_margin : see ``hidden_keypoints``.
     """
 
@@ -148,7 +157,7 @@ class CameraSettings:
     starts: tuple[str, ...] = ("mc",)
     max_iter: int = 500
     tol: float = 1e-4
-    hidden_keypoints: bool = True
+    hidden_keypoints: str = "auto"
     hidden_margin: float = 0.02
 
     def __post_init__(self) -> None:
@@ -160,6 +169,9 @@ class CameraSettings:
             raise VvnError(f"cameras: rounds must be >= 1, got {self.rounds}")
         if self.robust_scale < 0 or self.aspect_sd < 0 or not (0 < self.relax < 2):
             raise VvnError("cameras: robust_scale and aspect_sd must be >= 0 and relax in (0, 2)")
+        if self.hidden_keypoints not in HIDDEN_KEYPOINTS:
+            raise VvnError(f"cameras: hidden_keypoints must be one of {', '.join(HIDDEN_KEYPOINTS)}, "
+                           f"got {self.hidden_keypoints!r}")
         if not (np.isfinite(self.hidden_margin) and self.hidden_margin >= 0):
             raise VvnError(f"cameras: hidden_margin must be >= 0, got {self.hidden_margin!r}")
         bad = [s for s in self.starts if s not in ("mc", "exact")]
@@ -796,7 +808,7 @@ def fit_class_cameras(
         if mid not in ids:
             cams[mid] = cam.mirrored(inst.width) if cam is not None else None
     out = ClassCameras(cams, X, aspects, residuals, weights, score, G)
-    if st.hidden_keypoints:
+    if hidden_keypoints_on(st, collection.meta):
         sigma = float(np.median(res[fr.core & fr.usable])) + 1e-12
         for i, inst in enumerate(insts):
             if not fr.usable[i] or fr.core[i]:
@@ -814,6 +826,16 @@ def fit_class_cameras(
                 if mid not in ids:
                     cams[mid] = new_cam.mirrored(inst.width)
     return out
+
+
+def hidden_keypoints_on(settings: CameraSettings, meta: dict | None) -> bool:
+    """Whether step 7 (hidden keypoints inside the mask) runs for a collection with manifest
+    ``meta``: ``settings.hidden_keypoints`` "on", or "auto" and the collection is of renders."""
+    if settings.hidden_keypoints != "auto":
+        return settings.hidden_keypoints == "on"
+    from .network.depth_prior import RENDERED_SOURCES
+
+    return isinstance(meta, dict) and meta.get("source") in RENDERED_SOURCES
 
 
 def _hull_outside_distance(mask: np.ndarray) -> np.ndarray:
@@ -997,7 +1019,7 @@ def run_cameras(path: str | Path, settings: CameraSettings = CameraSettings(), *
     out: dict[str, Any] = {
         "instances": len(col),
         "with_camera": int(sum(c is not None for c in own.values())),
-        "hidden_keypoints": {"on": bool(settings.hidden_keypoints), "moved": len(fit.hidden_moved)},
+        "hidden_keypoints": {"on": hidden_keypoints_on(settings, col.meta), "moved": len(fit.hidden_moved)},
     }
     if not col.has_truth:  # real photos: what can be checked without truth
         from .evaluate.camera_checks import camera_checks

@@ -17,12 +17,13 @@ __all__ = ["register"]
               help="Also draw the collection sorted by estimated azimuth (PNG contact sheet).")
 @click.option("--sheet-max", type=click.IntRange(min=1), default=96, show_default=True,
               help="Instances on the sheet (evenly spaced in the azimuth order).")
-@click.option("--hidden-keypoints/--no-hidden-keypoints", default=True, show_default=True,
+@click.option("--hidden-keypoints", type=click.Choice(["auto", "on", "off"]), default="auto", show_default=True,
               help="Hold the hidden keypoints of frames with fewer than 5 visible ones inside the convex hull "
-                   "of their mask (session 15); off: the keypoint fit alone.")
+                   "of their mask (session 15): on, off (the keypoint fit alone), or auto: on for collections "
+                   "of renders (cad, procedural), off for photographs.")
 @overwrite_option("cameras already stored in DIR")
 @json_option
-def cameras_command(directory: str, seed: int, sheet: str | None, sheet_max: int, hidden_keypoints: bool,
+def cameras_command(directory: str, seed: int, sheet: str | None, sheet_max: int, hidden_keypoints: str,
                     overwrite: bool, as_json: bool) -> None:
     """Estimate a scaled-orthographic camera for every instance of collection DIR from its
     keypoints (and, implicitly, for its mirror image) and store them in DIR's manifest.
