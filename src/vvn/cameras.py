@@ -52,10 +52,10 @@ consistent class frame, by structure from motion of the class's *mean keypoint s
    refined *untwisted* (:func:`_untwist`); among the solutions within 5% of the lowest robust
    cost, the one whose frames best agree with the visibility cue wins.
 
-7. **Hidden keypoints inside the mask** (collections of renders, ``hidden_keypoints``). A frame with fewer than ``min_factorize`` visible
-   keypoints is barely determined by them (four keypoints on one side of a sofa fit a side view
-   and a view 35 degrees away about equally well). The keypoints it does not see must still
-   project inside its mask's convex hull: where the fitted camera puts them outside by more than
+7. **Hidden keypoints inside the mask** (collections of renders, ``hidden_keypoints``). A frame
+   with fewer than ``min_factorize`` visible keypoints is barely determined by them (four
+   keypoints on one side of a sofa fit a side view and a view 35 degrees away about equally
+   well). The keypoints it does not see must still project inside its mask's convex hull: where the fitted camera puts them outside by more than
    ``hidden_margin`` (of the mask box's diagonal), the camera is searched again within 45 degrees
    of azimuth, 15 of elevation and 6 in-plane (a grid, then Nelder-Mead) on the data term ``n
    r^2 / sigma^2`` of the rigid mean shape in the frame's proportions plus the squared excess
