@@ -355,3 +355,21 @@ def test_hidden_keypoints_inside_the_mask_find_the_camera():
     assert same is cam and np.isnan(r_same)
     with pytest.raises(VvnError, match="hidden_margin"):
         CameraSettings(hidden_margin=-0.1)
+
+
+def test_hidden_keypoint_check_leaves_consistent_frames_alone():
+    """Frames with 4 visible keypoints whose hidden ones already project inside their mask (here the
+    whole image but a border) keep exactly the cameras of the keypoint fit alone."""
+    col = synthetic_collection(n=40, seed=8)
+
+    def keep(inst, n):
+        kp = inst.keypoints.copy()
+        kp[np.flatnonzero(~np.isnan(kp[:, 0]))[n:]] = np.nan
+        return Instance(**{**inst.__dict__, "keypoints": kp})
+
+    col.instances[:6] = [keep(i, 4) for i in col.instances[:6]]
+    on = fit_class_cameras(col, CameraSettings(hidden_keypoints="on"))
+    off = fit_class_cameras(col, CameraSettings(hidden_keypoints="off"))
+    assert on.hidden_moved == [] and off.hidden_moved == []
+    for inst in col.instances:
+        assert np.array_equal(on.cameras[inst.id].R, off.cameras[inst.id].R)
