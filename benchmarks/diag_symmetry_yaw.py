@@ -49,12 +49,6 @@ from pathlib import Path
 import numpy as np
 
 
-def _yaw_matrix(yaw: float) -> np.ndarray:
-    """(3, 3) the rotation by ``yaw`` degrees about the object's up axis z (R_true ~ R_est @ it)."""
-    c, s = np.cos(np.deg2rad(yaw)), np.sin(np.deg2rad(yaw))
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
 def parabola_vertex(yaws, costs) -> float:
     """The vertex of the parabola fitted to a cost curve (clipped to the yaws searched), 0 without a minimum."""
     a, b, _ = np.polyfit(np.asarray(yaws, float), np.asarray(costs, float), 2)
@@ -67,6 +61,7 @@ def main() -> None:
 
     from vvn.collection import load_collection
     from vvn.evaluate.reconstruction import score_points
+    from vvn.geometry.rotations import rotation_z
     from vvn.network.align import Aligner
     from vvn.reconstruct import ReconstructionSettings, reconstruct_from_alignment
     from vvn.reconstruct.pipeline import hold_in_silhouette
@@ -189,7 +184,7 @@ def main() -> None:
             chosen[r].append(round(float(y), 1))
         if a.redock:  # the target camera itself turned: docked and reconstructed again (mirror points as solved)
             R0 = np.asarray(inst.camera.R, np.float64)
-            for r, Rn in (("solved", None), ("redock_fit", R0 @ _yaw_matrix(pick["front_fit"])),
+            for r, Rn in (("solved", None), ("redock_fit", R0 @ rotation_z(np.deg2rad(pick["front_fit"]))),
                           ("redock_truth", np.asarray(inst.truth.camera.R, np.float64))):
                 r2 = rec
                 if Rn is not None:

@@ -55,12 +55,13 @@ consistent class frame, by structure from motion of the class's *mean keypoint s
 7. **Hidden keypoints inside the mask** (collections of renders, ``hidden_keypoints``). A frame
    with fewer than ``min_factorize`` visible keypoints is barely determined by them (four
    keypoints on one side of a sofa fit a side view and a view 35 degrees away about equally
-   well). The keypoints it does not see must still project inside its mask's convex hull: where the fitted camera puts them outside by more than
-   ``hidden_margin`` (of the mask box's diagonal), the camera is searched again within 45 degrees
-   of azimuth, 15 of elevation and 6 in-plane (a grid, then Nelder-Mead) on the data term ``n
-   r^2 / sigma^2`` of the rigid mean shape in the frame's proportions plus the squared excess
-   distances over ``sigma^2`` (``sigma``: the median residual of the frames that shape the mean),
-   and the better camera kept (:func:`_hold_hidden_keypoints`).
+   well). The keypoints it does not see must still project inside its mask's convex hull: where
+   the fitted camera puts them outside by more than ``hidden_margin`` (of the mask box's
+   diagonal), the camera is searched again within 45 degrees of azimuth, 15 of elevation and 6
+   in-plane (a grid, then Nelder-Mead) on the data term ``n r^2 / sigma^2`` of the rigid mean
+   shape in the frame's proportions plus the squared excess distances over ``sigma^2``
+   (``sigma``: the median residual of the frames that shape the mean), and the better camera kept
+   (:func:`_hold_hidden_keypoints`).
 
 Instances with fewer than ``min_visible`` (default 3) visible keypoints cannot be resected: their
 camera is ``None`` (so is their mirror's). Instances with ``min_visible`` to ``min_factorize - 1``
@@ -75,7 +76,7 @@ from typing import Any
 
 import numpy as np
 
-from .collection import Camera, Collection, Instance, load_collection, mirror_id, update_cameras
+from .collection import Camera, Collection, Instance, is_rendered, load_collection, mirror_id, update_cameras
 from .errors import VvnError
 from .geometry.factorization import (
     _orthonormalize,
@@ -833,9 +834,7 @@ def hidden_keypoints_on(settings: CameraSettings, meta: dict | None) -> bool:
     ``meta``: ``settings.hidden_keypoints`` "on", or "auto" and the collection is of renders."""
     if settings.hidden_keypoints != "auto":
         return settings.hidden_keypoints == "on"
-    from .network.depth_prior import RENDERED_SOURCES
-
-    return isinstance(meta, dict) and meta.get("source") in RENDERED_SOURCES
+    return is_rendered(meta)
 
 
 def _hull_outside_distance(mask: np.ndarray) -> np.ndarray:

@@ -58,10 +58,21 @@ __all__ = [
     "is_mirror_id",
     "base_id",
     "mirror_id",
+    "RENDERED_SOURCES",
+    "is_rendered",
 ]
 
 FORMAT = "vvn-collection"
 VERSION = 1
+#: Collection sources whose images are renders of 3D models (``vvn collection make cad|procedural``):
+#: their masks are the image of the whole object and their cameras come from exact keypoints.
+RENDERED_SOURCES = ("cad", "procedural")
+
+
+def is_rendered(meta: Any) -> bool:
+    """Whether a collection with manifest ``meta`` is of renders (``meta["source"]`` in
+    :data:`RENDERED_SOURCES`); photographs and collections of unknown origin are not."""
+    return isinstance(meta, dict) and meta.get("source") in RENDERED_SOURCES
 #: Suffix of a mirrored copy's id: the mirror of instance ``"<id>"`` is ``"<id>~m"``.
 MIRROR_SUFFIX = "~m"
 

@@ -8,7 +8,7 @@ import pytest
 from vvn.collection import Camera, mirror_instance
 from vvn.errors import VvnError
 from vvn.evaluate.reconstruction import score_points
-from vvn.geometry.rotations import rotation_angle_deg, viewpoint_to_rotation
+from vvn.geometry.rotations import rotation_angle_deg, rotation_z, viewpoint_to_rotation
 from vvn.reconstruct.observation import TargetView
 from vvn.reconstruct.recon import (
     ReconstructionSettings,
@@ -258,11 +258,6 @@ def test_anchored_tolerates_noisy_network_cameras(scene, target):
     assert sc.depth_error < 0.005 and sc.rotation_deg < 1.0
 
 
-def _rz(deg):
-    c, s = np.cos(np.deg2rad(deg)), np.sin(np.deg2rad(deg))
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
 @pytest.mark.parametrize("mirror", [True, False])
 def test_target_yaw_recovers_a_turned_docking_camera(scene, target, mirror):
     """Docked with a camera turned 8 degrees about the object's up axis (its mirror turned the other
@@ -270,8 +265,9 @@ def test_target_yaw_recovers_a_turned_docking_camera(scene, target, mirror):
     fitted back (within 0.1 degree) and the shape is the true one again."""
     views, _ = _views(target, scene, mirror=mirror)
     R = target.truth.camera.R
-    given = np.stack([R @ _rz(-8.0), mirror_rotation(R) @ _rz(8.0)])[: len(views)]
-    assert np.allclose(mirror_rotation(R @ _rz(-8.0)), mirror_rotation(R) @ _rz(8.0))  # M Rz(a) M = Rz(-a)
+    turn = rotation_z(np.deg2rad(8.0))
+    given = np.stack([R @ turn.T, mirror_rotation(R) @ turn])[: len(views)]
+    assert np.allclose(mirror_rotation(R @ turn.T), mirror_rotation(R) @ turn)  # M Rz(a) M = Rz(-a)
     w = _weights(target, scene, T=len(views))
     held = solve_views(views, scene.keypoints, scene.rotations, w, target_rotations=given)
     assert np.allclose(held.cameras[0].R, given[0])

@@ -5,7 +5,7 @@ from __future__ import annotations
 import click
 import numpy as np
 
-from .common import emit, json_option, overwrite_option
+from .common import LibraryChoice, emit, json_option, overwrite_option
 
 __all__ = ["register"]
 
@@ -17,7 +17,8 @@ __all__ = ["register"]
               help="Also draw the collection sorted by estimated azimuth (PNG contact sheet).")
 @click.option("--sheet-max", type=click.IntRange(min=1), default=96, show_default=True,
               help="Instances on the sheet (evenly spaced in the azimuth order).")
-@click.option("--hidden-keypoints", type=click.Choice(["auto", "on", "off"]), default="auto", show_default=True,
+@click.option("--hidden-keypoints", type=LibraryChoice("vvn.cameras", "HIDDEN_KEYPOINTS"), default="auto",
+              show_default=True,
               help="Hold the hidden keypoints of frames with fewer than 5 visible ones inside the convex hull "
                    "of their mask (session 15): on, off (the keypoint fit alone), or auto: on for collections "
                    "of renders (cad, procedural), off for photographs.")

@@ -37,6 +37,7 @@ __all__ = [
     "check_viewpoint",
     "mirror_rotation",
     "check_rotation",
+    "rotation_z",
 ]
 
 #: The class-frame mirror (x -> -x) that maps an object onto its bilateral mirror image.
@@ -56,9 +57,20 @@ def viewpoint_to_rotation(azimuth: float, elevation: float, theta: float = 0.0) 
     rz = -c
     ry = np.cross(rz, rx)
     r0 = np.stack([rx, ry, rz])
-    ct, st = np.cos(th), np.sin(th)
-    rz_theta = np.array([[ct, -st, 0.0], [st, ct, 0.0], [0.0, 0.0, 1.0]])
-    return rz_theta @ r0
+    return rotation_z(th) @ r0
+
+
+def rotation_z(angle) -> np.ndarray:
+    """(..., 3, 3) rotations ``Rz`` by ``angle`` (radians, a scalar or any array shape) about z.
+
+    >>> np.allclose(rotation_z(np.pi / 2) @ [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+    True
+    """
+    angle = np.asarray(angle, np.float64)
+    c, s = np.cos(angle), np.sin(angle)
+    R = np.zeros(angle.shape + (3, 3))
+    R[..., 0, 0], R[..., 0, 1], R[..., 1, 0], R[..., 1, 1], R[..., 2, 2] = c, -s, s, c, 1.0
+    return R
 
 
 def rotation_to_viewpoint(R: np.ndarray) -> tuple[float, float, float]:

@@ -59,6 +59,7 @@ import numpy as np
 from scipy.interpolate import RBFInterpolator
 from scipy.spatial import cKDTree
 
+from ..collection import RENDERED_SOURCES, is_rendered
 from ..errors import VvnError
 from ..geometry.warps import COLLINEAR_TOL, DUPLICATE_TOL, ThinPlateSplineWarp, usable_control_points
 from .model import NetworkObject
@@ -93,8 +94,6 @@ __all__ = [
 
 #: The warp priors of the network build: the paper's 2D keypoint TPS, or this module's.
 PRIORS = ("tps", "depth")
-#: Collection sources whose images are renders of 3D models (``vvn collection make cad|procedural``).
-RENDERED_SOURCES = ("cad", "procedural")
 #: The vote hull's threshold for renders (chosen on the render tuning collections, docs/fidelity.md 2d)
 #: and for photographs (chosen on a tuning split of the car photos' training images, docs/real-photos.md).
 RENDER_HULL_VOTE = 0.85
@@ -195,8 +194,7 @@ def collection_hull_vote(meta: dict | None) -> float:
     six viewpoint bins, 52.5 px at 85%, 36.5 at 70%, 32.2 at 60%, **28.0 at 50%**, 32.1 at 40% and
     40.2 at 30%, against 38.8 px for the paper's TPS (docs/real-photos.md).
     """
-    source = meta.get("source") if isinstance(meta, dict) else None
-    return RENDER_HULL_VOTE if source in RENDERED_SOURCES else PHOTO_HULL_VOTE
+    return RENDER_HULL_VOTE if is_rendered(meta) else PHOTO_HULL_VOTE
 
 
 def resized_camera(obj: NetworkObject) -> tuple[np.ndarray, float, np.ndarray]:

@@ -54,7 +54,7 @@ from scipy.spatial import cKDTree
 from ..collection import Camera
 from ..errors import VvnError
 from ..geometry.factorization import Factorization, complete_rotations, factorize, project_scaled_stiefel
-from ..geometry.rotations import mirror_rotation, pairwise_pose_distance
+from ..geometry.rotations import mirror_rotation, pairwise_pose_distance, rotation_z
 from .inliers import inlier_layout, synthetic_inliers
 from .observation import ObservationMatrix, TargetView, observation_matrix
 
@@ -526,15 +526,6 @@ def _factorize(W, weights, reference, settings: ReconstructionSettings):
     return factorize(W, weights, **kw)
 
 
-def _rz(psi: np.ndarray) -> np.ndarray:
-    """(..., 3, 3) rotations by ``psi`` (radians, any shape) about z."""
-    psi = np.asarray(psi, np.float64)
-    c, s = np.cos(psi), np.sin(psi)
-    R = np.zeros(psi.shape + (3, 3))
-    R[..., 0, 0], R[..., 0, 1], R[..., 1, 0], R[..., 1, 1], R[..., 2, 2] = c, -s, s, c, 1.0
-    return R
-
-
 def _shared_yaw(R0: np.ndarray, signs: np.ndarray, Gx: np.ndarray, Cx: np.ndarray, w: np.ndarray,
                 grid: np.ndarray) -> float:
     """The yaw (radians) of the frames ``R0 Rz(sign psi)`` (K, 3, 3) that best fits the shape, each
@@ -542,7 +533,7 @@ def _shared_yaw(R0: np.ndarray, signs: np.ndarray, Gx: np.ndarray, Cx: np.ndarra
     (``num = <R2, Gx>``, ``den = <R2 Cx R2^T>``, :func:`anchored_factorization`'s resection
     statistics, Gx (K, 2, 3), Cx (K, 3, 3), weight sums w (K,)), so the grid value of largest total
     fall, refined by the parabola through it and its neighbours."""
-    R2 = (R0[None] @ _rz(signs[None, :] * grid[:, None]))[:, :, :2]  # (G, K, 2, 3)
+    R2 = (R0[None] @ rotation_z(signs[None, :] * grid[:, None]))[:, :, :2]  # (G, K, 2, 3)
     num = np.einsum("gkij,kij->gk", R2, Gx)
     den = np.einsum("gkij,kjl,gkil->gk", R2, Cx, R2)
     gain = (w[None] * num * num / np.maximum(den, 1e-300)).sum(1)  # (G,)
@@ -688,7 +679,7 @@ def anchored_factorization(
             Q, _ = project_scaled_stiefel(Af)
             R[free] = complete_rotations(Q)
         for g in groups:
-            R[g] = Rf[g] @ _rz(ys[g] * _shared_yaw(Rf[g], ys[g], Gx[g], Cx[g], cs[g], grid))
+            R[g] = Rf[g] @ rotation_z(ys[g] * _shared_yaw(Rf[g], ys[g], Gx[g], Cx[g], cs[g], grid))
         R2 = R[:, :2]
         num = np.einsum("fij,fij->f", R2, Gx)
         den = np.einsum("fij,fjk,fik->f", R2, Cx, R2)
