@@ -14,8 +14,10 @@ sessions 11-12: the U-Net of :mod:`vvn.reconstruct.learned_depth`, the packaged 
 in the demo's network when it has no net). For each it renders the truth
 (the same grid points at their true surface points, after the scale and translation fit of the
 evaluation), then each reconstruction (the columns up to session 12 without the learned depth; the
-last, "today", the defaults since session 13: the learned depth of the packaged prior at the
-automatic weight), from the side (azimuth 90) and from above (elevation 90);
+column "session 13-15" the automatic learned depth of the packaged prior with the keypoint camera,
+the last, "today", the defaults since session 16: the same with the test camera refitted to its
+keypoints and the learned depth at them, the mirror points reflected), from the side (azimuth 90)
+and from above (elevation 90);
 blue are the image's points, red the mirror's.
 
 Usage::
@@ -46,6 +48,7 @@ def main() -> None:
     from vvn.network.dock import DockSettings
     from vvn.network.align import Aligner
     from vvn.reconstruct import ReconstructionSettings, reconstruct_from_alignment
+    from vvn.reconstruct.target_camera import refine_target_camera
     from vvn.viz.pointcloud import render_views
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -71,12 +74,13 @@ def main() -> None:
         if not (a.reuse and (d / "summary.json").exists()):
             run_demo(d, st, overwrite=True, log=lambda s: None, progress=False)
         dirs[name] = d
-    # (label, network run, reconstruction settings, dock with the true camera)
-    columns = [("paper's priors", "paper", loose, False), ("depth priors", "depth", loose, False),
-               ("session 6-8", "depth", ReconstructionSettings(silhouette=False, **off), False),
-               ("session 9-12", "depth", ReconstructionSettings(**off), False)]
+    # (label, network run, reconstruction settings, the camera that docks: "keypoints", "truth" or
+    # "refit" (the keypoint camera refitted with the learned depth, as settings.depth_camera does))
+    columns = [("paper's priors", "paper", loose, "keypoints"), ("depth priors", "depth", loose, "keypoints"),
+               ("session 6-8", "depth", ReconstructionSettings(silhouette=False, **off), "keypoints"),
+               ("session 9-12", "depth", ReconstructionSettings(**off), "keypoints")]
     if a.true_camera:
-        columns.append(("session 9-12, true camera", "depth", ReconstructionSettings(**off), True))
+        columns.append(("session 9-12, true camera", "depth", ReconstructionSettings(**off), "truth"))
     if a.depth_transfer is not None:
         from vvn.network.model import read_network_settings
         from vvn.reconstruct.depth_transfer import BANK_FILE, write_depth_bank
@@ -85,7 +89,7 @@ def main() -> None:
         if not (net_dir / BANK_FILE).exists():  # a run from before session 10: its training truth's bank
             write_depth_bank(net_dir, read_network_settings(net_dir)["collection"])
         columns.append((f"depth transfer {a.depth_transfer:g}", "depth",
-                        ReconstructionSettings(depth_transfer=a.depth_transfer, **off), False))
+                        ReconstructionSettings(depth_transfer=a.depth_transfer, **off), "keypoints"))
     if a.learned_depth is not None:
         from vvn.reconstruct.learned_depth import NET_FILE, install_depth_net, packaged_prior
 
@@ -94,9 +98,11 @@ def main() -> None:
             install_depth_net(net_dir, packaged_prior(runs["depth"].class_name))
         for mode in [m.strip() for m in a.learned_depth_mirror.split(",") if m.strip()]:
             label = f"learned depth {a.learned_depth:g}" + ("" if mode == "solved" else f", mirror {mode}")
-            columns.append((label, "depth", ReconstructionSettings(learned_depth=a.learned_depth,
-                                                                   learned_depth_mirror=mode), False))
-    columns.append(("today (learned depth auto)", "depth", ReconstructionSettings(), False))
+            columns.append((label, "depth", ReconstructionSettings(learned_depth=a.learned_depth, depth_camera="off",
+                                                                   learned_depth_mirror=mode), "keypoints"))
+    columns.append(("sessions 13-15 (auto)", "depth",
+                    ReconstructionSettings(depth_camera="off", learned_depth_mirror="solved"), "keypoints"))
+    columns.append(("today (camera refitted)", "depth", ReconstructionSettings(), "refit"))
     col = load_collection(dirs["depth"] / "collection")
     summary = json.loads((dirs["depth"] / "summary.json").read_text())
     aligners = {name: Aligner(d / "network", runs[name].dock) for name, d in dirs.items()}
@@ -106,12 +112,17 @@ def main() -> None:
         iid = r["instance"]
         inst = col[iid]
         tiles = []
-        for n, (label, run, st, true_cam) in enumerate(columns):
+        for n, (label, run, st, camera) in enumerate(columns):
             aligner = aligners[run]
-            R = inst.truth.camera.R if true_cam else inst.camera.R
+            refit = None
+            if camera == "refit":
+                refit = refine_target_camera(aligner.network, inst.image, inst.mask, inst.keypoints, inst.camera,
+                                             mode=st.depth_camera, class_name=col.class_name,
+                                             depth_prior=lambda: aligner.depth_prior)
+            R = {"truth": inst.truth.camera.R, "keypoints": inst.camera.R}.get(camera) if refit is None else refit.camera.R
             al, descs = aligner.align_views(inst.image, inst.mask, R, test_id=iid)
             rec = reconstruct_from_alignment(aligner.network, al, inst.image, st, descriptors=descs,
-                                             class_name=col.class_name, mask=inst.mask)
+                                             class_name=col.class_name, mask=inst.mask, camera_refit=refit)
             sc = score_reconstruction(rec, inst.truth)
             out[label][iid] = {"chamfer": sc.chamfer, "rotation_deg": sc.rotation_deg, "depth_scale": sc.depth_scale,
                                "learned_depth_weight": rec.learned_depth_weight}

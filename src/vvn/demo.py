@@ -30,6 +30,7 @@ from .network.dock import DockSettings
 from .network.model import load_network
 from .parallel import DEFAULT_WORKERS
 from .reconstruct import ReconstructionSettings, flat_reconstruction, reconstruct_from_alignment
+from .reconstruct.target_camera import refine_target_camera
 from .sources.procedural import make_procedural_collection
 from .viz.alignment import alignment_figure
 from .viz.pointcloud import save_reconstruction
@@ -125,13 +126,19 @@ def _run(out: Path, st: DemoSettings, log: Callable[[str], None], progress: bool
     tests = [by_id[i] for i in split.test if by_id[i].camera is not None][: st.reconstructions]
     log(f"[4/6] aligning {len(tests)} held-out object(s) to every network object")
     aligner = Aligner(net_dir, st.dock)
-    aligned = {}
-    for inst in tests:  # docked with the keypoint-estimated camera; the mirror with the mirrored one
-        aligned[inst.id] = aligner.align_views(inst.image, inst.mask, inst.camera.R, test_id=inst.id)
+    aligned, refits = {}, {}
+    for inst in tests:  # docked with the keypoint camera refitted with the learned depth; the mirror with the mirrored one
+        refits[inst.id] = refine_target_camera(aligner.network, inst.image, inst.mask, inst.keypoints, inst.camera,
+                                               mode=rec_settings.depth_camera, class_name=col.class_name,
+                                               depth_prior=lambda: aligner.depth_prior)
+        if not refits[inst.id].why_off:
+            log(f"      {inst.id}: camera refitted with the learned depth at its keypoints (turned "
+                f"{refits[inst.id].turned_deg:.1f} deg)")
+        aligned[inst.id] = aligner.align_views(inst.image, inst.mask, refits[inst.id].camera.R, test_id=inst.id)
         alignment_figure(aligned[inst.id][0], out / f"alignment_{inst.id}.png", test_image=inst.image, network=net,
                          collection=train)
 
-    summary["reconstructions"], clouds = _reconstruct(out, tests, aligner, aligned, col, log, rec_settings)
+    summary["reconstructions"], clouds = _reconstruct(out, tests, aligner, aligned, col, log, rec_settings, refits)
     summary["seconds"] = round(time.perf_counter() - t0, 1)
     vio.write_json(out / "summary.json", summary, default=float, nonfinite_as_null=True)
     align_errs = {inst.id: _transfer_errors(aligned[inst.id][0].original, inst, net, by_id) for inst in tests}
@@ -205,20 +212,24 @@ def _transfer_errors(a, inst, net, by_id) -> dict[str, np.ndarray]:
 
 
 def _reconstruct(out: Path, tests, aligner, aligned, col, log,
-                 settings: ReconstructionSettings = ReconstructionSettings()) -> tuple[list[dict[str, Any]], dict[str, tuple]]:
+                 settings: ReconstructionSettings = ReconstructionSettings(),
+                 refits: dict | None = None) -> tuple[list[dict[str, Any]], dict[str, tuple]]:
     """Steps 5-6: reconstruction of each held-out object from its one image (the step-4 alignments
-    of it and its mirror), scored against truth; also returns {id: (points, colours, mirror flags)}."""
+    of it and its mirror, docked with the cameras of ``refits``), scored against truth; also returns
+    {id: (points, colours, mirror flags)}."""
     log("[5/6] reconstruction by network-centred factorization (image + mirror + virtual views)")
     rows, clouds = [], {}
     for inst in tests:
         alignment, descriptors = aligned[inst.id]
+        refit = (refits or {}).get(inst.id)
         rec = reconstruct_from_alignment(aligner.network, alignment, inst.image, settings, descriptors=descriptors,
-                                         class_name=col.class_name, mask=inst.mask)
+                                         class_name=col.class_name, mask=inst.mask, camera_refit=refit)
         files = save_reconstruction(rec, out / f"recon_{inst.id}", image=inst.image)
         full = score_reconstruction(rec, inst.truth)
         flat = score_reconstruction(flat_reconstruction(rec), inst.truth)
         rows.append({"instance": inst.id, "points": int(len(rec.points)),
                      "learned_depth_weight": float(rec.learned_depth_weight),
+                     "depth_camera": None if refit is None else refit.to_json(),
                      "files": {k: str(v) for k, v in files.items()},
                      "full": full.to_json(), "flat": flat.to_json()})
         clouds[inst.id] = (rec.points, rec.colours, rec.mirror)

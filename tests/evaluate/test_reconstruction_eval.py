@@ -18,7 +18,8 @@ from vvn.evaluate.reconstruction import (
     score_points,
     true_points,
 )
-from vvn.geometry.rotations import MIRROR
+from vvn.geometry.rotations import MIRROR, rotation_angle_deg
+from vvn.reconstruct import ReconstructionSettings
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "reconstruct"))
 from recon_scene import make_instance, ray_cast_at  # noqa: E402  (the analytic object of tests/reconstruct)
@@ -297,16 +298,27 @@ def test_eval_recon_pose_truth_docks_with_the_true_camera(tmp_path, monkeypatch)
 
     monkeypatch.setattr(Aligner, "align_views", align_views)
     reps = {}
+    keypoint_camera = ReconstructionSettings(depth_camera="off")  # the keypoint camera as estimated, not refitted
     for pose in ("estimated", "truth"):
         used.clear()
         reps[pose] = run_reconstruction_experiment(c, tmp_path / pose, BuildSettings(k=4), test_fraction=0.25, workers=1,
                                                    methods=("full",), max_instances=1, examples=0, progress=False,
-                                                   pose=pose)
+                                                   pose=pose, settings=keypoint_camera)
         col = load_collection(c, with_truth=True)
         (iid, R), = used
         cam = col[iid].truth.camera if pose == "truth" else col[iid].camera
         assert np.allclose(R, cam.R) and reps[pose]["pose"] == pose
     assert not np.allclose(col[iid].truth.camera.R, col[iid].camera.R)  # the two runs did differ
+    # the default (depth_camera="auto") docks with the estimated camera refitted with the learned
+    # depth at its keypoints (a car network: the packaged prior), never with the true one
+    used.clear()
+    rep = run_reconstruction_experiment(c, tmp_path / "estimated", BuildSettings(k=4), test_fraction=0.25, workers=1,
+                                        methods=("full",), max_instances=1, examples=0, progress=False, overwrite=True)
+    (iid2, R), = used
+    turned = rep["per_instance"][iid2]["full"]["camera_refit_deg"]
+    assert iid2 == iid and rep["depth_camera"]["refitted"] == 1 and turned > 0
+    assert np.isclose(float(rotation_angle_deg(R.T @ col[iid].camera.R)), turned)
+    assert not np.allclose(R, col[iid].truth.camera.R)
     with pytest.raises(VvnError, match="pose setting"):
         run_reconstruction_experiment(c, tmp_path / "x", BuildSettings(k=4), pose="true")
     with pytest.raises(VvnError, match="own frame"):

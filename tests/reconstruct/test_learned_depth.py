@@ -229,7 +229,18 @@ def test_the_mirror_points_follow_or_reflect_the_learned_depth(scene, target):
     assert len(pairs) > 0.8 * len(Y)
     sums = np.array([a + b for a, b in pairs])
     assert np.ptp(sums) < 1e-9 * max(1.0, np.abs(X).max())
-    assert ReconstructionSettings().learned_depth_mirror == "solved"
+    # "auto" (the default): reflected when the camera was refitted with the learned depth, else as solved
+    from vvn.reconstruct.target_camera import CameraRefit
+
+    assert ReconstructionSettings().learned_depth_mirror == "auto"
+    auto = ReconstructionSettings(learned_depth=1.0, silhouette=False)
+    cam = run["solved"].camera
+    for refit, want in ((CameraRefit(cam, 3.0, 8), "reflect"), (CameraRefit(cam, why_off="off"), "solved"),
+                        (None, "solved")):
+        rec = reconstruct_from_alignment(net, al, target.image, auto, descriptors=descs, mask=target.mask,
+                                         depth_net=dn, camera_refit=refit)
+        np.testing.assert_array_equal(rec.object_points, run[want].object_points)
+        assert rec.summary()["depth_camera"] == (None if refit is None else refit.to_json())
     with pytest.raises(VvnError, match="learned_depth_mirror"):
         ReconstructionSettings(learned_depth_mirror="mirror")
 
@@ -492,6 +503,17 @@ def test_the_automatic_learned_depth_uses_the_prior_weighed_by_its_error_on_the_
     assert rep["settings"]["learned_depth"] == "auto" and rep["learned_depth_source"] == {"full": ["prior"]}
     w = [s["full"]["learned_depth_weight"] for s in rep["per_instance"].values()]
     assert len(w) == 2 and all(0 <= v <= 1 for v in w) and max(w) > 0, w
+    # the test cameras were refitted with the learned depth at their keypoints (depth_camera="auto")
+    assert rep["settings"]["depth_camera"] == "auto" and rep["settings"]["learned_depth_mirror"] == "auto"
+    assert rep["depth_camera"]["refitted"] == 2 and rep["depth_camera"]["of"] == 2, rep["depth_camera"]
+    turned = [s["full"]["camera_refit_deg"] for s in rep["per_instance"].values()]
+    assert all(0 < v < 30 for v in turned) and json.loads(r.output)["depth_camera"]["refitted"] == 2, turned
+    r = CliRunner().invoke(main, [*base, "--out", str(tmp_path / "R"), "--depth-camera", "off", "--overwrite"])
+    assert r.exit_code == 0, r.output
+    off = json.loads((tmp_path / "R" / "report.json").read_text())
+    assert off["depth_camera"] == {"mode": "off", "refitted": 0, "of": 2, "mean_turned_deg": None, "why_off": ["off"]}
+    assert all(s["full"]["camera_refit_deg"] == 0 for s in off["per_instance"].values())
+    assert off["methods"]["full"]["chamfer"] != rep["methods"]["full"]["chamfer"]
     net_dir = tmp_path / "R" / "net"
     cache = json.loads((net_dir / ld.ERROR_FILE).read_text())
     (key, err), = cache.items()

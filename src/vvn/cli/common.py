@@ -36,6 +36,7 @@ __all__ = [
     "silhouette_option",
     "depth_transfer_option",
     "learned_depth_option",
+    "depth_camera_option",
     "LearnedDepthType",
     "emit",
     "json_option",
@@ -144,16 +145,28 @@ def learned_depth_option(f: Callable) -> Callable:
     ``--learned-depth-mirror`` says what the mirror points do (``ReconstructionSettings.learned_depth_mirror``)."""
     from ..reconstruct.recon import LEARNED_DEPTH_MIRROR
 
-    f = click.option("--learned-depth-mirror", type=click.Choice(LEARNED_DEPTH_MIRROR), default="solved",
+    f = click.option("--learned-depth-mirror", type=click.Choice(LEARNED_DEPTH_MIRROR), default="auto",
                      show_default=True,
-                     help="With --learned-depth, the mirror points: as solved, following their target points, "
-                          "or reflected from them about the symmetry plane.")(f)
+                     help="With --learned-depth, the mirror points: auto (reflected when the test camera was "
+                          "refitted with the learned depth, else as solved), as solved, following their target "
+                          "points, or reflected from them about the symmetry plane.")(f)
     return click.option("--learned-depth", type=LearnedDepthType(), default="auto", show_default=True,
                         help="Move each target point towards the depth the learned depth predicts: 'auto' = by "
                              "a share chosen per target from the net's error on the network's own images (the "
                              "packaged class prior where the network has no net that saw none of its models; "
                              "off where there is none); a number = that fixed share (needs the network's own "
                              "net: vvn network learn-depth; 0 = off).")(f)
+
+
+def depth_camera_option(f: Callable) -> Callable:
+    """``--depth-camera auto|off`` (``ReconstructionSettings.depth_camera``): refit each test camera to
+    its keypoints and the learned depth at them before docking (auto, where the automatic learned
+    depth is on), or dock with the keypoint camera (off)."""
+    return click.option("--depth-camera", type=LibraryChoice("vvn.reconstruct.target_camera", "DEPTH_CAMERA"),
+                        default="auto", show_default=True,
+                        help="Refit each test camera to its keypoints and the learned depth at them before "
+                             "docking (auto: where the automatic learned depth is on; the mirror points are "
+                             "then reflected, see --learned-depth-mirror), or dock with the keypoint camera (off).")(f)
 
 
 def match_loss_settings(robust_scale: float | None = None, match_quantile: float | None = None) -> dict:

@@ -8,7 +8,7 @@ import click
 
 from .common import (LibraryChoice, backend_option, dock_prior_option, emit, json_option, match_loss_options,
                      match_loss_settings, overwrite_option, prior_option, prior_settings, quiet_option,
-                     depth_transfer_option, learned_depth_option, silhouette_option)
+                     depth_camera_option, depth_transfer_option, learned_depth_option, silhouette_option)
 
 __all__ = ["register"]
 
@@ -114,12 +114,13 @@ def register(group: click.Group) -> None:
 @silhouette_option
 @depth_transfer_option
 @learned_depth_option
+@depth_camera_option
 @overwrite_option("the report in --out (its training split and network are reused when they match)")
 @json_option
 @quiet_option
 def recon_cmd(path, backend, weights, out, methods, test_fraction, seed, k, max_instances, workers, docking_objects,
               prior, hull_vote, depth_surface, dock_prior, test, pose, robust_scale, match_quantile, silhouette, depth_transfer,
-              learned_depth, learned_depth_mirror, overwrite, as_json, quiet) -> None:
+              learned_depth, learned_depth_mirror, depth_camera, overwrite, as_json, quiet) -> None:
     """Shape error of single-image reconstructions against the true surface, with the ablations.
 
     With --test TEST the network is built on all of DIR and TEST's objects are reconstructed; test
@@ -142,6 +143,7 @@ def recon_cmd(path, backend, weights, out, methods, test_fraction, seed, k, max_
                                         overwrite=overwrite, pose=pose,
                                         settings=ReconstructionSettings(silhouette=silhouette, depth_transfer=depth_transfer,
                                                                         learned_depth=learned_depth, learned_depth_mirror=learned_depth_mirror,
+                                                                        depth_camera=depth_camera,
                                                                         **match_loss_settings(robust_scale, match_quantile)))
     emit({k: v for k, v in rep.items() if k != "per_instance"}, as_json, lambda r: [*_recon_table(r), f"report in {out}"])
 
@@ -163,6 +165,10 @@ def _recon_table(rep: dict) -> list[str]:
     for m, srcs in (rep.get("learned_depth_source") or {}).items():
         w = rep["methods"].get(m, {}).get("learned_depth_weight")
         lines.append(f"  {m:14s} learned depth: mean share {f(w, '.2f')} ({'; '.join(srcs)})")
+    dc = rep.get("depth_camera") or {}
+    if dc.get("refitted"):
+        lines.append(f"  test cameras refitted with the learned depth: {dc['refitted']} of {dc['of']} "
+                     f"(mean turn {f(dc.get('mean_turned_deg'), '.1f')} deg)")
     if rep.get("failures"):
         lines.append(f"  not reconstructed: {len(rep['failures'])} ({', '.join(sorted(rep['failures'])[:5])})")
     return lines

@@ -90,6 +90,7 @@ from ..reconstruct import (
     method_settings,
     reconstruct_from_alignment,
 )
+from ..reconstruct.target_camera import refine_target_camera
 from ..viz.pointcloud import save_reconstruction
 from ..viz.report import reconstruction_report
 from .crosscams import cameras_in_frame, remap_keypoints, training_shape
@@ -380,6 +381,16 @@ def _mean_scores(rows: list[dict]) -> dict:
     return out
 
 
+def _refit_summary(mode: str, refits: list) -> dict:
+    """The report's ``depth_camera``: how many scored test cameras were refitted with the learned
+    depth (:func:`vvn.reconstruct.target_camera.refine_target_camera`), their mean turn, and why the
+    others were not."""
+    done = [r for r in refits if not r.why_off]
+    why = sorted({r.why_off for r in refits if r.why_off})
+    return {"mode": mode, "refitted": len(done), "of": len(refits),
+            "mean_turned_deg": float(np.mean([r.turned_deg for r in done])) if done else None, "why_off": why}
+
+
 def _check_pose(pose: str) -> None:
     if pose not in POSES:
         raise VvnError(f"pose setting must be one of {', '.join(POSES)}, got {pose!r}")
@@ -450,6 +461,7 @@ def evaluate_reconstruction(
     per_instance: dict[str, dict] = {}
     failures: dict[str, str] = {}
     sources: dict[str, set] = {}
+    refits: dict = {}
     bar = progress_bar(test_ids, desc="reconstruct", unit="obj", progress=progress)
     for iid in bar:
         inst = col[iid]
@@ -460,6 +472,12 @@ def evaluate_reconstruction(
             failures[iid] = "no estimated camera (fewer than 3 visible keypoints)"
             continue
         want_mirror = any(method_settings(m, base).mirror for m in methods if m != "flat") or "flat" in methods
+        refit = None
+        if pose != "truth":  # the keypoint camera refitted with the learned depth (settings.depth_camera)
+            refit = refine_target_camera(network, inst.image, inst.mask, inst.keypoints, cam, mode=base.depth_camera,
+                                         class_name=col.class_name, depth_prior=lambda: aligner.depth_prior)
+            cam = refit.camera
+            refits[iid] = refit
         alignment, descs = aligner.align_views(inst.image, inst.mask, cam.R, test_id=iid, mirror=want_mirror)
         scores: dict[str, dict] = {}
         try:
@@ -470,7 +488,8 @@ def evaluate_reconstruction(
                 key = (st, st.snap(col.class_name))
                 if key not in by_settings:
                     by_settings[key] = reconstruct_from_alignment(network, alignment, inst.image, st, descriptors=descs,
-                                                                  class_name=col.class_name, method=m, mask=inst.mask)
+                                                                  class_name=col.class_name, method=m, mask=inst.mask,
+                                                                  camera_refit=refit)
                 recs[m] = by_settings[key]
             if "flat" in methods:
                 recs["flat"] = flat_reconstruction(recs["full"])
@@ -482,6 +501,7 @@ def evaluate_reconstruction(
                 else:  # real photos: what can be said without a true surface
                     scores[m] = truthless_scores(recs[m])
                 scores[m]["learned_depth_weight"] = float(recs[m].learned_depth_weight)
+                scores[m]["camera_refit_deg"] = 0.0 if refit is None else float(refit.turned_deg)
                 if recs[m].learned_depth_source:
                     sources.setdefault(m, set()).add(recs[m].learned_depth_source)
         except VvnError as exc:
@@ -504,6 +524,7 @@ def evaluate_reconstruction(
         "pose": pose,
         "instances_without_truth": truthless,
         "learned_depth_source": {m: sorted(v) for m, v in sources.items()},
+        "depth_camera": _refit_summary(base.depth_camera, [refits[i] for i in per_instance if i in refits]),
         "settings": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(base).items()},
     }
 

@@ -32,6 +32,7 @@ from ..network.align import Aligner
 from .matches import cycle_filter, edge_csr, warp_debias
 from .observation import TargetView
 from .recon import ReconstructionSettings, _single_thread_blas, appearance_descriptor, resampling_weights, solve_views
+from .target_camera import CameraRefit
 
 __all__ = ["Reconstruction", "reconstruct", "reconstruct_from_alignment", "flat_reconstruction", "symmetric_hidden_side",
            "hold_in_silhouette", "treat_matches", "network_edge_csr"]
@@ -69,6 +70,8 @@ class Reconstruction:
         (``settings.learned_depth``: the fixed share, or the automatic one; 0 when off).
     learned_depth_source : the net that gave it: "network" (NET/depth_net.npz), "prior" (the
         packaged class prior), or why the automatic learned depth was off ("" when not asked for).
+    camera_refit : what :func:`vvn.reconstruct.target_camera.refine_target_camera` did to the camera
+        the target was docked with (``settings.depth_camera``), or None when it was not asked.
     """
 
     points: np.ndarray
@@ -91,6 +94,7 @@ class Reconstruction:
     held: int = 0
     learned_depth_weight: float = 0.0
     learned_depth_source: str = ""
+    camera_refit: CameraRefit | None = None
 
     def __post_init__(self) -> None:
         if self.image_index is None:
@@ -122,6 +126,7 @@ class Reconstruction:
             "snapped": self.snapped,
             "silhouette_held_points": int(self.held),
             "learned_depth": {"weight": float(self.learned_depth_weight), "source": self.learned_depth_source},
+            "depth_camera": None if self.camera_refit is None else self.camera_refit.to_json(),
             "method": self.method,
             "class": self.class_name,
             "camera": self.camera.to_json(),
@@ -161,6 +166,7 @@ def reconstruct_from_alignment(
     mask=None,
     depth_bank=None,
     depth_net=None,
+    camera_refit: CameraRefit | None = None,
 ) -> Reconstruction:
     """Reconstruct a target from its alignment(s) to the network.
 
@@ -189,13 +195,16 @@ def reconstruct_from_alignment(
     depth_net : the network's :class:`vvn.reconstruct.learned_depth.DepthNet` for a fixed
         ``settings.learned_depth``; None reads ``NET/depth_net.npz`` of the stored network. The
         automatic one (``"auto"``) finds its own (:func:`vvn.reconstruct.learned_depth.auto_depth_net`).
+    camera_refit : what :func:`vvn.reconstruct.target_camera.refine_target_camera` did to the camera
+        the alignment was docked with (recorded; ``learned_depth_mirror="auto"`` reflects the mirror
+        points when it refitted the camera).
 
     BLAS is limited to one thread meanwhile: every product here is small or thin, and BLAS threads
     only contend for the cores (see ``benchmarks/bench_reconstruct.py``).
     """
     with _single_thread_blas():
         return _reconstruct_from_alignment(net, alignment, image, settings, descriptors, class_name, method, mask,
-                                           depth_bank, depth_net)
+                                           depth_bank, depth_net, camera_refit)
 
 
 def hold_in_silhouette(points: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -237,7 +246,7 @@ def hold_in_silhouette(points: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray
 
 
 def _reconstruct_from_alignment(net, alignment, image, settings, descriptors, class_name, method,
-                                mask=None, depth_bank=None, depth_net=None) -> Reconstruction:
+                                mask=None, depth_bank=None, depth_net=None, camera_refit=None) -> Reconstruction:
     cls = class_name if class_name is not None else str(net.settings.get("class", ""))
     alignments = list(alignment) if isinstance(alignment, (list, tuple)) else [alignment]
     images = list(image) if isinstance(image, (list, tuple)) else [image]
@@ -320,8 +329,9 @@ def _reconstruct_from_alignment(net, alignment, image, settings, descriptors, cl
     if settings.learned_depth_auto and m is None:
         ld_source = "off: no target mask"
     elif learned:
+        refitted = camera_refit is not None and not camera_refit.why_off
         pts, object_points, ld_weight, ld_source = _learned_depth(net, cls, vr, views, pos, pts, object_points, cam_o,
-                                                                  image0, m, settings, depth_net)
+                                                                  image0, m, settings, depth_net, refitted)
     held = 0
     if settings.silhouette and m is not None:
         pts, moved = hold_in_silhouette(pts, m)
@@ -363,6 +373,7 @@ def _reconstruct_from_alignment(net, alignment, image, settings, descriptors, cl
         held=held,
         learned_depth_weight=ld_weight,
         learned_depth_source=ld_source,
+        camera_refit=camera_refit,
     )
 
 
@@ -387,10 +398,11 @@ def _transfer_depth(net, alignment, views, vr, pos, pts, object_points, cam, wid
     return pts, object_points
 
 
-def _learned_depth(net, cls, vr, views, pos, pts, object_points, cam, image, mask, settings, depth_net):
+def _learned_depth(net, cls, vr, views, pos, pts, object_points, cam, image, mask, settings, depth_net, refitted=False):
     """``settings.learned_depth`` on the first image's target view (:mod:`vvn.reconstruct.learned_depth`),
-    its mirror points as ``settings.learned_depth_mirror`` says: (points, object points, the share
-    used, the net's source or why the automatic one was off)."""
+    its mirror points as ``settings.learned_depth_mirror`` says ("auto": reflected when the target
+    camera was ``refitted`` with the learned depth, else as solved): (points, object points, the
+    share used, the net's source or why the automatic one was off)."""
     from .depth_transfer import box_grid, fuse_depth
     from .learned_depth import auto_depth_net, auto_weight, load_depth_net, predict_depth
 
@@ -414,6 +426,8 @@ def _learned_depth(net, cls, vr, views, pos, pts, object_points, cam, image, mas
     else:
         weight = settings.learned_depth_share
     mode = settings.learned_depth_mirror
+    if mode == "auto":
+        mode = "reflect" if refitted else "solved"
     has_mirror = len(views) > 1 and views[1].mirror_of == 0
     px, mirror = pos, None
     if mode == "follow" and has_mirror:

@@ -57,6 +57,7 @@ from ..geometry.factorization import Factorization, complete_rotations, factoriz
 from ..geometry.rotations import mirror_rotation, pairwise_pose_distance, rotation_z
 from .inliers import inlier_layout, synthetic_inliers
 from .observation import ObservationMatrix, TargetView, observation_matrix
+from .target_camera import DEPTH_CAMERA
 
 __all__ = [
     "NO_SNAPPING_CLASSES",
@@ -83,7 +84,7 @@ NO_SNAPPING_CLASSES = ("aeroplane", "bicycle")
 
 #: Solvers of :func:`solve_views`.
 SOLVERS = ("anchored", "factorize")
-LEARNED_DEPTH_MIRROR = ("solved", "follow", "reflect")  # ReconstructionSettings.learned_depth_mirror
+LEARNED_DEPTH_MIRROR = ("auto", "solved", "follow", "reflect")  # ReconstructionSettings.learned_depth_mirror
 LEARNED_DEPTH_AUTO = "auto"  # ReconstructionSettings.learned_depth: the share chosen per target
 
 
@@ -210,14 +211,22 @@ class ReconstructionSettings:
         by 24% and 10% (a fixed 1: 27%, 16%); on the CAD tuning car the prior's correlation (0.76)
         keeps it off (its per-target share would raise Chamfer by 4%).
         Applied after ``depth_transfer`` when both are set.
-    learned_depth_mirror : what the mirror points do under ``learned_depth``: "solved" (default: they
-        stay as the factorization left them), "follow" (each moves as the target point nearest its
-        source pixel, mirrored, as under ``depth_transfer``) or "reflect" (each is replaced by the
-        mirror image of that target point about the object's symmetry plane,
-        :func:`vvn.reconstruct.pipeline.symmetric_hidden_side`, after the target points moved). On the
-        procedural tuning car with the packaged prior (session 12, docs/fidelity.md section 2l):
-        Chamfer 0.0163 solved, 0.0164 reflected (0.0146 reflected about the plane of the TRUE
-        camera's yaw, an oracle).
+    learned_depth_mirror : what the mirror points do under ``learned_depth``: "solved" (they stay as
+        the factorization left them), "follow" (each moves as the target point nearest its source
+        pixel, mirrored, as under ``depth_transfer``), "reflect" (each is replaced by the mirror image
+        of that target point about the object's symmetry plane,
+        :func:`vvn.reconstruct.pipeline.symmetric_hidden_side`, after the target points moved) or
+        "auto" (default, session 16): "reflect" when the target camera was refitted with the learned
+        depth (``depth_camera``), else "solved". On the procedural tuning car with the packaged prior
+        (session 12, docs/fidelity.md section 2l): Chamfer 0.0163 solved, 0.0164 reflected with the
+        keypoint camera (0.0146 reflected about the plane of the TRUE camera's yaw, an oracle); with
+        the refitted camera (session 16, section 2p) 0.0174 solved, 0.0156 reflected.
+    depth_camera : beyond the paper (session 16): "auto" (default) refits the target camera to its
+        keypoints and the learned depth at them before docking
+        (:func:`vvn.reconstruct.target_camera.refine_target_camera`) where the automatic learned depth
+        is on and the target's keypoints are known (``vvn eval recon``, ``vvn demo``); "off" docks with
+        the keypoint camera. Procedural tuning cars (docs/fidelity.md section 2p): the test cameras'
+        yaw error 3.9 -> 0.9 and 4.4 -> 1.7 degrees; with the reflected mirror Chamfer -10% and -3.5%.
     mirror : use the mirrored target image as a second view.
     solver : "anchored" (default) or "factorize", see :func:`solve_views`.
     robust_scale : "anchored" only: scale (pixels of the 150-px frames) of the Cauchy reweighting of
@@ -253,7 +262,8 @@ class ReconstructionSettings:
     depth_transfer_k: int = 5
     depth_transfer_pose: float = 30.0
     learned_depth: float | str = "auto"
-    learned_depth_mirror: str = "solved"
+    learned_depth_mirror: str = "auto"
+    depth_camera: str = "auto"
     mirror: bool = True
     solver: str = "anchored"
     robust_scale: float | None = 2.0
@@ -303,6 +313,8 @@ class ReconstructionSettings:
         if self.learned_depth_mirror not in LEARNED_DEPTH_MIRROR:
             raise VvnError(f"learned_depth_mirror setting must be one of {', '.join(LEARNED_DEPTH_MIRROR)}, "
                            f"got {self.learned_depth_mirror!r}")
+        if self.depth_camera not in DEPTH_CAMERA:
+            raise VvnError(f"depth_camera setting must be one of {', '.join(DEPTH_CAMERA)}, got {self.depth_camera!r}")
         if self.anisotropic_network and self.solver != "anchored":
             raise VvnError("anisotropic_network setting needs the anchored solver")
         if self.target_yaw is not None and not (np.isfinite(self.target_yaw) and 0 < self.target_yaw <= 90):
