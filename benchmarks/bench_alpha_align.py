@@ -4,6 +4,7 @@ several warp weights ``alpha_scale`` on one collection (issue 13's alpha lever).
 
 Usage: .venv/bin/python benchmarks/bench_alpha_align.py DIR --out OUT --alphas 4,1,0.25 [--dock-objects 10,5]
     [--dock-alpha 1,0.25] [--features sift] [--prior depth|tps] [--depth-prior KEY=VALUE,...] [--dock-prior depth|box]
+    [--depth-camera auto|off]
 """
 
 from __future__ import annotations
@@ -36,6 +37,8 @@ def main() -> None:
                     help="network build: DepthPriorSettings fields, e.g. correct=1,hull_vote=0.7")
     ap.add_argument("--dock-prior", default=None, help="docking prior (box or depth; default DockSettings')")
     ap.add_argument("--out-as-is", action="store_true", help="use --out itself (one alpha), not OUT-a<alpha>")
+    ap.add_argument("--depth-camera", default=None,
+                    help="auto: dock with the test cameras refitted with the learned depth (default AlignEvalSettings')")
     a = ap.parse_args()
     res = {}
     runs = [(al, nd, da) for al in a.alphas.split(",") for nd in a.dock_objects.split(",")
@@ -48,7 +51,8 @@ def main() -> None:
                                                    features=make_config(a.features, weights=a.weights), **pkw),
                                methods=("vvn",), examples=0, dock_objects=int(nd),
                                dock_alpha_scale=None if da == "default" else float(da),
-                               **({} if a.dock_prior is None else {"dock_prior": a.dock_prior}))
+                               **({} if a.dock_prior is None else {"dock_prior": a.dock_prior}),
+                               **({} if a.depth_camera is None else {"depth_camera": a.depth_camera}))
         rep = evaluate_alignment(a.collection, a.out if a.out_as_is else f"{a.out}-a{al}", st, progress=False,
                                  overwrite=True)  # one report.json per network folder: each run rewrites it
         key = f"alpha{al}_dock{nd}" + ("" if da == "default" else f"_dockalpha{da}")

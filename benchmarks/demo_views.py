@@ -15,9 +15,9 @@ in the demo's network when it has no net). For each it renders the truth
 (the same grid points at their true surface points, after the scale and translation fit of the
 evaluation), then each reconstruction (the columns up to session 12 without the learned depth; the
 column "session 13-15" the automatic learned depth of the packaged prior with the keypoint camera,
-the last, "today", the defaults since session 16: the same with the test camera refitted to its
-keypoints and the learned depth at them, the mirror points reflected), from the side (azimuth 90)
-and from above (elevation 90);
+the last, "today", the defaults since session 16: the same docked with the test camera refitted to
+its keypoints and the learned depth at them, the mirror points reflected about its symmetry plane),
+from the side (azimuth 90) and from above (elevation 90);
 blue are the image's points, red the mirror's.
 
 Usage::
@@ -74,8 +74,9 @@ def main() -> None:
         if not (a.reuse and (d / "summary.json").exists()):
             run_demo(d, st, overwrite=True, log=lambda s: None, progress=False)
         dirs[name] = d
-    # (label, network run, reconstruction settings, the camera that docks: "keypoints", "truth" or
-    # "refit" (the keypoint camera refitted with the learned depth, as settings.depth_camera does))
+    # (label, network run, reconstruction settings, the camera: "keypoints", "truth" (docking), or
+    # "refit" (the keypoint camera refitted with the learned depth, passed as settings.depth_camera
+    # says: the docking camera, unless "plane", and the hidden side's symmetry plane))
     columns = [("paper's priors", "paper", loose, "keypoints"), ("depth priors", "depth", loose, "keypoints"),
                ("session 6-8", "depth", ReconstructionSettings(silhouette=False, **off), "keypoints"),
                ("session 9-12", "depth", ReconstructionSettings(**off), "keypoints")]
@@ -119,7 +120,8 @@ def main() -> None:
                 refit = refine_target_camera(aligner.network, inst.image, inst.mask, inst.keypoints, inst.camera,
                                              mode=st.depth_camera, class_name=col.class_name,
                                              depth_prior=lambda: aligner.depth_prior)
-            R = {"truth": inst.truth.camera.R, "keypoints": inst.camera.R}.get(camera) if refit is None else refit.camera.R
+            R = inst.truth.camera.R if camera == "truth" else (
+                inst.camera.R if refit is None else refit.docking_rotation(inst.camera))
             al, descs = aligner.align_views(inst.image, inst.mask, R, test_id=iid)
             rec = reconstruct_from_alignment(aligner.network, al, inst.image, st, descriptors=descs,
                                              class_name=col.class_name, mask=inst.mask, camera_refit=refit)

@@ -42,7 +42,8 @@ def main() -> None:
     from vvn.evaluate.reconstruction import score_reconstruction
     from vvn.reconstruct import ReconstructionSettings, reconstruct_from_alignment
     from vvn.reconstruct.learned_depth import auto_depth_net, predict_depth
-    from vvn.reconstruct.target_camera import keypoint_depths, refit_camera
+    from vvn.collection import Camera
+    from vvn.reconstruct.target_camera import CameraRefit, keypoint_depths, refit_camera
 
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     from diag_target_yaw import object_yaw
@@ -53,6 +54,9 @@ def main() -> None:
     ap.add_argument("--weights", default="0.25,1,4", help="comma-separated depth-term weights w to try")
     ap.add_argument("--aspect-sd", type=float, default=0.3)
     ap.add_argument("--max-instances", type=int, default=None)
+    ap.add_argument("--depth-net", default=None, metavar="FILE",
+                    help="a DepthNet file to use instead of the automatic learned depth, past its gate (e.g. the "
+                         "packaged car prior on a CAD network: src/vvn/data/depth_prior_car.npz)")
     ap.add_argument("--reconstruct", default="", metavar="W,...",
                     help="also dock and reconstruct with the camera of these weights (and the keypoint camera, "
                          "the TRUE camera: ORACLE), each with the mirror points as solved and reflected")
@@ -64,7 +68,15 @@ def main() -> None:
     net_models = {by_id[i].source_id for i in net.instance_ids if i in by_id}
     insts = [i for i in col.instances if i.source_id not in net_models and i.camera is not None and not i.mirrored]
     insts = insts[: a.max_instances]
-    auto = auto_depth_net(net, col.class_name)
+    if a.depth_net:  # a given net, past the automatic learned depth's gate: its error on the network's images
+        from vvn.reconstruct.learned_depth import AutoDepth, DepthNet, network_depth_error
+
+        err = network_depth_error(a.depth_net, a.net)
+        auto = AutoDepth(DepthNet.load(a.depth_net), float(err["mse"]), "given", "", err)
+        print(f"{a.depth_net}: correlation {err['correlation']:.2f} with the network images' true depth, "
+              f"rms {err['rms']:.3f} box heights", file=sys.stderr, flush=True)
+    else:
+        auto = auto_depth_net(net, col.class_name)
     if auto.net is None:
         raise SystemExit(f"no learned depth on this network: {auto.why_off}")
     weights = [float(w) for w in a.weights.split(",")]
@@ -95,8 +107,9 @@ def main() -> None:
             rows[w].append((rotation_angle_deg(R.T @ Rt), object_yaw(R, Rt)))
             line[f"w{w:g}"] = (round(rows[w][-1][0], 1), round(rows[w][-1][1], 1))
             cams[f"w{w:g}"] = R
+        aligned = {}
         for name in recon_cams:
-            al, descs = aligner.align_views(inst.image, inst.mask, cams[name], test_id=inst.id)
+            al, descs = aligned[name] = aligner.align_views(inst.image, inst.mask, cams[name], test_id=inst.id)
             for mir in ("solved", "reflect"):
                 st = ReconstructionSettings(learned_depth_mirror=mir)
                 rec = reconstruct_from_alignment(net, al, inst.image, st, descriptors=descs,
@@ -104,6 +117,16 @@ def main() -> None:
                 sc = score_reconstruction(rec, inst.truth)
                 recon.setdefault(f"{name}/{mir}", []).append((sc.chamfer, sc.depth_scale, sc.rotation_deg))
                 line[f"{name}/{mir}"] = round(sc.chamfer, 4)
+        for name in recon_cams:  # docked with the keypoint camera, reflected about this camera's plane
+            if name == "keypoints":
+                continue
+            al, descs = aligned["keypoints"]
+            refit = CameraRefit(Camera(R=cams[name], s=cam.s, t=cam.t), 1.0, len(kp))
+            rec = reconstruct_from_alignment(net, al, inst.image, ReconstructionSettings(), descriptors=descs,
+                                             class_name=col.class_name, mask=inst.mask, camera_refit=refit)
+            sc = score_reconstruction(rec, inst.truth)
+            recon.setdefault(f"keypoints/reflect about {name}", []).append((sc.chamfer, sc.depth_scale, sc.rotation_deg))
+            line[f"keypoints/reflect about {name}"] = round(sc.chamfer, 4)
         per[inst.id] = line
         print(inst.id, line, file=sys.stderr, flush=True)
     out = {"collection": a.collection, "objects": len(insts), "per_object": per, "weights": {}}

@@ -41,6 +41,7 @@ def test_demo_runs_the_whole_pipeline(tmp_path):
     # the test cameras were refitted with the learned depth at their keypoints (depth_camera="auto")
     for rec, r in zip(recs, s["reconstructions"]):
         assert r["depth_camera"]["why_off"] == "" and 0 < r["depth_camera"]["turned_deg"] < 45, r["depth_camera"]
+        assert r["depth_camera"]["docks"]  # docked with the refitted camera
         assert rec["depth_camera"] == r["depth_camera"] and rec["settings"]["depth_camera"] == "auto"
     # refuses to overwrite without --overwrite, as a one-line user error
     r2 = CliRunner().invoke(main, ["demo", "--out", str(out), "--instances", "30"])

@@ -128,13 +128,14 @@ def _run(out: Path, st: DemoSettings, log: Callable[[str], None], progress: bool
     aligner = Aligner(net_dir, st.dock)
     aligned, refits = {}, {}
     for inst in tests:  # docked with the keypoint camera refitted with the learned depth; the mirror with the mirrored one
-        refits[inst.id] = refine_target_camera(aligner.network, inst.image, inst.mask, inst.keypoints, inst.camera,
-                                               mode=rec_settings.depth_camera, class_name=col.class_name,
-                                               depth_prior=lambda: aligner.depth_prior)
-        if not refits[inst.id].why_off:
+        refit = refits[inst.id] = refine_target_camera(aligner.network, inst.image, inst.mask, inst.keypoints,
+                                                       inst.camera, mode=rec_settings.depth_camera,
+                                                       class_name=col.class_name, depth_prior=lambda: aligner.depth_prior)
+        if not refit.why_off:  # the docking camera (unless "plane") and the hidden side's symmetry plane
             log(f"      {inst.id}: camera refitted with the learned depth at its keypoints (turned "
-                f"{refits[inst.id].turned_deg:.1f} deg)")
-        aligned[inst.id] = aligner.align_views(inst.image, inst.mask, refits[inst.id].camera.R, test_id=inst.id)
+                f"{refit.turned_deg:.1f} deg)")
+        aligned[inst.id] = aligner.align_views(inst.image, inst.mask, refit.docking_rotation(inst.camera),
+                                               test_id=inst.id)
         alignment_figure(aligned[inst.id][0], out / f"alignment_{inst.id}.png", test_image=inst.image, network=net,
                          collection=train)
 

@@ -298,25 +298,26 @@ def test_eval_recon_pose_truth_docks_with_the_true_camera(tmp_path, monkeypatch)
 
     monkeypatch.setattr(Aligner, "align_views", align_views)
     reps = {}
-    keypoint_camera = ReconstructionSettings(depth_camera="off")  # the keypoint camera as estimated, not refitted
     for pose in ("estimated", "truth"):
         used.clear()
         reps[pose] = run_reconstruction_experiment(c, tmp_path / pose, BuildSettings(k=4), test_fraction=0.25, workers=1,
                                                    methods=("full",), max_instances=1, examples=0, progress=False,
-                                                   pose=pose, settings=keypoint_camera)
+                                                   pose=pose, settings=ReconstructionSettings(depth_camera="plane"))
         col = load_collection(c, with_truth=True)
         (iid, R), = used
         cam = col[iid].truth.camera if pose == "truth" else col[iid].camera
         assert np.allclose(R, cam.R) and reps[pose]["pose"] == pose
     assert not np.allclose(col[iid].truth.camera.R, col[iid].camera.R)  # the two runs did differ
-    # the default (depth_camera="auto") docks with the estimated camera refitted with the learned
-    # depth at its keypoints (a car network: the packaged prior), never with the true one
+    # depth_camera "plane" refits the camera with the learned depth at its keypoints (a car network: the
+    # packaged prior) for the hidden side only; the default "auto" also docks with the refit, never with truth
+    assert reps["estimated"]["depth_camera"]["refitted"] == 1 and reps["truth"]["depth_camera"]["of"] == 0
     used.clear()
     rep = run_reconstruction_experiment(c, tmp_path / "estimated", BuildSettings(k=4), test_fraction=0.25, workers=1,
                                         methods=("full",), max_instances=1, examples=0, progress=False, overwrite=True)
     (iid2, R), = used
     turned = rep["per_instance"][iid2]["full"]["camera_refit_deg"]
     assert iid2 == iid and rep["depth_camera"]["refitted"] == 1 and turned > 0
+    assert turned == reps["estimated"]["per_instance"][iid]["full"]["camera_refit_deg"]
     assert np.isclose(float(rotation_angle_deg(R.T @ col[iid].camera.R)), turned)
     assert not np.allclose(R, col[iid].truth.camera.R)
     with pytest.raises(VvnError, match="pose setting"):

@@ -239,8 +239,22 @@ def test_the_mirror_points_follow_or_reflect_the_learned_depth(scene, target):
                         (None, "solved")):
         rec = reconstruct_from_alignment(net, al, target.image, auto, descriptors=descs, mask=target.mask,
                                          depth_net=dn, camera_refit=refit)
-        np.testing.assert_array_equal(rec.object_points, run[want].object_points)
+        np.testing.assert_allclose(rec.object_points, run[want].object_points, rtol=0, atol=1e-9)
         assert rec.summary()["depth_camera"] == (None if refit is None else refit.to_json())
+    # about the refitted camera's symmetry plane: the same pairs in the object frame turned to it
+    from vvn.collection import Camera
+    from vvn.geometry.rotations import rotation_z
+
+    R1 = cam.R @ rotation_z(np.deg2rad(8.0))
+    rec = reconstruct_from_alignment(net, al, target.image, auto, descriptors=descs, mask=target.mask, depth_net=dn,
+                                     camera_refit=CameraRefit(Camera(R=R1, s=cam.s, t=cam.t), 8.0, 8))
+    turn = cam.R.T @ R1
+    X, Y = rec.object_points[t] @ turn, rec.object_points[m] @ turn
+    np.testing.assert_allclose(rec.object_points[t], run["reflect"].object_points[t])  # the visible side as before
+    key = {tuple(np.round(x[1:], 9)): x[0] for x in X}
+    sums = np.array([y[0] + key[tuple(np.round(y[1:], 9))] for y in Y if tuple(np.round(y[1:], 9)) in key])
+    assert len(sums) > 0.8 * len(Y) and np.ptp(sums) < 1e-9 * max(1.0, np.abs(X).max())
+    assert np.abs(rec.object_points[m] - run["reflect"].object_points[m]).max() > 1e-3  # another plane
     with pytest.raises(VvnError, match="learned_depth_mirror"):
         ReconstructionSettings(learned_depth_mirror="mirror")
 

@@ -96,12 +96,17 @@ def test_refine_steps_aside_and_says_why():
     cam = Camera(R=np.eye(3), s=1.0, t=np.zeros(2))
     img, mask = np.zeros((10, 10, 3), np.uint8), np.ones((10, 10), bool)
     kp = np.zeros((4, 2))
-    assert DEPTH_CAMERA == ("auto", "off") and ReconstructionSettings().depth_camera == "auto"
+    assert DEPTH_CAMERA == ("auto", "plane", "off") and ReconstructionSettings().depth_camera == "auto"
     assert refine_target_camera(None, img, mask, kp, cam, mode="off") == CameraRefit(cam, why_off="off")
     assert refine_target_camera(None, img, mask, None, cam).why_off == "no keypoints"
     assert refine_target_camera(None, img, None, kp, cam).why_off == "no mask"
     off = refine_target_camera(NS(path=None, settings={}), img, mask, kp, cam)
     assert off.camera is cam and off.turned_deg == 0 and off.why_off == "no learned depth: not a stored network"
+    other = Camera(R=rotation_z(0.3), s=1.0, t=np.zeros(2))
+    assert not off.docks and np.array_equal(off.docking_rotation(other), other.R)
+    assert np.array_equal(CameraRefit(cam, 17.0, 5, docks=True).docking_rotation(other), cam.R)
+    assert CameraRefit(cam, 17.0, 5, docks=True).to_json() == {"turned_deg": 17.0, "keypoints": 5, "why_off": "",
+                                                                 "docks": True}
     with pytest.raises(VvnError, match="depth_camera"):
         refine_target_camera(None, img, mask, kp, cam, mode="sometimes")
     with pytest.raises(VvnError, match="depth_camera"):

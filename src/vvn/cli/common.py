@@ -159,14 +159,16 @@ def learned_depth_option(f: Callable) -> Callable:
 
 
 def depth_camera_option(f: Callable) -> Callable:
-    """``--depth-camera auto|off`` (``ReconstructionSettings.depth_camera``): refit each test camera to
-    its keypoints and the learned depth at them before docking (auto, where the automatic learned
-    depth is on), or dock with the keypoint camera (off)."""
+    """``--depth-camera auto|plane|off`` (``ReconstructionSettings.depth_camera``): refit each test
+    camera to its keypoints and the learned depth at them, where the automatic learned depth is on,
+    to dock with and for the hidden side's symmetry plane (auto), for the plane only (plane), or not
+    (off)."""
     return click.option("--depth-camera", type=LibraryChoice("vvn.reconstruct.target_camera", "DEPTH_CAMERA"),
                         default="auto", show_default=True,
-                        help="Refit each test camera to its keypoints and the learned depth at them before "
-                             "docking (auto: where the automatic learned depth is on; the mirror points are "
-                             "then reflected, see --learned-depth-mirror), or dock with the keypoint camera (off).")(f)
+                        help="Refit each test camera to its keypoints and the learned depth at them, where the "
+                             "automatic learned depth is on: auto = dock with it and reflect the hidden side "
+                             "about its symmetry plane (see --learned-depth-mirror); plane = dock with the "
+                             "keypoint camera, reflect about the refit's plane; off = no refit.")(f)
 
 
 def match_loss_settings(robust_scale: float | None = None, match_quantile: float | None = None) -> dict:

@@ -50,6 +50,7 @@ from ..network.depth_prior import network_prior_summary
 from ..network.dock import DockSettings
 from ..pose import POSE_FILE, azimuth_bin, fit_network_pose, load_network_pose, pose_descriptor, topk_accuracy
 from ..progress import bar as progress_bar
+from ..reconstruct.target_camera import DEPTH_CAMERA, refine_target_camera
 from ..viz.alignment import alignment_figure
 from ..viz.report import alignment_report
 from ..parallel import DEFAULT_WORKERS
@@ -86,6 +87,12 @@ class AlignEvalSettings:
         collection's names before they are shared (applied at once: ``a=b,b=a`` swaps). The car photos
         name left/right as the car's own sides, the PASCAL3D+ CAD front lights and wheels as seen by
         a viewer facing the car's front: ``--rename`` swaps those names (docs/real-photos.md).
+    depth_camera : "off" (default, the paper's protocol) docks each test object with its keypoint
+        camera; "auto" with that camera refitted to its keypoints and the learned depth at them where
+        the network's automatic learned depth is on (:func:`vvn.reconstruct.target_camera.refine_target_camera`):
+        the alignment ``vvn eval recon`` reconstructs from by default ("plane" docks as "off"). On
+        the procedural tuning cars the refitted camera transfers keypoints better near the view and
+        worse far from it (docs/fidelity.md section 2p).
     """
 
     build: BuildSettings = BuildSettings()
@@ -101,11 +108,14 @@ class AlignEvalSettings:
     dock_prior: str = DockSettings.prior
     keypoints: tuple[str, ...] | None = None
     rename: tuple[tuple[str, str], ...] | None = None
+    depth_camera: str = "off"
 
     def __post_init__(self) -> None:
         bad = [m for m in self.methods if m not in METHODS]
         if bad:
             raise VvnError(f"unknown method(s) {bad}; known: {', '.join(METHODS)}")
+        if self.depth_camera not in DEPTH_CAMERA:
+            raise VvnError(f"depth_camera setting must be one of {', '.join(DEPTH_CAMERA)}, got {self.depth_camera!r}")
 
 
 @dataclass
@@ -218,8 +228,10 @@ def _evaluate_alignment(collection, out, settings: AlignEvalSettings, *, test=No
             skipped.append(iid)
             continue
         f = aligner.features(inst.image, inst.mask)
+        refit = refine_target_camera(net, inst.image, inst.mask, inst.keypoints, inst.camera, mode=st.depth_camera,
+                                     class_name=col.class_name, depth_prior=lambda: aligner.depth_prior)
         tests.append(_Obj(iid, f.positions, f.descriptors, f.to_resized(inst.keypoints), ref_R(inst),
-                          inst.camera.R, feature_box(f, inst.mask), f))
+                          refit.docking_rotation(inst.camera), feature_box(f, inst.mask), f))
     if not tests:
         raise VvnError(f"{test or cpath}: no test instance with an estimated camera")
     test_by_id = {i.id: i for i in test_insts}

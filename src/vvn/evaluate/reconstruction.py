@@ -476,8 +476,8 @@ def evaluate_reconstruction(
         if pose != "truth":  # the keypoint camera refitted with the learned depth (settings.depth_camera)
             refit = refine_target_camera(network, inst.image, inst.mask, inst.keypoints, cam, mode=base.depth_camera,
                                          class_name=col.class_name, depth_prior=lambda: aligner.depth_prior)
-            cam = refit.camera
             refits[iid] = refit
+            cam = refit.camera if refit.docks else cam
         alignment, descs = aligner.align_views(inst.image, inst.mask, cam.R, test_id=iid, mirror=want_mirror)
         scores: dict[str, dict] = {}
         try:

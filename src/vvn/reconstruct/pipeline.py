@@ -331,7 +331,8 @@ def _reconstruct_from_alignment(net, alignment, image, settings, descriptors, cl
     elif learned:
         refitted = camera_refit is not None and not camera_refit.why_off
         pts, object_points, ld_weight, ld_source = _learned_depth(net, cls, vr, views, pos, pts, object_points, cam_o,
-                                                                  image0, m, settings, depth_net, refitted)
+                                                                  image0, m, settings, depth_net, refitted,
+                                                                  camera_refit.camera.R if refitted else None)
     held = 0
     if settings.silhouette and m is not None:
         pts, moved = hold_in_silhouette(pts, m)
@@ -398,11 +399,13 @@ def _transfer_depth(net, alignment, views, vr, pos, pts, object_points, cam, wid
     return pts, object_points
 
 
-def _learned_depth(net, cls, vr, views, pos, pts, object_points, cam, image, mask, settings, depth_net, refitted=False):
+def _learned_depth(net, cls, vr, views, pos, pts, object_points, cam, image, mask, settings, depth_net,
+                   refitted=False, plane=None):
     """``settings.learned_depth`` on the first image's target view (:mod:`vvn.reconstruct.learned_depth`),
     its mirror points as ``settings.learned_depth_mirror`` says ("auto": reflected when the target
-    camera was ``refitted`` with the learned depth, else as solved): (points, object points, the
-    share used, the net's source or why the automatic one was off)."""
+    camera was ``refitted`` with the learned depth, else as solved; reflected about the symmetry
+    plane of the camera rotation ``plane`` (3, 3) when given, else of ``cam``'s): (points, object
+    points, the share used, the net's source or why the automatic one was off)."""
     from .depth_transfer import box_grid, fuse_depth
     from .learned_depth import auto_depth_net, auto_weight, load_depth_net, predict_depth
 
@@ -438,7 +441,12 @@ def _learned_depth(net, cls, vr, views, pos, pts, object_points, cam, image, mas
         return pts, object_points, 0.0, source
     pts, object_points, _ = fuse_depth(pts, object_points, cam, target, vr.index, z, float(weight), px, mirror)
     if mode == "reflect" and has_mirror:
-        object_points = symmetric_hidden_side(object_points, vr.view, vr.index, views[:2])
+        # about the symmetry plane of the refitted camera when there is one (the object frame turned
+        # from the docking camera's to the refit's: the same camera-frame points)
+        turn = None if plane is None else np.asarray(cam.R, np.float64).T @ np.asarray(plane, np.float64)
+        X = object_points if turn is None else object_points @ turn
+        X = symmetric_hidden_side(X, vr.view, vr.index, views[:2])
+        object_points = X if turn is None else X @ turn.T
         pts = cam.to_camera_frame(object_points)
     return pts, object_points, float(weight), source
 

@@ -216,17 +216,20 @@ class ReconstructionSettings:
         pixel, mirrored, as under ``depth_transfer``), "reflect" (each is replaced by the mirror image
         of that target point about the object's symmetry plane,
         :func:`vvn.reconstruct.pipeline.symmetric_hidden_side`, after the target points moved) or
-        "auto" (default, session 16): "reflect" when the target camera was refitted with the learned
-        depth (``depth_camera``), else "solved". On the procedural tuning car with the packaged prior
-        (session 12, docs/fidelity.md section 2l): Chamfer 0.0163 solved, 0.0164 reflected with the
-        keypoint camera (0.0146 reflected about the plane of the TRUE camera's yaw, an oracle); with
-        the refitted camera (session 16, section 2p) 0.0174 solved, 0.0156 reflected.
+        "auto" (default, session 16): "reflect" about the symmetry plane of the refitted camera when the
+        target camera was refitted with the learned depth (``depth_camera``), else "solved". On the
+        procedural tuning car with the packaged prior (session 12, docs/fidelity.md section 2l):
+        Chamfer 0.0163 solved, 0.0164 reflected with the keypoint camera (0.0146 reflected about the
+        plane of the TRUE camera's yaw, an oracle); about the refitted camera's plane (session 16,
+        section 2p) 0.0159.
     depth_camera : beyond the paper (session 16): "auto" (default) refits the target camera to its
-        keypoints and the learned depth at them before docking
-        (:func:`vvn.reconstruct.target_camera.refine_target_camera`) where the automatic learned depth
-        is on and the target's keypoints are known (``vvn eval recon``, ``vvn demo``); "off" docks with
-        the keypoint camera. Procedural tuning cars (docs/fidelity.md section 2p): the test cameras'
-        yaw error 3.9 -> 0.9 and 4.4 -> 1.7 degrees; with the reflected mirror Chamfer -10% and -3.5%.
+        keypoints and the learned depth at them (:func:`vvn.reconstruct.target_camera.refine_target_camera`)
+        where the automatic learned depth is on and the target's keypoints are known (``vvn eval
+        recon``, ``vvn demo``) and docks the target with it; the hidden side is then the visible side
+        reflected about its symmetry plane (``learned_depth_mirror="auto"``); "plane" docks with the
+        keypoint camera and uses the refit for the reflection only; "off" does not refit. Procedural
+        tuning cars (docs/fidelity.md section 2p): the test cameras' yaw error 3.9 -> 0.9 and 4.4 ->
+        1.7 degrees; Chamfer 0.0173 -> 0.0156 and 0.0198 -> 0.0191 ("plane": 0.0159, 0.0189).
     mirror : use the mirrored target image as a second view.
     solver : "anchored" (default) or "factorize", see :func:`solve_views`.
     robust_scale : "anchored" only: scale (pixels of the 150-px frames) of the Cauchy reweighting of

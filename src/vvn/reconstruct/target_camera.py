@@ -26,10 +26,15 @@ keypoint, and ``w`` = :data:`DEPTH_CAMERA_WEIGHT`.
 :func:`refine_target_camera` applies it where the reconstruction's automatic learned depth is on
 (``ReconstructionSettings.learned_depth = "auto"`` and its gate: the net correlates at least 0.9
 with the truth of the network's images) and the target has at least :data:`MIN_KEYPOINTS` visible
-keypoints with a known 3D position; elsewhere (CAD networks, photographs, no keypoints) the camera
-stays. Chosen on the two procedural tuning cars (docs/fidelity.md section 2p): the yaw error of the
-test cameras falls from 3.9 to 0.7 and from 4.4 to 1.9 degrees (mean absolute), for any weight from
-0.03 to 1. Truth enters only through the net's error on the network's (training) images.
+keypoints with a known 3D position; elsewhere (CAD networks, photographs, no keypoints) there is no
+refit. The target is then docked with the refitted camera and the reconstruction reflects the
+visible side about its symmetry plane to make the hidden side
+(``ReconstructionSettings.depth_camera = "auto"``, ``learned_depth_mirror = "auto"``); with
+``depth_camera = "plane"`` it is docked with its keypoint camera and only the reflection uses the
+refit. Chosen on the two procedural tuning cars (docs/fidelity.md section 2p): the yaw error of the
+test cameras falls from 3.9 to 0.9 and from 4.4 to 1.7 degrees (mean absolute), within 0.3 degrees
+for any weight from 0.03 to 0.5, and Chamfer by 10% and 3.5%. Truth enters only through the net's
+error on the network's (training) images.
 """
 
 from __future__ import annotations
@@ -52,8 +57,10 @@ DEPTH_CAMERA_WEIGHT = 0.25
 #: visible keypoints (with a known 3D position) a refit needs
 MIN_KEYPOINTS = 3
 #: ``ReconstructionSettings.depth_camera`` choices: "auto" (refit where the automatic learned depth
-#: is on and keypoints are given) or "off" (the keypoint camera, the default before session 16)
-DEPTH_CAMERA = ("auto", "off")
+#: is on and keypoints are given, and dock with the refit), "plane" (the same refit, but docked with
+#: the keypoint camera: the refit places the hidden side's symmetry plane only) or "off" (no refit:
+#: the default before session 16)
+DEPTH_CAMERA = ("auto", "plane", "off")
 #: the keypoint cameras' proportion prior (:attr:`vvn.cameras.CameraSettings.aspect_sd`)
 ASPECT_SD = 0.3
 #: radius, in mask-box heights, of the mask pixels whose learned depth a keypoint takes (median)
@@ -66,19 +73,27 @@ class CameraRefit:
 
     Attributes
     ----------
-    camera : the camera to dock and reconstruct with (the given one when not refitted).
+    camera : the refitted camera (the given one when not refitted).
     turned_deg : the rotation angle between the given camera and ``camera`` (0 when not refitted).
     keypoints : visible keypoints used.
     why_off : why it was not refitted ("" when it was).
+    docks : whether the target is docked with ``camera`` (``depth_camera="auto"`` and refitted), or with
+        the given camera (then ``camera`` places only the hidden side's symmetry plane).
     """
 
     camera: Camera
     turned_deg: float = 0.0
     keypoints: int = 0
     why_off: str = ""
+    docks: bool = False
+
+    def docking_rotation(self, given: Camera) -> np.ndarray:
+        """(3, 3) the rotation to dock the target with: ``camera``'s when it docks, else ``given``'s."""
+        return np.asarray((self.camera if self.docks else given).R, np.float64)
 
     def to_json(self) -> dict:
-        return {"turned_deg": float(self.turned_deg), "keypoints": int(self.keypoints), "why_off": self.why_off}
+        return {"turned_deg": float(self.turned_deg), "keypoints": int(self.keypoints), "why_off": self.why_off,
+                "docks": bool(self.docks)}
 
 
 def keypoint_depths(depth_map_at, mask: np.ndarray, keypoints: np.ndarray, radius: float = KEYPOINT_RADIUS) -> np.ndarray:
@@ -161,7 +176,8 @@ def refit_camera(camera: Camera, shape: np.ndarray, keypoints: np.ndarray, depth
 def refine_target_camera(net, image: np.ndarray, mask: np.ndarray | None, keypoints: np.ndarray | None,
                          camera: Camera, *, mode: str = "auto", class_name: str | None = None,
                          depth_prior=None) -> CameraRefit:
-    """The target camera refitted with the learned depth at its keypoints (``mode="auto"``), or kept.
+    """The target camera refitted with the learned depth at its keypoints (``mode`` "auto" or "plane"),
+    or kept ("off").
 
     Parameters
     ----------
@@ -171,7 +187,8 @@ def refine_target_camera(net, image: np.ndarray, mask: np.ndarray | None, keypoi
     keypoints : (Z, 2) the target's keypoints in the network's class order (NaN where not visible),
         original pixels; None: kept.
     camera : the keypoint camera.
-    mode : "auto" or "off" (:data:`DEPTH_CAMERA`).
+    mode : :data:`DEPTH_CAMERA` ("auto" and "plane" refit alike; they differ in what docks the target:
+        :attr:`CameraRefit.docks`).
     depth_prior : the network's :class:`vvn.network.depth_prior.DepthPrior`, or a function returning it
         (called only when the camera is refitted); made from ``net`` when None.
     """
@@ -206,4 +223,4 @@ def refine_target_camera(net, image: np.ndarray, mask: np.ndarray | None, keypoi
     diagonal = float(np.hypot(xs.max() - xs.min() + 1, height))
     cam = refit_camera(camera, shape[vis], kp[vis], d, float(np.sqrt(auto.mse)) * height, diagonal=diagonal)
     turned = float(rotation_angle_deg(np.asarray(camera.R).T @ cam.R))
-    return CameraRefit(cam, turned, int(vis.sum()))
+    return CameraRefit(cam, turned, int(vis.sum()), docks=mode == "auto")
