@@ -12,7 +12,7 @@ its own visible keypoints' depths (:func:`vvn.network.depth_prior.lift_points`).
 into docking (the image and, mirrored, its mirror) for every test object of a prepared network and
 scores the reconstructions with and without it (truth only scores)::
 
-    .venv/bin/python benchmarks/diag_test_lift.py out/s16/tune-chair --net out/s16/tune-chair.sift/net [--max-instances N]
+    .venv/bin/python benchmarks/diag_test_lift.py out/s16/tune-chair --net out/s16/tune-chair.sift/net [--max-instances N] [--refit]
 
 Prints one JSON object: the means per variant and the per-object Chamfer.
 """
@@ -23,6 +23,7 @@ import argparse
 import json
 import sys
 from contextlib import contextmanager
+from dataclasses import replace
 
 import numpy as np
 
@@ -57,11 +58,15 @@ def main() -> None:
     from vvn.evaluate.reconstruction import score_reconstruction
     from vvn.network.align import Aligner
     from vvn.reconstruct import ReconstructionSettings, reconstruct_from_alignment
+    from vvn.reconstruct.target_camera import refine_target_camera
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("collection")
     ap.add_argument("--net", required=True)
     ap.add_argument("--max-instances", type=int, default=None)
+    ap.add_argument("--refit", action="store_true",
+                    help="dock both variants with the camera refitted with the learned depth (the default of "
+                         "ReconstructionSettings.depth_camera where the learned depth is on)")
     a = ap.parse_args()
     col = load_collection(a.collection)
     aligner = Aligner(a.net)
@@ -74,6 +79,11 @@ def main() -> None:
     rows = {"default": [], "own keypoints": []}
     per = {}
     for inst in insts:
+        refit = None
+        if a.refit:
+            refit = refine_target_camera(net, inst.image, inst.mask, inst.keypoints, inst.camera, class_name=col.class_name,
+                                         depth_prior=lambda: aligner.depth_prior)
+            inst = replace(inst, camera=refit.camera)
         mir = col.mirrored(inst)
         cases = []
         for v in (inst, mir):
@@ -89,7 +99,7 @@ def main() -> None:
                 with own_keypoint_lift(cases):
                     al, descs = aligner.align_views(inst.image, inst.mask, inst.camera.R, test_id=inst.id)
             rec = reconstruct_from_alignment(net, al, inst.image, st, descriptors=descs, class_name=col.class_name,
-                                             mask=inst.mask)
+                                             mask=inst.mask, camera_refit=refit)
             sc = score_reconstruction(rec, inst.truth)
             rows[name].append((sc.chamfer, sc.depth_scale, sc.rotation_deg))
             line[name] = round(sc.chamfer, 4)

@@ -474,8 +474,13 @@ def evaluate_reconstruction(
         want_mirror = any(method_settings(m, base).mirror for m in methods if m != "flat") or "flat" in methods
         refit = None
         if pose != "truth":  # the keypoint camera refitted with the learned depth (settings.depth_camera)
-            refit = refine_target_camera(network, inst.image, inst.mask, inst.keypoints, cam, mode=base.depth_camera,
-                                         class_name=col.class_name, depth_prior=lambda: aligner.depth_prior)
+            try:
+                refit = refine_target_camera(network, inst.image, inst.mask, inst.keypoints, cam,
+                                             mode=base.depth_camera, class_name=col.class_name,
+                                             depth_prior=lambda: aligner.depth_prior)
+            except VvnError as exc:  # reported, excluded from the means
+                failures[iid] = f"camera refit: {exc}"
+                continue
             refits[iid] = refit
             cam = refit.camera if refit.docks else cam
         alignment, descs = aligner.align_views(inst.image, inst.mask, cam.R, test_id=iid, mirror=want_mirror)

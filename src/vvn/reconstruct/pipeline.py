@@ -70,8 +70,9 @@ class Reconstruction:
         (``settings.learned_depth``: the fixed share, or the automatic one; 0 when off).
     learned_depth_source : the net that gave it: "network" (NET/depth_net.npz), "prior" (the
         packaged class prior), or why the automatic learned depth was off ("" when not asked for).
-    camera_refit : what :func:`vvn.reconstruct.target_camera.refine_target_camera` did to the camera
-        the target was docked with (``settings.depth_camera``), or None when it was not asked.
+    camera_refit : what :func:`vvn.reconstruct.target_camera.refine_target_camera` did to the target's
+        keypoint camera (``settings.depth_camera``: the refitted camera, whether it docked), or None
+        when it was not asked.
     """
 
     points: np.ndarray
