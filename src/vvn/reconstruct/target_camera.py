@@ -45,6 +45,7 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
+from ..cameras import CameraSettings
 from ..collection import Camera
 from ..errors import VvnError
 from ..geometry.rotations import rotation_angle_deg
@@ -61,8 +62,8 @@ MIN_KEYPOINTS = 3
 #: the keypoint camera: the refit places the hidden side's symmetry plane only) or "off" (no refit:
 #: the default before session 16)
 DEPTH_CAMERA = ("auto", "plane", "off")
-#: the keypoint cameras' proportion prior (:attr:`vvn.cameras.CameraSettings.aspect_sd`)
-ASPECT_SD = 0.3
+#: the keypoint cameras' proportion prior (:attr:`vvn.cameras.CameraSettings.aspect_sd`, 0.3)
+ASPECT_SD = CameraSettings.aspect_sd
 #: radius, in mask-box heights, of the mask pixels whose learned depth a keypoint takes (median)
 KEYPOINT_RADIUS = 0.03
 
@@ -113,7 +114,7 @@ def keypoint_depths(depth_map_at, mask: np.ndarray, keypoints: np.ndarray, radiu
         near = np.nonzero(d2 <= r * r)[0]
         if not len(near):
             near = np.array([int(np.argmin(d2))])
-        near = near[:: max(1, len(near) // 64)]  # at most ~64 samples each
+        near = near[:: max(1, len(near) // 64)]  # every k-th: 64 to 127 samples each when there are more
         groups.append(len(near))
         flat.append(pix[near])
     z = np.asarray(depth_map_at(np.concatenate(flat)), np.float64)
