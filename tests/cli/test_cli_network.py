@@ -49,19 +49,26 @@ def test_network_build_prior_option(tmp_path):
         assert r.exit_code == 0, r.output
         rec = read_network_settings(net)["prior"]
         assert (rec is None) == (prior == "tps") and (net / HULL_FILE).is_file() == hull
-    # the default is the depth prior (vote 85% for this rendered collection); a network of other
-    # settings in --out is refused
-    r = CliRunner().invoke(main, ["network", "build", d, "--out", str(tmp_path / "net-tps"), "--k", "4",
+    # the default (auto) on procedural cars, which the packaged learned depth serves: TPS edges, recorded as
+    # chosen (they dock with the keypoint depth lift); a network of other settings in --out is refused
+    r = CliRunner().invoke(main, ["network", "build", d, "--out", str(tmp_path / "net-depth"), "--k", "4",
                                   "--no-precompute", "-q"])
     assert r.exit_code == 2 and "other settings" in r.output
     r = CliRunner().invoke(main, ["network", "build", d, "--out", str(tmp_path / "net-auto"), "--k", "4",
                                   "--no-precompute", "-q"])
-    assert r.exit_code == 0 and "warp prior: depth (vote hull at 85%; the hull met" in r.output, r.output
+    assert r.exit_code == 0 and "warp prior: tps [auto: the car prior correlates" in r.output, r.output
+    st = read_network_settings(tmp_path / "net-auto")
+    assert st["prior"] == {"kind": "tps", "auto": True} and st["prior_choice"]["chose"] == "tps"
+    assert not (tmp_path / "net-auto" / HULL_FILE).exists()
+    from vvn.network.dock import DockSettings, resolve_dock_settings
+
+    assert resolve_dock_settings(DockSettings(), st).prior == "depth"  # the keypoint lift docks it
+    assert resolve_dock_settings(DockSettings(), read_network_settings(tmp_path / "net-tps")).prior == "box"
     r = CliRunner().invoke(main, ["network", "build", d, "--out", str(tmp_path / "n"), "--prior", "homography"])
     assert r.exit_code == 2 and "homography" in r.output and "Traceback" not in r.output
     (tmp_path / "net-depth" / HULL_FILE).unlink()
     r = CliRunner().invoke(main, ["network", "build", d, "--out", str(tmp_path / "net-depth"), "--k", "4",
-                                  "--no-precompute", "-q"])
+                                  "--prior", "depth", "--no-precompute", "-q"])
     assert r.exit_code == 2 and HULL_FILE in r.output, r.output
 
 
@@ -84,8 +91,8 @@ def test_network_build_hull_vote_option(tmp_path):
     st = read_network_settings(tmp_path / "kp")
     assert st["prior"]["surface"] == st["prior_surface"] == "keypoints" and "hull_hit" not in st
     assert not (tmp_path / "kp" / "hull.npz").exists()
-    for args, msg in ((["--hull-vote", "0.6", "--prior", "tps"], "--hull-vote applies with --prior depth only"),
-                      (["--depth-surface", "hull", "--prior", "tps"], "--depth-surface applies with --prior depth only"),
+    for args, msg in ((["--hull-vote", "0.6", "--prior", "tps"], "--hull-vote applies with --prior depth (or auto) only"),
+                      (["--depth-surface", "hull", "--prior", "tps"], "--depth-surface applies with --prior depth (or auto) only"),
                       (["--depth-surface", "voxels"], "voxels"),
                       (["--hull-vote", "1.5"], "--hull-vote")):
         r = CliRunner().invoke(main, ["network", "build", d, "--out", str(tmp_path / "m"), "--k", "4", "-q", *args])
@@ -104,7 +111,8 @@ def test_a_hull_network_from_before_the_automatic_surface_is_reused_when_its_hul
     c.instances = [replace(i, camera=i.truth.camera) for i in c.instances]
     d = str(save_collection(c, tmp_path / "C"))
     net = tmp_path / "net"
-    args = ["network", "build", d, "--out", str(net), "--k", "4", "--no-precompute", "-q"]
+    # (the depth prior asked for: on procedural cars "auto" builds TPS edges since session 16)
+    args = ["network", "build", d, "--out", str(net), "--k", "4", "--prior", "depth", "--no-precompute", "-q"]
     assert CliRunner().invoke(main, args + ["--depth-surface", "hull"]).exit_code == 0
     st = read_network_settings(net)
     st.pop("prior_surface")

@@ -186,7 +186,10 @@ def test_build_settings_name_the_prior():
     assert net.settings["prior"] == {"kind": "depth", **DepthPriorSettings().to_json()}
     assert set(net.settings["warps"]) == {"depth", "depth_tps"}
     assert build_graph(objs, BuildSettings(k=2, prior="tps"), progress=False, threads=1).settings["prior"] is None
-    assert BuildSettings().prior == "depth"
+    # the default "auto" is resolved from the collection (vvn.network.build.build_network_dir); given
+    # objects alone it is the depth prior
+    assert BuildSettings().prior == "auto"
+    assert build_graph(objs, BuildSettings(k=2), progress=False, threads=1).settings["prior"] == net.settings["prior"]
 
 
 def test_hull_vote_by_collection_kind():

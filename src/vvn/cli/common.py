@@ -251,20 +251,25 @@ def prior_option(f: Callable) -> Callable:
     f = click.option("--hull-vote", type=click.FloatRange(0, 1, min_open=True), default=None,
                      help="Share of the network's masks a voxel of the depth prior's vote hull needs "
                           "[default: 0.85 for renders, 0.5 for photographs].")(f)
-    return click.option("--prior", type=LibraryChoice("vvn.network.depth_prior", "PRIORS"), default="depth",
+    return click.option("--prior", type=LibraryChoice("vvn.network.depth_prior", "PRIORS"), default="auto",
                         show_default=True,
-                        help="Warp prior of the network's edges: keypoint depth and vote hull (beyond the "
-                             "paper), or tps, the paper's 2D keypoint warp.")(f)
+                        help="Warp prior of the network's edges: depth (keypoint depth and vote hull, beyond the "
+                             "paper), tps (the paper's 2D keypoint warp), or auto: tps, docked with the keypoint "
+                             "depth lift, where the automatic learned depth serves the collection (procedural "
+                             "cars), else depth.")(f)
 
 
 def prior_settings(prior: str, hull_vote: float | None, depth_surface: str = "auto") -> dict:
-    """BuildSettings keywords of ``--prior``, ``--hull-vote`` and ``--depth-surface``."""
+    """BuildSettings keywords of ``--prior``, ``--hull-vote`` and ``--depth-surface`` (either of the
+    last two turns ``--prior auto`` into ``depth``)."""
     from ..network.depth_prior import DepthPriorSettings
 
-    if hull_vote is not None and prior != "depth":
-        raise click.UsageError("--hull-vote applies with --prior depth only")
-    if depth_surface != "auto" and prior != "depth":
-        raise click.UsageError("--depth-surface applies with --prior depth only")
+    if prior == "auto" and (hull_vote is not None or depth_surface != "auto"):
+        prior = "depth"  # the depth prior's own options ask for it
+    if hull_vote is not None and prior == "tps":
+        raise click.UsageError("--hull-vote applies with --prior depth (or auto) only")
+    if depth_surface != "auto" and prior == "tps":
+        raise click.UsageError("--depth-surface applies with --prior depth (or auto) only")
     return {"prior": prior, "depth_prior": DepthPriorSettings(hull_vote=hull_vote, surface=depth_surface)}
 
 

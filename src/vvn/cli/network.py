@@ -76,6 +76,7 @@ def build_command(collection, out, k, alpha, alpha_scale, backend, stride, weigh
         "hull_vote": (st.get("prior") or {}).get("hull_vote") if network_surface(st) != "keypoints" else None,
         "surface": network_surface(st),
         "hull_hit": st.get("hull_hit"),
+        "prior_choice": st.get("prior_choice"),
         "skipped_instances": len(st.get("skipped_instances", [])),
         "learned": st.get("learned_info"),
         "precomputed": (path / "table").is_dir() and precompute,
@@ -84,7 +85,8 @@ def build_command(collection, out, k, alpha, alpha_scale, backend, stride, weigh
     emit(summary, as_json, lambda r: [
         f"network {r['network']}: {r['objects']} objects, {r['nodes']} nodes, {r['edges']} edges "
         f"({r['pairs']} object pairs, alpha {r['alpha']:.4g})",
-        f"  warp prior: {r['prior']}" + _surface_note(r),
+        f"  warp prior: {r['prior']}" + _surface_note(r)
+        + (f" [auto: {r['prior_choice']['why']}]" if r.get("prior_choice") else ""),
         f"  geodesic table: {'precomputed' if r['precomputed'] else 'not computed (--no-precompute)'}; "
         f"{r['skipped_instances']} instance(s) skipped; {r['seconds']} s",
     ] + ([f"  learned descriptor: trained on {r['learned']['positives']} truth matches of {r['learned']['models']} "

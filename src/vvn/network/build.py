@@ -86,11 +86,18 @@ class BuildSettings:
         match with it; None (default): the paper's descriptors.
     learned_from : instead, use the projection trained with another network (its NET directory or
         its ``descriptor.npz``), e.g. on another class; its base features must be these.
-    prior : the edges' warp prior: ``"depth"`` (default, beyond the paper), grid points lifted to 3D
-        through the keypoint shape, the class's vote hull and the estimated cameras
-        (:mod:`vvn.network.depth_prior`), or ``"tps"``, the paper's 2D thin-plate spline on the
-        shared keypoints. Chosen on the render tuning collections (docs/fidelity.md section 2d) and
-        on a tuning split of training photos (docs/real-photos.md).
+    prior : the edges' warp prior: ``"depth"`` (beyond the paper), grid points lifted to 3D through
+        the keypoint shape, the class's vote hull and the estimated cameras
+        (:mod:`vvn.network.depth_prior`), ``"tps"``, the paper's 2D thin-plate spline on the shared
+        keypoints, or ``"auto"`` (default, session 16): ``"tps"`` where the reconstruction's automatic
+        learned depth serves the collection (the packaged class prior, its gate measured on the
+        collection's images: :func:`vvn.reconstruct.learned_depth.prior_serves_collection`), docked
+        with the depth prior's keypoint lift; else ``"depth"``. Where the learned depth gives the
+        visible depth the edges need not carry it, and the TPS, exact at the keypoints, aligns better
+        (procedural tuning cars, docs/fidelity.md section 2p); elsewhere the depth prior was chosen on
+        the render tuning collections (section 2d) and on a tuning split of training photos
+        (docs/real-photos.md). :func:`build_graph`, given objects and no collection, takes "auto"
+        as "depth".
     depth_prior : settings of the ``"depth"`` prior (its vote threshold, None by default, is set by
         :func:`build_network` from the collection's kind: renders or photographs).
     """
@@ -105,7 +112,7 @@ class BuildSettings:
     collinear_tol: float = COLLINEAR_TOL
     learned: LearnedSettings | None = None
     learned_from: str | None = None
-    prior: str = "depth"
+    prior: str = "auto"
     depth_prior: DepthPriorSettings = DepthPriorSettings()
 
     def __post_init__(self) -> None:
@@ -172,6 +179,8 @@ def build_graph(objects: Sequence[NetworkObject], settings: BuildSettings = Buil
         is ``"depth"`` (made from the objects when None; its vote hull needs their masks).
     """
     _check_objects(objects)
+    if settings.prior == "auto":  # no collection to judge by (build_network_dir resolves it)
+        settings = replace(settings, prior="depth")
     sizes = np.array([len(o.positions) for o in objects], dtype=np.int64)
     offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
     descriptors = np.concatenate([np.asarray(o.descriptors, np.float32) for o in objects], axis=0)
@@ -341,11 +350,25 @@ _KEY_FIELDS = ("k", "alpha_given", "alpha_scale", "backend", "stride", "collecti
                "cameras_sha256", "mirrors", "median_samples", "seed", "features", "weights", "learned", "prior")
 
 
-def _prior_record(settings: BuildSettings) -> dict[str, Any] | None:
-    """None for the paper's TPS prior (networks built before the depth prior have no record)."""
+def _prior_record(settings: BuildSettings, auto: bool = False) -> dict[str, Any] | None:
+    """None for the paper's TPS prior (networks built before the depth prior have no record); TPS
+    chosen by ``prior="auto"`` is recorded as such (it docks with the depth prior's keypoint lift)."""
     if settings.prior == "tps":
-        return None
-    return {"kind": settings.prior, **settings.depth_prior.to_json()}
+        return {"kind": "tps", "auto": True} if auto else None
+    return {"kind": "depth" if settings.prior == "auto" else settings.prior, **settings.depth_prior.to_json()}
+
+
+def resolve_prior(settings: BuildSettings, collection: str | os.PathLike, class_name: str) -> tuple[BuildSettings, str | None]:
+    """``settings`` with ``prior="auto"`` resolved for ``collection`` (the network's training
+    collection) and why: "tps" where the packaged learned depth serves it
+    (:func:`vvn.reconstruct.learned_depth.prior_serves_collection`), else "depth"; other priors as
+    they are (why None)."""
+    if settings.prior != "auto":
+        return settings, None
+    from ..reconstruct.learned_depth import prior_serves_collection
+
+    serves, why = prior_serves_collection(collection, class_name)
+    return replace(settings, prior="tps" if serves else "depth"), why
 
 
 def _auto_keeps_hull(old: dict[str, Any], key: dict[str, Any], out: Path) -> bool:
@@ -464,6 +487,8 @@ def build_network(
     settings = replace(settings, features=config)
     # the vote hull's threshold by the collection's kind (renders 0.85, photographs 0.5)
     settings = replace(settings, depth_prior=settings.depth_prior.for_collection(manifest.get("meta")))
+    auto = settings.prior == "auto"
+    settings, prior_why = resolve_prior(settings, cpath, str(manifest.get("class", "")))
     record = config.record()
     key = {
         "k": int(settings.k),
@@ -480,7 +505,7 @@ def build_network(
         "features": record,
         "weights": None if config.weights is None else str(Path(config.weights).resolve()),
         "learned": _learned_key(settings),
-        "prior": _prior_record(settings),
+        "prior": _prior_record(settings, auto=auto),
     }
     reuse = False
     if out.exists() and not overwrite and (out / "settings.json").exists():
@@ -506,6 +531,8 @@ def build_network(
         extra["keypoint_names"] = list(col.keypoint_names)
         extra["mirror_pairs"] = [list(p) for p in col.mirror_pairs]
         extra["skipped_instances"] = skipped
+        if prior_why is not None:  # what BuildSettings.prior = "auto" chose, and why
+            extra["prior_choice"] = {"chose": settings.prior, "why": prior_why}
         got = load_features(cpath, objects[0].object_id, config.backend, config.stride).settings
         if json.loads(json.dumps(got)) != json.loads(json.dumps(record)):
             raise VvnError(f"{cpath}: cached features have settings {got}, expected {record}")

@@ -69,6 +69,7 @@ __all__ = [
     "DepthPrior",
     "Views",
     "PRIORS",
+    "network_prior_auto",
     "RENDERED_SOURCES",
     "RENDER_HULL_VOTE",
     "PHOTO_HULL_VOTE",
@@ -93,7 +94,9 @@ __all__ = [
 ]
 
 #: The warp priors of the network build: the paper's 2D keypoint TPS, or this module's.
-PRIORS = ("tps", "depth")
+#: ``BuildSettings.prior`` choices: "auto" (session 16: the paper's TPS where the reconstruction's
+#: automatic learned depth serves the collection, else "depth"), "depth" or "tps"
+PRIORS = ("auto", "tps", "depth")
 #: The vote hull's threshold for renders (chosen on the render tuning collections, docs/fidelity.md 2d)
 #: and for photographs (chosen on a tuning split of the car photos' training images, docs/real-photos.md).
 RENDER_HULL_VOTE = 0.85
@@ -606,6 +609,12 @@ def network_prior_kind(net_settings: dict) -> str:
     return (net_settings.get("prior") or {}).get("kind", "tps")
 
 
+def network_prior_auto(net_settings: dict) -> bool:
+    """Whether ``BuildSettings.prior = "auto"`` chose the network's TPS edges (for a collection the
+    automatic learned depth serves): such a network docks with the depth (keypoint) lift."""
+    return bool((net_settings.get("prior") or {}).get("auto"))
+
+
 def network_surface(net_settings: dict) -> str | None:
     """Where a network's depth prior lifted points, from its ``settings.json``: what ``"auto"``
     resolved to at the build (``prior_surface``), else the recorded surface (networks built before
@@ -620,7 +629,7 @@ def network_prior_summary(net_settings: dict) -> dict:
     ``prior_surface`` (:func:`network_surface`) and ``hull_hit`` (the vote hull's
     :func:`hull_hit_share` where ``"auto"`` measured it, else None)."""
     return {"prior": network_prior_kind(net_settings), "prior_surface": network_surface(net_settings),
-            "hull_hit": net_settings.get("hull_hit")}
+            "hull_hit": net_settings.get("hull_hit"), "prior_auto": net_settings.get("prior_choice")}
 
 
 def network_depth_prior(net) -> DepthPrior:

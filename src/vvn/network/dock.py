@@ -40,7 +40,7 @@ from threadpoolctl import threadpool_limits
 from ..errors import VvnError
 from ..geometry.rotations import pairwise_pose_distance
 from ..geometry.warps import box_affine
-from .depth_prior import network_prior_kind
+from .depth_prior import network_prior_auto, network_prior_kind
 from .edges import MIN_COST
 from .model import Network
 
@@ -109,10 +109,13 @@ class DockSettings:
 
 def resolve_dock_settings(settings: DockSettings, net_settings: dict) -> DockSettings:
     """``settings`` with ``prior="auto"`` replaced by the network's own kind (``net_settings`` is a
-    network's ``settings.json``): ``"depth"`` when its edges used the depth prior, else ``"box"``."""
+    network's ``settings.json``): ``"depth"`` when its edges used the depth prior or when
+    ``BuildSettings.prior = "auto"`` chose TPS edges (the keypoint lift then docks: session 16), else
+    ``"box"`` (the paper's TPS network)."""
     if settings.prior != "auto":
         return settings
-    return replace(settings, prior="depth" if network_prior_kind(net_settings) == "depth" else "box")
+    depth = network_prior_kind(net_settings) == "depth" or network_prior_auto(net_settings)
+    return replace(settings, prior="depth" if depth else "box")
 
 
 def dock_settings(objects: int | None = None, prior: str | None = None) -> DockSettings:

@@ -69,7 +69,7 @@ __all__ = ["NET_FILE", "ERROR_FILE", "AUTO_MIN_CORRELATION", "SIZE", "AutoDepth"
            "auto_depth_net", "auto_weight", "DepthMaps", "DepthNet", "box_input", "depth_maps", "training_views",
            "procedural_views", "train_depth_net", "forward", "predict_depth", "network_models", "learn_network_depth",
            "ensure_depth_net", "load_depth_net", "learn_procedural_depth", "prior_info", "packaged_prior", "install_depth_net", "depth_net_refusal",
-           "check_unseen"]
+           "check_unseen", "collection_depth_error", "prior_serves_collection"]
 
 #: the trained net's file in a network directory
 NET_FILE = "depth_net.npz"
@@ -649,7 +649,6 @@ def network_depth_error(net_file: str | os.PathLike, net_dir: str | os.PathLike,
     """
     import json
 
-    from ..collection import load_collection, read_manifest
     from ..network.model import read_network_settings
 
     net_dir = Path(net_dir)
@@ -668,22 +667,8 @@ def network_depth_error(net_file: str | os.PathLike, net_dir: str | os.PathLike,
     if not cdir or not Path(cdir).is_dir():
         raise VvnError(f"{net_dir}: the network's collection {cdir!r} is missing (the learned depth's error is "
                        "measured on its images)")
-    man = read_manifest(cdir)
-    ids = [e["id"] for e in man["instances"] if isinstance(e, dict) and e.get("truth")]
-    if not ids:
-        raise VvnError(f"{cdir}: no truth (the learned depth's error is measured on renders of the training models)")
-    rng = np.random.default_rng(seed)
-    pick = {ids[i] for i in rng.choice(len(ids), min(sample, len(ids)), replace=False)}
-    dn = DepthNet.load(net_file) if net is None else net
-    maps = depth_maps(load_collection(cdir, with_truth=True, ids=pick).instances, dn.size)
-    sq, cor = [], []
-    for x, d, v in zip(maps.x, maps.depth, maps.valid):
-        p = forward(dn, x)
-        e = (p - d)[v]
-        sq.append(float(np.mean((e - np.median(e)) ** 2)))
-        cor.append(float(np.corrcoef(p[v], d[v])[0, 1]) if v.sum() > 2 and np.std(d[v]) > 0 else float("nan"))
-    res = {"mse": float(np.mean(sq)), "rms": float(np.sqrt(np.mean(sq))), "correlation": float(np.nanmean(cor)),
-           "images": len(sq), "net_sha256": sha}
+    res = dict(collection_depth_error(DepthNet.load(net_file) if net is None else net, cdir, sample, seed),
+               net_sha256=sha)
     try:
         tmp = cache.with_name(cache.name + f".{os.getpid()}.tmp")
         tmp.write_text(json.dumps({**(old if isinstance(old, dict) else {}), key: res}, indent=1))
@@ -691,6 +676,57 @@ def network_depth_error(net_file: str | os.PathLike, net_dir: str | os.PathLike,
     except OSError:
         pass
     return res
+
+
+def collection_depth_error(dn: DepthNet, collection: str | os.PathLike, sample: int = ERROR_SAMPLE,
+                           seed: int = 0) -> dict:
+    """:func:`network_depth_error` on a collection directory (its instances with truth; a network's
+    collection holds its training models only): ``{"mse", "rms", "correlation", "images"}``."""
+    from ..collection import load_collection, read_manifest
+
+    man = read_manifest(collection)
+    ids = [e["id"] for e in man["instances"] if isinstance(e, dict) and e.get("truth")]
+    if not ids:
+        raise VvnError(f"{collection}: no truth (the learned depth's error is measured on renders of the training "
+                       "models)")
+    rng = np.random.default_rng(seed)
+    pick = {ids[i] for i in rng.choice(len(ids), min(sample, len(ids)), replace=False)}
+    maps = depth_maps(load_collection(collection, with_truth=True, ids=pick).instances, dn.size)
+    sq, cor = [], []
+    for x, d, v in zip(maps.x, maps.depth, maps.valid):
+        p = forward(dn, x)
+        e = (p - d)[v]
+        sq.append(float(np.mean((e - np.median(e)) ** 2)))
+        cor.append(float(np.corrcoef(p[v], d[v])[0, 1]) if v.sum() > 2 and np.std(d[v]) > 0 else float("nan"))
+    return {"mse": float(np.mean(sq)), "rms": float(np.sqrt(np.mean(sq))), "correlation": float(np.nanmean(cor)),
+            "images": len(sq)}
+
+
+def prior_serves_collection(collection: str | os.PathLike, class_name: str) -> tuple[bool, str]:
+    """Whether the packaged class prior would be the automatic learned depth of a network built on
+    ``collection`` (its training split): a prior for the class that saw none of its models (not of
+    its procedural seed), truth to measure its error on, and a depth correlation of at least
+    :data:`AUTO_MIN_CORRELATION` there (:func:`auto_depth_net`'s gate, on the same sample of images).
+    ``(serves, why)``."""
+    from ..collection import read_manifest
+
+    prior = packaged_prior(class_name)
+    if prior is None:
+        return False, f"no learned depth is packaged for {class_name!r}"
+    dn = DepthNet.load(prior)
+    meta = read_manifest(collection).get("meta") or {}
+    if dn.info.get("models"):
+        return False, "the packaged prior names CAD models"
+    pseed = _seen_procedural_seed(dn, meta)
+    if pseed is not None:
+        return False, f"the {class_name} prior was trained on procedural models of seed {pseed}, this collection's"
+    try:
+        err = collection_depth_error(dn, collection)
+    except VvnError as e:  # photographs: no truth
+        return False, str(e)
+    ok = err["correlation"] >= AUTO_MIN_CORRELATION
+    return ok, (f"the {class_name} prior correlates {err['correlation']:.2f} with the true depth of the collection's "
+                f"images ({'>=' if ok else '<'} {AUTO_MIN_CORRELATION:g})")
 
 
 _AUTO: dict[str, AutoDepth] = {}
