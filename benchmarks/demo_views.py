@@ -1,8 +1,10 @@
 """The demo's reconstructions seen from new angles: the paper's priors, the depth priors, today (issue 13).
 
 Runs ``vvn demo``'s pipeline (:func:`vvn.demo.run_demo`, its default collection: procedural car,
-120 objects, seed 0) twice: with the paper's priors (the 2D keypoint TPS on the edges, the box map at
-docking; the default before issue 13's depth priors) and with today's defaults (the depth priors).
+120 objects, seed 0) three times: with the paper's priors (the 2D keypoint TPS on the edges, the box
+map at docking; the default before issue 13's depth priors), with the depth priors (sessions 4-15's
+default) and with today's defaults (session 16: on procedural cars TPS edges docked with the keypoint
+depth lift, ``BuildSettings.prior = "auto"``; the last column).
 Each of the demo's test objects is then reconstructed again (deterministic) in five ways: the paper's
 priors and the depth priors with session 4-5's reconstruction settings (robust scale 10 px, every
 match), session 6-8's (robust scale 2 px, the cheapest 75% of the matches, no silhouette), today's
@@ -67,7 +69,8 @@ def main() -> None:
     off = {"learned_depth": 0.0}  # the columns before session 13: no learned depth
     loose = ReconstructionSettings(robust_scale=10.0, match_quantile=None, silhouette=False, **off)  # before session 6
     runs = {"paper": DemoSettings(build=BuildSettings(prior="tps"), dock=DockSettings(prior="box"), reconstruction=loose),
-            "depth": DemoSettings()}
+            "depth": DemoSettings(build=BuildSettings(prior="depth")),  # the depth priors (sessions 4-15's default)
+            "auto": DemoSettings()}  # today's: TPS edges docked with the keypoint lift (session 16)
     dirs = {}
     for n, (name, st) in enumerate(runs.items()):
         d = Path(a.out) / f"run{n}"
@@ -103,7 +106,8 @@ def main() -> None:
                                                                    learned_depth_mirror=mode), "keypoints"))
     columns.append(("sessions 13-15 (auto)", "depth",
                     ReconstructionSettings(depth_camera="off", learned_depth_mirror="solved"), "keypoints"))
-    columns.append(("today (camera refitted)", "depth", ReconstructionSettings(), "refit"))
+    columns.append(("session 16: camera refitted", "depth", ReconstructionSettings(), "refit"))
+    columns.append(("today: TPS edges (auto)", "auto", ReconstructionSettings(), "refit"))
     col = load_collection(dirs["depth"] / "collection")
     summary = json.loads((dirs["depth"] / "summary.json").read_text())
     aligners = {name: Aligner(d / "network", runs[name].dock) for name, d in dirs.items()}
