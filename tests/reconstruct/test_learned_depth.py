@@ -609,3 +609,23 @@ def test_the_automatic_learned_depth_steps_aside_for_a_test_collection_of_the_pr
     rep = json.loads((tmp_path / "R" / "report.json").read_text())
     assert rep["settings"]["learned_depth"] == 0.0
     assert all(s["full"]["learned_depth_weight"] == 0 for s in rep["per_instance"].values())
+
+
+def test_the_packaged_prior_serves_procedural_cars_and_not_other_classes_or_photographs(tmp_path):
+    """``prior_serves_collection`` (what ``BuildSettings.prior = "auto"`` asks): procedural cars of
+    another seed than the prior's, yes (correlation >= 0.9, said in the reason); a class without a
+    prior, a collection without truth, or one of the prior's own seed, no, and says why."""
+    from vvn.collection import save_collection
+    from vvn.sources.procedural import make_procedural_collection
+
+    cars = make_procedural_collection("car", 4, seed=4, progress=False)
+    ok, why = ld.prior_serves_collection(save_collection(cars, tmp_path / "cars"), "car")
+    assert ok and "correlates" in why and ">= 0.9" in why, why
+    chairs = save_collection(make_procedural_collection("chair", 3, seed=4, progress=False), tmp_path / "chairs")
+    assert ld.prior_serves_collection(chairs, "chair") == (False, "no learned depth is packaged for 'chair'")
+    bare = save_collection(cars.subset([replace(i, truth=None) for i in cars.instances]), tmp_path / "bare")
+    ok, why = ld.prior_serves_collection(bare, "car")
+    assert not ok and "no truth" in why
+    own = save_collection(make_procedural_collection("car", 2, seed=1011, progress=False), tmp_path / "own")
+    ok, why = ld.prior_serves_collection(own, "car")
+    assert not ok and "seed 1011" in why, why

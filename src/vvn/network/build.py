@@ -94,7 +94,7 @@ class BuildSettings:
         collection's images: :func:`vvn.reconstruct.learned_depth.prior_serves_collection`), docked
         with the depth prior's keypoint lift; else ``"depth"``. Where the learned depth gives the
         visible depth the edges need not carry it, and the TPS, exact at the keypoints, aligns better
-        (procedural tuning cars, docs/fidelity.md section 2p); elsewhere the depth prior was chosen on
+        (procedural tuning cars, docs/fidelity.md section 2q); elsewhere the depth prior was chosen on
         the render tuning collections (section 2d) and on a tuning split of training photos
         (docs/real-photos.md). :func:`build_graph`, given objects and no collection, takes "auto"
         as "depth".
