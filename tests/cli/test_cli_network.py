@@ -35,7 +35,7 @@ def test_network_build_learned_options(tmp_path):
         assert "Traceback" not in r.output
 
 
-def test_network_build_prior_option(tmp_path):
+def test_network_build_prior_option(tmp_path, monkeypatch):
     from vvn.network.depth_prior import HULL_FILE
     from vvn.network.model import read_network_settings
 
@@ -63,6 +63,17 @@ def test_network_build_prior_option(tmp_path):
     from vvn.network.dock import DockSettings, resolve_dock_settings
 
     assert resolve_dock_settings(DockSettings(), st).prior == "depth"  # the keypoint lift docks it
+    # built again on the same collection state: the recorded choice is taken, not measured again
+    import vvn.reconstruct.learned_depth as ld
+
+    def no_check(*a, **k):
+        raise AssertionError("the learned depth's check ran again")
+
+    with monkeypatch.context() as mp:
+        mp.setattr(ld, "prior_serves_collection", no_check)
+        r = CliRunner().invoke(main, ["network", "build", d, "--out", str(tmp_path / "net-auto"), "--k", "4",
+                                      "--no-precompute", "-q"])
+    assert r.exit_code == 0 and "warp prior: tps [auto: the car prior correlates" in r.output, r.output
     assert resolve_dock_settings(DockSettings(), read_network_settings(tmp_path / "net-tps")).prior == "box"
     r = CliRunner().invoke(main, ["network", "build", d, "--out", str(tmp_path / "n"), "--prior", "homography"])
     assert r.exit_code == 2 and "homography" in r.output and "Traceback" not in r.output

@@ -358,13 +358,17 @@ def _prior_record(settings: BuildSettings, auto: bool = False) -> dict[str, Any]
     return {"kind": "depth" if settings.prior == "auto" else settings.prior, **settings.depth_prior.to_json()}
 
 
-def resolve_prior(settings: BuildSettings, collection: str | os.PathLike, class_name: str) -> tuple[BuildSettings, str | None]:
+def resolve_prior(settings: BuildSettings, collection: str | os.PathLike, class_name: str,
+                  known: dict | None = None) -> tuple[BuildSettings, str | None]:
     """``settings`` with ``prior="auto"`` resolved for ``collection`` (the network's training
     collection) and why: "tps" where the packaged learned depth serves it
     (:func:`vvn.reconstruct.learned_depth.prior_serves_collection`), else "depth"; other priors as
-    they are (why None)."""
+    they are (why None). ``known``: the ``prior_choice`` an existing network recorded for the same
+    collection state, taken as it is (the check reads 64 images through the net)."""
     if settings.prior != "auto":
         return settings, None
+    if known and known.get("chose") in ("tps", "depth"):
+        return replace(settings, prior=known["chose"]), str(known.get("why", ""))
     from ..reconstruct.learned_depth import prior_serves_collection
 
     serves, why = prior_serves_collection(collection, class_name)
@@ -488,7 +492,15 @@ def build_network(
     # the vote hull's threshold by the collection's kind (renders 0.85, photographs 0.5)
     settings = replace(settings, depth_prior=settings.depth_prior.for_collection(manifest.get("meta")))
     auto = settings.prior == "auto"
-    settings, prior_why = resolve_prior(settings, cpath, str(manifest.get("class", "")))
+    known = None
+    if auto and out.is_dir() and (out / "settings.json").exists():  # the choice recorded for this collection state
+        try:
+            old_st = read_network_settings(out)
+        except VvnError:
+            old_st = {}
+        if old_st.get("collection_sha256") == _file_sha256(cpath / "manifest.json"):
+            known = old_st.get("prior_choice")
+    settings, prior_why = resolve_prior(settings, cpath, str(manifest.get("class", "")), known)
     record = config.record()
     key = {
         "k": int(settings.k),
