@@ -37,6 +37,7 @@ import numpy as np
 
 def main() -> None:
     from vvn.collection import load_collection
+    from vvn.evaluate.reconstruction import network_test_ids
     from vvn.geometry.rotations import rotation_angle_deg
     from vvn.network.align import Aligner
     from vvn.evaluate.reconstruction import score_reconstruction
@@ -64,10 +65,7 @@ def main() -> None:
     col = load_collection(a.collection)
     aligner = Aligner(a.net)
     net, prior = aligner.network, aligner.depth_prior
-    by_id = {i.id: i for i in col.instances}
-    net_models = {by_id[i].source_id for i in net.instance_ids if i in by_id}
-    insts = [i for i in col.instances if i.source_id not in net_models and i.camera is not None and not i.mirrored]
-    insts = insts[: a.max_instances]
+    insts = [col[i] for i in network_test_ids(col, net) if col[i].camera is not None][: a.max_instances]
     if a.depth_net:  # a given net, past the automatic learned depth's gate: its error on the network's images
         from vvn.reconstruct.learned_depth import AutoDepth, DepthNet, network_depth_error
 

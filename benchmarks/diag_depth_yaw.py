@@ -32,6 +32,7 @@ import numpy as np
 
 def main() -> None:
     from vvn.collection import load_collection
+    from vvn.evaluate.reconstruction import network_test_ids
     from vvn.geometry.rotations import rotation_z
     from vvn.network.align import Aligner, feature_box
     from vvn.network.depth_prior import docking_camera
@@ -52,10 +53,7 @@ def main() -> None:
     col = load_collection(a.collection)
     aligner = Aligner(a.net)
     net, prior = aligner.network, aligner.depth_prior
-    by_id = {i.id: i for i in col.instances}
-    net_models = {by_id[i].source_id for i in net.instance_ids if i in by_id}  # the test objects: as vvn eval recon
-    insts = [i for i in col.instances if i.source_id not in net_models and i.camera is not None and not i.mirrored]
-    insts = insts[: a.max_instances]
+    insts = [col[i] for i in network_test_ids(col, net) if col[i].camera is not None][: a.max_instances]
     auto = auto_depth_net(net, col.class_name)
     if auto.net is None:
         raise SystemExit(f"no learned depth on this network: {auto.why_off}")

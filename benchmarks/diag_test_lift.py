@@ -55,6 +55,7 @@ def own_keypoint_lift(cases):
 
 def main() -> None:
     from vvn.collection import load_collection
+    from vvn.evaluate.reconstruction import network_test_ids
     from vvn.evaluate.reconstruction import score_reconstruction
     from vvn.network.align import Aligner
     from vvn.reconstruct import ReconstructionSettings, reconstruct_from_alignment
@@ -71,10 +72,7 @@ def main() -> None:
     col = load_collection(a.collection)
     aligner = Aligner(a.net)
     net = aligner.network
-    by_id = {i.id: i for i in col.instances}
-    net_models = {by_id[i].source_id for i in net.instance_ids if i in by_id}
-    insts = [i for i in col.instances if i.source_id not in net_models and i.camera is not None and not i.mirrored]
-    insts = insts[: a.max_instances]
+    insts = [col[i] for i in network_test_ids(col, net) if col[i].camera is not None][: a.max_instances]
     st = ReconstructionSettings()
     rows = {"default": [], "own keypoints": []}
     per = {}

@@ -50,7 +50,7 @@ from ..network.depth_prior import network_prior_summary
 from ..network.dock import DockSettings
 from ..pose import POSE_FILE, azimuth_bin, fit_network_pose, load_network_pose, pose_descriptor, topk_accuracy
 from ..progress import bar as progress_bar
-from ..reconstruct.target_camera import DEPTH_CAMERA, refine_target_camera
+from ..reconstruct.target_camera import check_depth_camera, refine_target_camera
 from ..viz.alignment import alignment_figure
 from ..viz.report import alignment_report
 from ..parallel import DEFAULT_WORKERS
@@ -114,8 +114,7 @@ class AlignEvalSettings:
         bad = [m for m in self.methods if m not in METHODS]
         if bad:
             raise VvnError(f"unknown method(s) {bad}; known: {', '.join(METHODS)}")
-        if self.depth_camera not in DEPTH_CAMERA:
-            raise VvnError(f"depth_camera setting must be one of {', '.join(DEPTH_CAMERA)}, got {self.depth_camera!r}")
+        check_depth_camera(self.depth_camera)
 
 
 @dataclass

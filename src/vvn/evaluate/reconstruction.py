@@ -108,6 +108,7 @@ __all__ = [
     "score_points",
     "score_reconstruction",
     "evaluate_reconstruction",
+    "network_test_ids",
 ]
 
 #: Metric names of :class:`ShapeScore` averaged by :func:`evaluate_reconstruction`.
@@ -381,6 +382,14 @@ def _mean_scores(rows: list[dict]) -> dict:
     return out
 
 
+def network_test_ids(collection: Collection, network) -> list[str]:
+    """Ids of the instances of ``collection`` whose models are not in ``network`` (mirrors excluded):
+    the test objects when no split is given (the network holds the training models only)."""
+    by_id = {i.id: i for i in collection.instances}
+    net_sources = {by_id[i].source_id for i in network.instance_ids if i in by_id}
+    return [i.id for i in collection.instances if i.source_id not in net_sources and not i.mirrored]
+
+
 def _refit_summary(mode: str, refits: list) -> dict:
     """The report's ``depth_camera``: how many scored test cameras were refitted with the learned
     depth (:func:`vvn.reconstruct.target_camera.refine_target_camera`), their mean turn, and why the
@@ -445,9 +454,7 @@ def evaluate_reconstruction(
     aligner = net if isinstance(net, Aligner) else Aligner(net)
     network = aligner.network
     if split is None:
-        by_id = {i.id: i for i in col.instances}
-        net_sources = {by_id[i].source_id for i in network.instance_ids if i in by_id}
-        test_ids = [i.id for i in col.instances if i.source_id not in net_sources and not i.mirrored]
+        test_ids = network_test_ids(col, network)
     else:
         test_ids = list(getattr(split, "test", split))
     net_ids = set(network.instance_ids)

@@ -355,7 +355,7 @@ def _prior_record(settings: BuildSettings, auto: bool = False) -> dict[str, Any]
     chosen by ``prior="auto"`` is recorded as such (it docks with the depth prior's keypoint lift)."""
     if settings.prior == "tps":
         return {"kind": "tps", "auto": True} if auto else None
-    return {"kind": "depth" if settings.prior == "auto" else settings.prior, **settings.depth_prior.to_json()}
+    return {"kind": settings.prior, **settings.depth_prior.to_json()}
 
 
 def resolve_prior(settings: BuildSettings, collection: str | os.PathLike, class_name: str,

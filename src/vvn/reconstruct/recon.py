@@ -57,7 +57,7 @@ from ..geometry.factorization import Factorization, complete_rotations, factoriz
 from ..geometry.rotations import mirror_rotation, pairwise_pose_distance, rotation_z
 from .inliers import inlier_layout, synthetic_inliers
 from .observation import ObservationMatrix, TargetView, observation_matrix
-from .target_camera import DEPTH_CAMERA
+from .target_camera import check_depth_camera
 
 __all__ = [
     "NO_SNAPPING_CLASSES",
@@ -316,8 +316,7 @@ class ReconstructionSettings:
         if self.learned_depth_mirror not in LEARNED_DEPTH_MIRROR:
             raise VvnError(f"learned_depth_mirror setting must be one of {', '.join(LEARNED_DEPTH_MIRROR)}, "
                            f"got {self.learned_depth_mirror!r}")
-        if self.depth_camera not in DEPTH_CAMERA:
-            raise VvnError(f"depth_camera setting must be one of {', '.join(DEPTH_CAMERA)}, got {self.depth_camera!r}")
+        check_depth_camera(self.depth_camera)
         if self.anisotropic_network and self.solver != "anchored":
             raise VvnError("anisotropic_network setting needs the anchored solver")
         if self.target_yaw is not None and not (np.isfinite(self.target_yaw) and 0 < self.target_yaw <= 90):

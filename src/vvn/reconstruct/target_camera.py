@@ -50,8 +50,8 @@ from ..collection import Camera
 from ..errors import VvnError
 from ..geometry.rotations import rotation_angle_deg
 
-__all__ = ["DEPTH_CAMERA_WEIGHT", "MIN_KEYPOINTS", "DEPTH_CAMERA", "CameraRefit", "keypoint_depths", "refit_camera",
-           "refine_target_camera"]
+__all__ = ["DEPTH_CAMERA_WEIGHT", "MIN_KEYPOINTS", "DEPTH_CAMERA", "CameraRefit", "check_depth_camera",
+           "keypoint_depths", "refit_camera", "refine_target_camera"]
 
 #: ``w``, the depth term's weight against the keypoints' (chosen on the procedural tuning cars)
 DEPTH_CAMERA_WEIGHT = 0.25
@@ -66,6 +66,12 @@ DEPTH_CAMERA = ("auto", "plane", "off")
 ASPECT_SD = CameraSettings.aspect_sd
 #: radius, in mask-box heights, of the mask pixels whose learned depth a keypoint takes (median)
 KEYPOINT_RADIUS = 0.03
+
+
+def check_depth_camera(mode: str) -> None:
+    """VvnError unless ``mode`` is one of :data:`DEPTH_CAMERA` (the settings that take it call this)."""
+    if mode not in DEPTH_CAMERA:
+        raise VvnError(f"depth_camera setting must be one of {', '.join(DEPTH_CAMERA)}, got {mode!r}")
 
 
 @dataclass(frozen=True)
@@ -193,8 +199,7 @@ def refine_target_camera(net, image: np.ndarray, mask: np.ndarray | None, keypoi
     depth_prior : the network's :class:`vvn.network.depth_prior.DepthPrior`, or a function returning it
         (called only when the camera is refitted); made from ``net`` when None.
     """
-    if mode not in DEPTH_CAMERA:
-        raise VvnError(f"depth_camera setting must be one of {', '.join(DEPTH_CAMERA)}, got {mode!r}")
+    check_depth_camera(mode)
     if mode == "off":
         return CameraRefit(camera, why_off="off")
     if keypoints is None or mask is None:
