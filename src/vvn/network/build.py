@@ -26,6 +26,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from .. import io as vio
 from ..collection import Instance, base_id, load_collection, mirror_instance, read_manifest
 from ..errors import VvnError
 from ..features import cached_config, compute_collection_features, load_features
@@ -359,20 +360,34 @@ def _prior_record(settings: BuildSettings, auto: bool = False) -> dict[str, Any]
 
 
 def resolve_prior(settings: BuildSettings, collection: str | os.PathLike, class_name: str,
-                  known: dict | None = None) -> tuple[BuildSettings, str | None]:
+                  known: dict | None = None, work_dir: str | os.PathLike | None = None,
+                  progress: bool = False) -> tuple[BuildSettings, dict | None]:
     """``settings`` with ``prior="auto"`` resolved for ``collection`` (the network's training
-    collection) and why: "tps" where the packaged learned depth serves it
-    (:func:`vvn.reconstruct.learned_depth.prior_serves_collection`), else "depth"; other priors as
-    they are (why None). ``known``: the ``prior_choice`` an existing network recorded for the same
-    collection state, taken as it is (the check reads 64 images through the net)."""
+    collection) and the record of the choice (``{"chose", "why", "rule", ...}``; None for other
+    priors): "tps" where the packaged learned depth serves it
+    (:func:`vvn.reconstruct.learned_depth.prior_serves_collection`), else the winner of the held-out
+    check on its training models (:func:`vvn.network.prior_choice.choose_prior`; renders with at least
+    four models), else "depth". ``known``: the ``prior_choice`` an existing network recorded for the
+    same collection state, taken as it is when made by the same rule (the checks read 64 images
+    through the net and build two small networks). ``work_dir``: where the check's networks go."""
+    from .prior_choice import RULE, choose_prior
+
     if settings.prior != "auto":
         return settings, None
-    if known and known.get("chose") in ("tps", "depth"):
-        return replace(settings, prior=known["chose"]), str(known.get("why", ""))
+    if known and known.get("chose") in ("tps", "depth") and known.get("rule") == RULE:
+        return replace(settings, prior=known["chose"]), dict(known)
     from ..reconstruct.learned_depth import prior_serves_collection
 
     serves, why = prior_serves_collection(collection, class_name)
-    return replace(settings, prior="tps" if serves else "depth"), why
+    if serves:
+        return replace(settings, prior="tps"), {"chose": "tps", "why": why, "rule": RULE}
+    check = choose_prior(collection, replace(settings, prior="depth"), work_dir=work_dir, progress=progress)
+    if check is None:
+        return replace(settings, prior="depth"), {"chose": "depth", "why": f"{why}; no held-out check (photographs, "
+                                                  f"or fewer than 4 models)", "rule": RULE}
+    rec = check.to_json()
+    rec["why"] = f"{why}; {rec['why']}"
+    return replace(settings, prior=check.chose), rec
 
 
 def _auto_keeps_hull(old: dict[str, Any], key: dict[str, Any], out: Path) -> bool:
@@ -500,7 +515,8 @@ def build_network(
             old_st = {}
         if old_st.get("collection_sha256") == _file_sha256(cpath / "manifest.json"):
             known = old_st.get("prior_choice")
-    settings, prior_why = resolve_prior(settings, cpath, str(manifest.get("class", "")), known)
+    settings, prior_rec = resolve_prior(settings, cpath, str(manifest.get("class", "")), known,
+                                        work_dir=out.parent, progress=progress)
     record = config.record()
     key = {
         "k": int(settings.k),
@@ -526,6 +542,9 @@ def build_network(
             raise VvnError(f"{out}: holds a network of another collection state or other settings "
                            "(use --overwrite to replace it)")
         reuse = True
+        if prior_rec is not None and old.get("prior_choice") != prior_rec:  # made again by today's rule
+            raw = json.loads((out / "settings.json").read_text())
+            vio.write_json(out / "settings.json", dict(raw, prior_choice=prior_rec))
         if key["learned"] is not None and not (out / LEARNED_FILE).is_file():
             raise VvnError(f"{out}: the learned descriptor {LEARNED_FILE} is missing (use --overwrite to rebuild)")
         if network_surface(old) not in (None, "keypoints") and not (out / HULL_FILE).is_file():
@@ -543,8 +562,8 @@ def build_network(
         extra["keypoint_names"] = list(col.keypoint_names)
         extra["mirror_pairs"] = [list(p) for p in col.mirror_pairs]
         extra["skipped_instances"] = skipped
-        if prior_why is not None:  # what BuildSettings.prior = "auto" chose, and why
-            extra["prior_choice"] = {"chose": settings.prior, "why": prior_why}
+        if prior_rec is not None:  # what BuildSettings.prior = "auto" chose, and why
+            extra["prior_choice"] = prior_rec
         got = load_features(cpath, objects[0].object_id, config.backend, config.stride).settings
         if json.loads(json.dumps(got)) != json.loads(json.dumps(record)):
             raise VvnError(f"{cpath}: cached features have settings {got}, expected {record}")

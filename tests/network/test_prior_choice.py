@@ -1,0 +1,128 @@
+"""The held-out check of the edges' warp prior (vvn.network.prior_choice) and how the build records
+and reuses its choice."""
+
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from vvn.cameras import run_cameras
+from vvn.collection import load_collection, save_collection
+from vvn.network import prior_choice as pc
+from vvn.network.build import BuildSettings, build_network
+from vvn.network.model import read_network_settings
+from vvn.sources.cad import make_cad_collection
+
+
+@pytest.fixture(scope="module")
+def cars(tmp_path_factory, shared):
+    """All five PASCAL3D+ CAD cars, 3 views each, cameras from keypoints."""
+    root = tmp_path_factory.mktemp("prior-check")
+    col = make_cad_collection(shared / "data" / "pascal3d_cad", "car", 3, seed=5, progress=False)
+    save_collection(col, root / "cars")
+    run_cameras(root / "cars")
+    return root
+
+
+def _files(d: Path) -> set:
+    return {str(p.relative_to(d)) for p in d.rglob("*")}
+
+
+def test_the_check_builds_both_priors_on_the_models_it_keeps_and_scores_the_held_out_ones(cars):
+    before = _files(cars)
+    ch = pc.choose_prior(cars / "cars", BuildSettings(k=5), work_dir=cars, progress=False)
+    assert ch is not None and ch.chose in pc.CANDIDATES
+    col = load_collection(cars / "cars")
+    assert ch.held_out and set(ch.held_out) < set(col.source_ids)  # models of the collection, not all
+    assert ch.views == 3 * len(ch.held_out)
+    assert set(ch.chamfer) == set(pc.CANDIDATES)
+    ok = {k: v for k, v in ch.chamfer.items() if v is not None}
+    assert ok and all(0 < v < 0.5 for v in ok.values())
+    assert ch.chose == min(ok, key=lambda k: (ok[k], k != "depth"))  # the lower held-out Chamfer
+    rec = ch.to_json()
+    assert rec["rule"] == pc.RULE and rec["chose"] == ch.chose and "held-out" in rec["why"]
+    json.dumps(rec)
+    # nothing left behind: the temporary networks are removed; the collection gains only the
+    # features cache the build itself writes
+    assert {f for f in _files(cars) - before if not f.startswith("cars/features")} == set()
+
+
+def test_the_check_does_not_run_without_truth_or_with_few_models(cars, tmp_path):
+    col = load_collection(cars / "cars")
+    save_collection(col.of_sources(col.source_ids[:3]), tmp_path / "three")
+    assert pc.choose_prior(tmp_path / "three", BuildSettings(k=5), progress=False) is None
+    blind = col.subset([replace(i, truth=None) for i in col.instances])
+    save_collection(blind, tmp_path / "blind")
+    assert pc.choose_prior(tmp_path / "blind", BuildSettings(k=5), progress=False) is None
+
+
+@pytest.mark.parametrize("scores,chose", [({"depth": 0.03, "tps": 0.02}, "tps"),
+                                          ({"depth": 0.02, "tps": 0.03}, "depth"),
+                                          ({"depth": 0.02, "tps": 0.02}, "depth"),
+                                          ({"depth": 0.02, "tps": None}, "depth"),
+                                          ({"depth": None, "tps": 0.02}, "tps")])
+def test_the_lower_held_out_chamfer_wins_and_a_tie_or_a_failure_keeps_the_depth_prior(cars, monkeypatch, scores, chose):
+    from vvn.errors import VvnError
+    from vvn.evaluate import reconstruction as er
+    from vvn.network import build as nb
+
+    built = []
+
+    def fake_build(collection, out, settings, **kw):
+        built.append((load_collection(collection).source_ids, settings.prior))
+        if scores[settings.prior] is None:
+            raise VvnError("boom")
+        Path(out).mkdir(parents=True)
+        (Path(out) / "prior").write_text(settings.prior)
+        return Path(out)
+
+    class FakeAligner:
+        def __init__(self, net_dir, dock):
+            self.prior = (Path(net_dir) / "prior").read_text()
+            assert dock.prior == "depth"  # both candidates dock as the depth prior's networks do
+
+    def fake_eval(col, aligner, split, methods, settings, progress):
+        return {"instances": len(split), "methods": {"full": {"chamfer": scores[aligner.prior]}}}
+
+    monkeypatch.setattr(nb, "build_network", fake_build)
+    monkeypatch.setattr(er, "evaluate_reconstruction", fake_eval)
+    monkeypatch.setattr(sys.modules["vvn.network.align"], "Aligner", FakeAligner)  # the package re-exports align()
+    ch = pc.choose_prior(cars / "cars", BuildSettings(k=5), progress=False)
+    assert ch.chose == chose
+    assert [p for _, p in built] == list(pc.CANDIDATES)
+    held = set(ch.held_out)
+    inner = set(built[0][0])  # the held-out check's training collection: the other models
+    assert held.isdisjoint(inner) and inner | held == set(load_collection(cars / "cars").source_ids)
+
+
+def test_the_build_records_the_choice_and_reuses_it(cars, tmp_path, monkeypatch):
+    from vvn.network import build as nb
+
+    net = build_network(cars / "cars", tmp_path / "net", BuildSettings(k=5), workers=1, progress=False)
+    st = read_network_settings(net)
+    rec = st["prior_choice"]
+    assert rec["rule"] == pc.RULE and rec["chose"] in pc.CANDIDATES
+    assert "correlates" in rec["why"]  # the learned depth's gate said no first (CAD cars)
+    if rec["chose"] == "tps":
+        assert st["prior"] == {"kind": "tps", "auto": True}
+    else:
+        assert st["prior"]["kind"] == "depth"
+    # the same collection state: the recorded choice is taken, no second check
+    monkeypatch.setattr(pc, "choose_prior", lambda *a, **k: pytest.fail("checked again"))
+    assert build_network(cars / "cars", tmp_path / "net", BuildSettings(k=5), workers=1, progress=False) == net
+    # a choice recorded by session 16's rule (no "rule") is made again, and the record updated
+    raw = json.loads((net / "settings.json").read_text())
+    raw["prior_choice"] = {"chose": rec["chose"], "why": "the car prior correlates 0.69"}
+    (net / "settings.json").write_text(json.dumps(raw))
+    again = pc.PriorChoice(rec["chose"], {"depth": 0.02, "tps": 0.02}, rec.get("held_out", []), 3, "x")
+    monkeypatch.setattr(pc, "choose_prior", lambda *a, **k: again)
+    build_network(cars / "cars", tmp_path / "net", BuildSettings(k=5), workers=1, progress=False)
+    assert read_network_settings(net)["prior_choice"]["rule"] == pc.RULE
+    # an explicit prior is never checked
+    monkeypatch.setattr(pc, "choose_prior", lambda *a, **k: pytest.fail("checked"))
+    st2, rec2 = nb.resolve_prior(BuildSettings(prior="depth"), cars / "cars", "car")
+    assert st2.prior == "depth" and rec2 is None
