@@ -34,11 +34,11 @@ def _files(d: Path) -> set:
 
 def test_the_check_builds_both_priors_on_the_models_it_keeps_and_scores_the_held_out_ones(cars):
     before = _files(cars)
-    ch = pc.choose_prior(cars / "cars", BuildSettings(k=5), work_dir=cars, progress=False)
+    ch = pc.choose_prior(cars / "cars", BuildSettings(k=5), work_dir=cars, progress=False, folds=2)
     assert ch is not None and ch.chose in pc.CANDIDATES
     col = load_collection(cars / "cars")
-    assert ch.held_out and set(ch.held_out) < set(col.source_ids)  # models of the collection, not all
-    assert ch.views == 3 * len(ch.held_out)
+    assert sorted(ch.held_out) == col.source_ids  # every model held out once (2 folds of 5 models)
+    assert ch.views == len(col.instances)  # 9 and 6 views, under the cap of 12 per fold
     assert set(ch.chamfer) == set(pc.CANDIDATES)
     ok = {k: v for k, v in ch.chamfer.items() if v is not None}
     assert ok and all(0 < v < 0.5 for v in ok.values())
@@ -73,7 +73,7 @@ def test_the_lower_held_out_chamfer_wins_and_a_tie_or_a_failure_keeps_the_depth_
     built = []
 
     def fake_build(collection, out, settings, **kw):
-        built.append((load_collection(collection).source_ids, settings.prior))
+        built.append((Path(collection).parent.name, load_collection(collection).source_ids, settings.prior))
         if scores[settings.prior] is None:
             raise VvnError("boom")
         Path(out).mkdir(parents=True)
@@ -86,22 +86,27 @@ def test_the_lower_held_out_chamfer_wins_and_a_tie_or_a_failure_keeps_the_depth_
             assert dock.prior == "depth"  # both candidates dock as the depth prior's networks do
 
     def fake_eval(col, aligner, split, methods, settings, progress):
-        return {"instances": len(split), "methods": {"full": {"chamfer": scores[aligner.prior]}}}
+        return {"instances": len(split), "per_instance": {i: {"full": {"chamfer": scores[aligner.prior]}} for i in split}}
 
     monkeypatch.setattr(nb, "build_network", fake_build)
     monkeypatch.setattr(er, "evaluate_reconstruction", fake_eval)
     monkeypatch.setattr(sys.modules["vvn.network.align"], "Aligner", FakeAligner)  # the package re-exports align()
     ch = pc.choose_prior(cars / "cars", BuildSettings(k=5), progress=False)
     assert ch.chose == chose
-    assert [p for _, p in built] == list(pc.CANDIDATES)
-    held = set(ch.held_out)
-    inner = set(built[0][0])  # the held-out check's training collection: the other models
-    assert held.isdisjoint(inner) and inner | held == set(load_collection(cars / "cars").source_ids)
+    everything = load_collection(cars / "cars").source_ids
+    groups = pc.model_folds(everything, pc.FOLDS, 0)
+    expect = [(f"fold{j}", c) for j in range(len(groups)) for c in pc.CANDIDATES if j == 0 or scores[c] is not None]
+    assert [(fold, p) for fold, _, p in built] == expect  # a candidate that failed is not tried again
+    for fold, models, _ in built:  # each fold's networks: the models it does not hold out
+        assert set(models) == set(everything) - set(groups[int(fold[4:])])
+    assert sorted(ch.held_out) == everything
 
 
 def test_the_build_records_the_choice_and_reuses_it(cars, tmp_path, monkeypatch):
     from vvn.network import build as nb
 
+    real = pc.choose_prior
+    monkeypatch.setattr(pc, "choose_prior", lambda *a, **k: real(*a, **dict(k, folds=2)))  # two folds: quicker
     net = build_network(cars / "cars", tmp_path / "net", BuildSettings(k=5), workers=1, progress=False)
     st = read_network_settings(net)
     rec = st["prior_choice"]

@@ -256,7 +256,8 @@ def prior_option(f: Callable) -> Callable:
                         help="Warp prior of the network's edges: depth (keypoint depth and vote hull, beyond the "
                              "paper), tps (the paper's 2D keypoint warp), or auto: tps, docked with the keypoint "
                              "depth lift, where the automatic learned depth serves the collection (procedural "
-                             "cars), else depth.")(f)
+                             "cars), else the one that reconstructs held-out training models better (renders "
+                             "of 4 or more models: two small networks are built to check), else depth.")(f)
 
 
 def prior_settings(prior: str, hull_vote: float | None, depth_surface: str = "auto") -> dict:

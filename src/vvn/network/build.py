@@ -93,10 +93,14 @@ class BuildSettings:
         keypoints, or ``"auto"`` (default, session 16): ``"tps"`` where the reconstruction's automatic
         learned depth serves the collection (the packaged class prior, its gate measured on the
         collection's images: :func:`vvn.reconstruct.learned_depth.prior_serves_collection`), docked
-        with the depth prior's keypoint lift; else ``"depth"``. Where the learned depth gives the
-        visible depth the edges need not carry it, and the TPS, exact at the keypoints, aligns better
-        (procedural tuning cars, docs/fidelity.md section 2q); elsewhere the depth prior was chosen on
-        the render tuning collections (section 2d) and on a tuning split of training photos
+        with the depth prior's keypoint lift; else, on renders of at least four models, the one of
+        the two that reconstructs held-out TRAINING models of the collection better
+        (:mod:`vvn.network.prior_choice`, session 17; a TPS so chosen docks as above); else
+        ``"depth"``. Where the learned depth gives the visible depth the edges need not carry it, and
+        the TPS, exact at the keypoints, aligns better (procedural tuning cars, docs/fidelity.md
+        section 2q); elsewhere neither wins everywhere (section 2r: the CAD tuning car prefers the
+        TPS, the sofa and chair the depth prior), so the collection's own training models decide;
+        photographs keep the depth prior, chosen on a tuning split of training photos
         (docs/real-photos.md). :func:`build_graph`, given objects and no collection, takes "auto"
         as "depth".
     depth_prior : settings of the ``"depth"`` prior (its vote threshold, None by default, is set by

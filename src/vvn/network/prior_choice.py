@@ -8,15 +8,21 @@ lift) gave Chamfer 0.0174 against the depth prior's 0.0200, on the CAD tuning so
 were 5% worse. This stage asks the collection itself, with the truth it holds of its TRAINING
 models only (a network's collection holds no test model):
 
-1. :func:`vvn.evaluate.protocol.split_by_source` splits the collection's models (the evaluations'
-   fraction, seed 0): the held-out models play test objects.
-2. A network is built on the rest with each candidate (:data:`CANDIDATES`: the depth prior, the TPS
-   edges), in a temporary folder beside the network (the collection's cached features are linked,
-   not computed again), and up to :data:`MAX_VIEWS` held-out views (evenly spaced) are reconstructed
-   with the default :class:`vvn.reconstruct.ReconstructionSettings`, docked as the network would
-   dock (the depth prior's docking: the hull's or the keypoint-depth lift).
-3. The candidate with the lower mean Chamfer / diagonal against the held-out models' truth wins
-   (:class:`PriorChoice`); a tie, or a failed candidate, keeps the depth prior.
+1. The collection's models are dealt into :data:`FOLDS` groups (:func:`model_folds`, seeded);
+   each group in turn plays the test objects.
+2. A network is built on the other models with each candidate (:data:`CANDIDATES`: the depth
+   prior, the TPS edges), in a temporary folder beside the network (the collection's cached
+   features are linked, not computed again), and up to :data:`MAX_VIEWS` views of the held-out
+   group (evenly spaced) are reconstructed with the default
+   :class:`vvn.reconstruct.ReconstructionSettings`, docked as the network would dock (the depth
+   prior's docking: the hull's or the keypoint-depth lift).
+3. The candidate with the lower mean Chamfer / diagonal over all held-out views, scored against the
+   held-out models' truth, wins (:class:`PriorChoice`); a tie, or a candidate that fails, keeps the
+   depth prior.
+
+One held-out group is not enough: on the CAD tuning sofa and chair a single one (sofa05, chair08)
+preferred the TPS by 6-7% where the tuning sets' own test models preferred the depth prior by 5%
+(docs/fidelity.md section 2r); the models differ more than the priors do.
 
 It runs only where the collection has truth of every instance and at least :data:`MIN_MODELS`
 models (renders: procedural or CAD); photographs and smaller collections keep the depth prior.
@@ -36,12 +42,13 @@ import numpy as np
 
 from ..errors import VvnError
 
-__all__ = ["CANDIDATES", "MAX_VIEWS", "MIN_MODELS", "RULE", "PriorChoice", "choose_prior"]
+__all__ = ["CANDIDATES", "FOLDS", "MAX_VIEWS", "MIN_MODELS", "RULE", "PriorChoice", "choose_prior", "model_folds"]
 
 CANDIDATES = ("depth", "tps")
 MIN_MODELS = 4  # at least 3 models left to build the held-out networks on
-MAX_VIEWS = 24  # held-out views reconstructed per candidate
-RULE = "held-out"  # recorded with the choice: a choice made by another rule is made again
+FOLDS = 4  # groups of held-out models (every model is held out once)
+MAX_VIEWS = 12  # held-out views of a fold reconstructed per candidate
+RULE = "held-out-4"  # recorded with the choice: a choice made by another rule is made again
 
 
 @dataclass(frozen=True)
@@ -51,9 +58,10 @@ class PriorChoice:
     Attributes
     ----------
     chose : "depth" or "tps".
-    chamfer : candidate -> mean Chamfer / diagonal over the held-out views (None: the candidate failed).
-    held_out : the held-out source models.
-    views : held-out views reconstructed per candidate.
+    chamfer : candidate -> mean Chamfer / diagonal over the held-out views (None: the candidate failed;
+        a view one candidate could not reconstruct is left out of its mean).
+    held_out : the held-out source models (every fold's).
+    views : held-out views reconstructed per candidate, over all folds.
     why : one line for the build's record.
     """
 
@@ -89,17 +97,32 @@ def _link_features(src: Path, dst: Path, ids: set[str]) -> None:
                     shutil.copy2(f, out / f.name)
 
 
+def model_folds(sources: list[str], folds: int = FOLDS, seed: int = 0) -> list[list[str]]:
+    """``min(folds, len(sources))`` groups of the models (a seeded permutation dealt round): every
+    model is held out once.
+
+    >>> groups = model_folds(["a", "b", "c", "d", "e"], 4, seed=0)
+    >>> sorted(m for g in groups for m in g), sorted(len(g) for g in groups)
+    (['a', 'b', 'c', 'd', 'e'], [1, 1, 1, 2])
+    """
+    order = [sources[i] for i in np.random.default_rng(seed).permutation(len(sources))]
+    n = min(int(folds), len(order))
+    return [sorted(order[j::n]) for j in range(n)]
+
+
 def choose_prior(collection: str | os.PathLike, settings, *, work_dir: str | os.PathLike | None = None,
-                 seed: int = 0, max_views: int = MAX_VIEWS, progress: bool = True) -> PriorChoice | None:
+                 folds: int = FOLDS, seed: int = 0, max_views: int = MAX_VIEWS,
+                 progress: bool = True) -> PriorChoice | None:
     """The warp prior of the network on ``collection`` (a network's training collection, truth of
     every instance) by the held-out check of the module docstring; None (and the depth prior) where
-    it cannot run: no truth, fewer than :data:`MIN_MODELS` models, fewer than 2 held-out or training
-    instances with cameras. ``settings``: the :class:`vvn.network.build.BuildSettings` of the build
-    (features, k, alpha; its prior is replaced by each candidate). ``work_dir``: where the temporary
-    networks go (default: the system's temporary folder); removed afterwards."""
+    it cannot run: no truth, fewer than :data:`MIN_MODELS` models. ``settings``: the
+    :class:`vvn.network.build.BuildSettings` of the build (features, k, alpha; its prior is replaced
+    by each candidate). ``folds`` groups of models (:func:`model_folds`, ``seed``) are held out in
+    turn, ``max_views`` evenly spaced views of each reconstructed by both candidates. ``work_dir``:
+    where the temporary networks go (default: the system's temporary folder); removed afterwards."""
     from ..collection import load_collection, read_manifest, save_collection
-    from ..evaluate.protocol import DEFAULT_TEST_FRACTION, split_by_source
     from ..evaluate.reconstruction import evaluate_reconstruction
+    from ..features import compute_collection_features
     from ..reconstruct import ReconstructionSettings
     from .align import Aligner
     from .build import build_network
@@ -112,45 +135,58 @@ def choose_prior(collection: str | os.PathLike, settings, *, work_dir: str | os.
     col = load_collection(cpath, with_truth=True)
     if len(col.source_ids) < MIN_MODELS:
         return None
-    split = split_by_source(col, DEFAULT_TEST_FRACTION, seed)
-    by_id = {i.id: i for i in col.instances}
-    train = [by_id[i] for i in split.train if by_id[i].camera is not None]
-    test = [i for i in split.test if by_id[i].camera is not None]
-    if len(train) < 2 or len(test) < 2:
-        return None
-    if len(test) > max_views:
-        test = [test[int(j)] for j in np.linspace(0, len(test) - 1, max_views).round().astype(int)]
-    from ..features import compute_collection_features
-
     compute_collection_features(cpath, settings.features, mirrors=True, progress=progress)  # the build's, cached
     try:
         tmp = Path(tempfile.mkdtemp(prefix=".vvn-prior-check-", dir=work_dir))
     except OSError:  # a missing or read-only folder: the system's temporary folder
         tmp = Path(tempfile.mkdtemp(prefix="vvn-prior-check-"))
-    chamfer: dict[str, float | None] = {}
+    groups = model_folds(col.source_ids, folds, seed)
+    scores: dict[str, list[float]] = {c: [] for c in CANDIDATES}  # per held-out view, both candidates
+    failed: dict[str, str] = {}
+    views = 0
+    held_all: list[str] = []
     try:
-        inner = tmp / "train"
-        save_collection(col.subset(train, split="prior-check"), inner)
-        _link_features(cpath, inner, {i.id for i in train})
-        for cand in CANDIDATES:
-            if progress:
-                print(f"[network] prior check: {cand} edges on {len(split.train_sources)} models, "
-                      f"{len(test)} views of {', '.join(split.test_sources)} held out", file=sys.stderr, flush=True)
-            try:
-                st = replace(settings, prior=cand, k=min(settings.k, 2 * len(train) - 1))
-                net_dir = build_network(inner, tmp / f"net-{cand}", st, progress=False)
-                rep = evaluate_reconstruction(col, Aligner(net_dir, DockSettings(prior="depth")), split=test,
-                                              methods=("full",), settings=ReconstructionSettings(), progress=False)
-                chamfer[cand] = float(rep["methods"]["full"]["chamfer"]) if rep["instances"] else None
-            except VvnError as e:
+        for f, held in enumerate(groups):
+            keep = set(held)
+            train = [i for i in col.instances if i.source_id not in keep and i.camera is not None]
+            test = [i.id for i in col.instances if i.source_id in keep and i.camera is not None]
+            if len(train) < 2 or not test:
+                continue
+            if len(test) > max_views:
+                test = [test[int(j)] for j in np.linspace(0, len(test) - 1, max_views).round().astype(int)]
+            inner = tmp / f"fold{f}"
+            save_collection(col.subset(train, split="prior-check"), inner / "train")
+            _link_features(cpath, inner / "train", {i.id for i in train})
+            got: dict[str, dict] = {}
+            for cand in CANDIDATES:
+                if cand in failed:
+                    continue
                 if progress:
-                    print(f"[network] prior check: {cand} failed ({e})", file=sys.stderr, flush=True)
-                chamfer[cand] = None
+                    print(f"[network] prior check, fold {f + 1}/{len(groups)}: {cand} edges, {len(test)} views of "
+                          f"{', '.join(held)} held out", file=sys.stderr, flush=True)
+                try:
+                    st = replace(settings, prior=cand, k=min(settings.k, 2 * len(train) - 1))
+                    net_dir = build_network(inner / "train", inner / f"net-{cand}", st, progress=False)
+                    rep = evaluate_reconstruction(col, Aligner(net_dir, DockSettings(prior="depth")), split=test,
+                                                  methods=("full",), settings=ReconstructionSettings(),
+                                                  progress=False)
+                    got[cand] = {i: r["full"]["chamfer"] for i, r in rep["per_instance"].items()}
+                except VvnError as e:
+                    failed[cand] = str(e)
+                    if progress:
+                        print(f"[network] prior check: {cand} failed ({e})", file=sys.stderr, flush=True)
+            shutil.rmtree(inner, ignore_errors=True)
+            for c in CANDIDATES:
+                scores[c] += [float(got[c][i]) if i in got.get(c, {}) else np.nan for i in test]
+            views += len(test)
+            held_all += held
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    ok = {k: v for k, v in chamfer.items() if v is not None and np.isfinite(v)}
-    chose = "tps" if "tps" in ok and ok["tps"] < ok.get("depth", np.inf) else "depth"
-    text = ", ".join(f"{k} {'failed' if v is None else f'{v:.4f}'}" for k, v in chamfer.items())
-    why = (f"held-out training models {', '.join(split.test_sources)} ({len(test)} views): mean Chamfer/diag "
-           f"{text}")
-    return PriorChoice(chose, chamfer, list(split.test_sources), len(test), why)
+    mean: dict[str, float | None] = {}
+    for c in CANDIDATES:
+        v = np.asarray(scores[c], float)
+        mean[c] = None if c in failed or not len(v) or not np.isfinite(v).any() else float(np.nanmean(v))
+    chose = "tps" if mean["tps"] is not None and (mean["depth"] is None or mean["tps"] < mean["depth"]) else "depth"
+    text = ", ".join(f"{k} {'failed' if v is None else f'{v:.4f}'}" for k, v in mean.items())
+    why = f"{len(groups)} folds of held-out training models ({views} views): mean Chamfer/diag {text}"
+    return PriorChoice(chose, mean, sorted(held_all), views, why)
