@@ -98,8 +98,8 @@ class BuildSettings:
         (:mod:`vvn.network.prior_choice`, session 17; a TPS so chosen docks as above); else
         ``"depth"``. Where the learned depth gives the visible depth the edges need not carry it, and
         the TPS, exact at the keypoints, aligns better (procedural tuning cars, docs/fidelity.md
-        section 2q); elsewhere neither wins everywhere (section 2r: the CAD tuning car prefers the
-        TPS, the sofa and chair the depth prior), so the collection's own training models decide;
+        section 2q); elsewhere neither wins a class (section 2r: on splits of the CAD tuning sets
+        the winner follows the held-out models), so the collection's own training models decide;
         photographs keep the depth prior, chosen on a tuning split of training photos
         (docs/real-photos.md). :func:`build_graph`, given objects and no collection, takes "auto"
         as "depth".
@@ -547,8 +547,11 @@ def build_network(
                            "(use --overwrite to replace it)")
         reuse = True
         if prior_rec is not None and old.get("prior_choice") != prior_rec:  # made again by today's rule
-            raw = json.loads((out / "settings.json").read_text())
-            vio.write_json(out / "settings.json", dict(raw, prior_choice=prior_rec))
+            try:
+                raw = json.loads((out / "settings.json").read_text())
+                vio.write_json(out / "settings.json", dict(raw, prior_choice=prior_rec))
+            except (OSError, VvnError):  # a read-only network: used as it is, its record left
+                pass
         if key["learned"] is not None and not (out / LEARNED_FILE).is_file():
             raise VvnError(f"{out}: the learned descriptor {LEARNED_FILE} is missing (use --overwrite to rebuild)")
         if network_surface(old) not in (None, "keypoints") and not (out / HULL_FILE).is_file():
