@@ -25,13 +25,11 @@ from bench_levers import VARIANTS  # noqa: E402
 
 
 def main() -> None:
-    from vvn.evaluate.reconstruction import fit_scale_translation, true_points
     from vvn.evaluate.setup import prepare_network
     from vvn.features import make_config
     from vvn.network.align import Aligner
     from vvn.network.build import BuildSettings
     from vvn.reconstruct import reconstruct_from_alignment
-    from vvn.viz.pointcloud import render_views
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("collection")
@@ -57,18 +55,31 @@ def main() -> None:
             st = _diag.settings(a, **{k: x for k, x in VARIANTS[v].items() if not k.startswith("_")})
             rec = reconstruct_from_alignment(aligner.network, al, inst.image, st, descriptors=descs,
                                              class_name=prep.collection.class_name, method=v, mask=inst.mask)
-            tru = true_points(rec.positions, rec.mirror, inst.truth)
-            ok = np.isfinite(tru).all(1) & np.isfinite(rec.points).all(1)
-            sg, tau = fit_scale_translation(rec.points[ok & rec.target], tru[ok & rec.target])
-            pts = sg * rec.points[ok] + tau
-            col = np.where(rec.mirror[ok, None], [[214, 39, 40]], [[31, 119, 180]]).astype(np.uint8)
-            if n == 0:
-                tiles.append(render_views(tru[ok], col, azimuths=(90.0,), elevations=(90.0,), image=inst.image,
-                                          title=f"{iid}: truth", tile_px=200))
-            tiles.append(render_views(pts, col, azimuths=(90.0,), elevations=(90.0,), title=f"{v}", tile_px=200))
+            tiles += side_and_top_tiles(rec, inst, f"{v}", f"{iid}: truth" if n == 0 else None, tile_px=200)
         rows.append(tiles)
     write_figure(a.png, rows)
     print(a.png)
+
+
+def side_and_top_tiles(rec, inst, title: str, truth_title: str | None = None, tile_px: int = 220) -> list:
+    """The tiles of one reconstruction ``rec`` of ``inst`` seen from the side (azimuth 90) and from
+    above (elevation 90), after the evaluation's scale and translation fit to the truth (blue: the
+    visible side, red: its mirror); with ``truth_title`` first the truth's (the same grid points at
+    their true surface points, beside the image)."""
+    from vvn.evaluate.reconstruction import fit_scale_translation, true_points
+    from vvn.viz.pointcloud import render_views
+
+    tru = true_points(rec.positions, rec.mirror, inst.truth)
+    ok = np.isfinite(tru).all(1) & np.isfinite(rec.points).all(1)
+    sg, tau = fit_scale_translation(rec.points[ok & rec.target], tru[ok & rec.target])
+    col = np.where(rec.mirror[ok, None], [[214, 39, 40]], [[31, 119, 180]]).astype(np.uint8)
+    tiles = []
+    if truth_title is not None:
+        tiles.append(render_views(tru[ok], col, azimuths=(90.0,), elevations=(90.0,), image=inst.image,
+                                  title=truth_title, tile_px=tile_px))
+    tiles.append(render_views(sg * rec.points[ok] + tau, col, azimuths=(90.0,), elevations=(90.0,), title=title,
+                              tile_px=tile_px))
+    return tiles
 
 
 def write_figure(path, rows) -> None:

@@ -21,18 +21,16 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
 def main() -> None:
-    from fidelity_figure import write_figure
+    from fidelity_figure import side_and_top_tiles, write_figure
     from vvn.collection import load_collection
-    from vvn.evaluate.reconstruction import fit_scale_translation, score_reconstruction, true_points
+    from vvn.evaluate.reconstruction import score_reconstruction
     from vvn.network.align import Aligner
     from vvn.reconstruct import ReconstructionSettings, reconstruct_from_alignment
-    from vvn.viz.pointcloud import render_views
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("collection")
@@ -55,16 +53,8 @@ def main() -> None:
             sc = score_reconstruction(rec, inst.truth)
             out.setdefault(iid, {})[label] = {"chamfer": sc.chamfer, "rotation_deg": sc.rotation_deg,
                                               "depth_scale": sc.depth_scale}
-            tru = true_points(rec.positions, rec.mirror, inst.truth)
-            ok = np.isfinite(tru).all(1) & np.isfinite(rec.points).all(1)
-            sg, tau = fit_scale_translation(rec.points[ok & rec.target], tru[ok & rec.target])
-            colour = np.where(rec.mirror[ok, None], [[214, 39, 40]], [[31, 119, 180]]).astype(np.uint8)
-            if n == 0:
-                tiles.append(render_views(tru[ok], colour, azimuths=(90.0,), elevations=(90.0,), image=inst.image,
-                                          title=f"{iid}: truth", tile_px=220))
-            tiles.append(render_views(sg * rec.points[ok] + tau, colour, azimuths=(90.0,), elevations=(90.0,),
-                                      title=f"{label}\nChamfer {sc.chamfer:.3f}, depth scale {sc.depth_scale:.2f}",
-                                      tile_px=220))
+            tiles += side_and_top_tiles(rec, inst, f"{label}\nChamfer {sc.chamfer:.3f}, depth scale {sc.depth_scale:.2f}",
+                                        f"{iid}: truth" if n == 0 else None)
         rows.append(tiles)
     write_figure(a.png, rows)
     print(json.dumps(out, indent=1))
