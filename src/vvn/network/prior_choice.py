@@ -5,7 +5,8 @@ the collection (:func:`vvn.reconstruct.learned_depth.prior_serves_collection`: t
 comes from the image and the edges need only match well, docs/fidelity.md section 2q). Elsewhere
 neither prior wins everywhere: on the CAD tuning car the TPS edges (docked with the keypoint-depth
 lift) gave Chamfer 0.0174 against the depth prior's 0.0200, on the CAD tuning sofa and chair they
-were 5% worse. This stage asks the collection itself, with the truth it holds of its TRAINING
+were 5% worse, and over eight splits of the three tuning sets the TPS won five, the winner
+following the held-out models rather than the class (section 2r). This stage asks the collection itself, with the truth it holds of its TRAINING
 models only (a network's collection holds no test model):
 
 1. The collection's models are dealt into :data:`FOLDS` groups (:func:`model_folds`, seeded);
