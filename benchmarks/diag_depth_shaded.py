@@ -22,7 +22,7 @@ automatic gate reads; pass a network's collection, which holds its training mode
 Usage::
 
     .venv/bin/python benchmarks/diag_depth_shaded.py --models 50 --views 20 --look uniform \\
-        --out out/s17/depth_uniform_car.npz --eval out/s17/acc-car.sift/net/collection
+        --out out/s17/depth_uniform_car.npz --eval out/s17/acc-car.sift/train
 """
 
 from __future__ import annotations

@@ -95,7 +95,8 @@ __all__ = [
 
 #: The warp priors of the network build: the paper's 2D keypoint TPS, or this module's.
 #: ``BuildSettings.prior`` choices: "auto" (session 16: the paper's TPS where the reconstruction's
-#: automatic learned depth serves the collection, else "depth"), "depth" or "tps"
+#: automatic learned depth serves the collection; session 17: else the one a held-out check on the
+#: collection's training models prefers, :mod:`vvn.network.prior_choice`; else "depth"), "depth" or "tps"
 PRIORS = ("auto", "tps", "depth")
 #: The vote hull's threshold for renders (chosen on the render tuning collections, docs/fidelity.md 2d)
 #: and for photographs (chosen on a tuning split of the car photos' training images, docs/real-photos.md).
