@@ -32,9 +32,16 @@ def _files(d: Path) -> set:
     return {str(p.relative_to(d)) for p in d.rglob("*")}
 
 
-def test_the_check_builds_both_priors_on_the_models_it_keeps_and_scores_the_held_out_ones(cars):
+@pytest.fixture(scope="module")
+def serial(cars):
+    """The check on one process, two folds, and the files it left behind."""
     before = _files(cars)
     ch = pc.choose_prior(cars / "cars", BuildSettings(k=5), work_dir=cars, progress=False, folds=2)
+    return ch, {f for f in _files(cars) - before if not f.startswith("cars/features")}
+
+
+def test_the_check_builds_both_priors_on_the_models_it_keeps_and_scores_the_held_out_ones(cars, serial):
+    ch, left = serial
     assert ch is not None and ch.chose in pc.CANDIDATES
     col = load_collection(cars / "cars")
     assert sorted(ch.held_out) == col.source_ids  # every model held out once (2 folds of 5 models)
@@ -48,7 +55,21 @@ def test_the_check_builds_both_priors_on_the_models_it_keeps_and_scores_the_held
     json.dumps(rec)
     # nothing left behind: the temporary networks are removed; the collection gains only the
     # features cache the build itself writes
-    assert {f for f in _files(cars) - before if not f.startswith("cars/features")} == set()
+    assert left == set()
+
+
+def test_worker_processes_make_the_same_choice_from_the_same_scores(cars, serial, capsys):
+    before = _files(cars)
+    ch = pc.choose_prior(cars / "cars", BuildSettings(k=5), work_dir=cars, progress=True, folds=2, workers=2)
+    ref = serial[0]
+    assert (ch.chose, ch.held_out, ch.views) == (ref.chose, ref.held_out, ref.views)
+    for c in pc.CANDIDATES:  # the same networks and reconstructions, in other processes
+        assert (ch.chamfer[c] is None) == (ref.chamfer[c] is None)
+        if ref.chamfer[c] is not None:
+            assert ch.chamfer[c] == pytest.approx(ref.chamfer[c], rel=1e-9)
+    err = capsys.readouterr().err
+    assert "4 networks on 2 workers" in err and err.count("prior check, fold") == 4
+    assert _files(cars) - before == set()
 
 
 def test_the_check_does_not_run_without_truth_or_with_few_models(cars, tmp_path):

@@ -33,7 +33,7 @@ def network_group() -> None:
 @learned_options
 @prior_option
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
-              help="Local worker processes (features and precompute).")
+              help="Local worker processes (features, the prior check, precompute).")
 @click.option("--scheduler", metavar="ADDR", default=None, help="Dask scheduler address for the precompute.")
 @click.option("--mirrors/--no-mirrors", default=True, show_default=True, help="Put the mirrored copies in the network.")
 @click.option("--precompute/--no-precompute", default=True, show_default=True,

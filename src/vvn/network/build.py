@@ -365,7 +365,7 @@ def _prior_record(settings: BuildSettings, auto: bool = False) -> dict[str, Any]
 
 def resolve_prior(settings: BuildSettings, collection: str | os.PathLike, class_name: str,
                   known: dict | None = None, work_dir: str | os.PathLike | None = None,
-                  progress: bool = False) -> tuple[BuildSettings, dict | None]:
+                  progress: bool = False, workers: int = 1) -> tuple[BuildSettings, dict | None]:
     """``settings`` with ``prior="auto"`` resolved for ``collection`` (the network's training
     collection) and the record of the choice (``{"chose", "why", "rule", ...}``; None for other
     priors): "tps" where the packaged learned depth serves it
@@ -373,7 +373,8 @@ def resolve_prior(settings: BuildSettings, collection: str | os.PathLike, class_
     check on its training models (:func:`vvn.network.prior_choice.choose_prior`; renders with at least
     four models), else "depth". ``known``: the ``prior_choice`` an existing network recorded for the
     same collection state, taken as it is when made by the same rule (the checks read 64 images
-    through the net and build two small networks). ``work_dir``: where the check's networks go."""
+    through the net and build two small networks). ``work_dir``: where the check's networks go;
+    ``workers``: its worker processes."""
     from .prior_choice import RULE, choose_prior
 
     if settings.prior != "auto":
@@ -385,7 +386,8 @@ def resolve_prior(settings: BuildSettings, collection: str | os.PathLike, class_
     serves, why = prior_serves_collection(collection, class_name)
     if serves:
         return replace(settings, prior="tps"), {"chose": "tps", "why": why, "rule": RULE}
-    check = choose_prior(collection, replace(settings, prior="depth"), work_dir=work_dir, progress=progress)
+    check = choose_prior(collection, replace(settings, prior="depth"), work_dir=work_dir, workers=workers,
+                         progress=progress)
     if check is None:
         return replace(settings, prior="depth"), {"chose": "depth", "why": f"{why}; no held-out check (photographs, "
                                                   f"or fewer than 4 models)", "rule": RULE}
@@ -489,7 +491,8 @@ def build_network(
         vote threshold left None is set here from the collection's source, and recorded).
     cameras : optional camera override (see :func:`collection_objects`).
     mirrors : add the mirrored copy of every instance (the paper's network; default).
-    workers, scheduler : parallelism of the feature extraction (workers) and of the precompute.
+    workers, scheduler : parallelism of the feature extraction and the prior check (workers) and of
+        the precompute.
     precompute : False to stop after writing the graph.
     overwrite : replace an existing ``out`` built with other settings.
 
@@ -520,7 +523,7 @@ def build_network(
         if old_st.get("collection_sha256") == _file_sha256(cpath / "manifest.json"):
             known = old_st.get("prior_choice")
     settings, prior_rec = resolve_prior(settings, cpath, str(manifest.get("class", "")), known,
-                                        work_dir=out.parent, progress=progress)
+                                        work_dir=out.parent, progress=progress, workers=workers)
     record = config.record()
     key = {
         "k": int(settings.k),

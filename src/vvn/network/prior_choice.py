@@ -111,8 +111,29 @@ def model_folds(sources: list[str], folds: int = FOLDS, seed: int = 0) -> list[l
     return [sorted(order[j::n]) for j in range(n)]
 
 
+def _fold_job(train_dir: str, net_dir: str, settings, collection: str, test: list[str]) -> dict | str:
+    """One candidate of one fold: build its network on ``train_dir`` into ``net_dir`` and reconstruct
+    the held-out views ``test`` of ``collection``; {view id: Chamfer / diagonal}, or the error's
+    message when the candidate fails. Runs in a worker process when the check has several."""
+    from ..collection import load_collection
+    from ..evaluate.reconstruction import evaluate_reconstruction
+    from ..reconstruct import ReconstructionSettings
+    from .align import Aligner
+    from .build import build_network
+    from .dock import DockSettings
+
+    try:
+        net = build_network(train_dir, net_dir, settings, progress=False)
+        rep = evaluate_reconstruction(load_collection(collection, with_truth=True, ids=set(test)),
+                                      Aligner(net, DockSettings(prior="depth")), split=test, methods=("full",),
+                                      settings=ReconstructionSettings(), progress=False)
+    except VvnError as e:
+        return str(e)
+    return {i: float(r["full"]["chamfer"]) for i, r in rep["per_instance"].items()}
+
+
 def choose_prior(collection: str | os.PathLike, settings, *, work_dir: str | os.PathLike | None = None,
-                 folds: int = FOLDS, seed: int = 0, max_views: int = MAX_VIEWS,
+                 folds: int = FOLDS, seed: int = 0, max_views: int = MAX_VIEWS, workers: int = 1,
                  progress: bool = True) -> PriorChoice | None:
     """The warp prior of the network on ``collection`` (a network's training collection, truth of
     every instance) by the held-out check of the module docstring; None (and the depth prior) where
@@ -120,14 +141,12 @@ def choose_prior(collection: str | os.PathLike, settings, *, work_dir: str | os.
     :class:`vvn.network.build.BuildSettings` of the build (features, k, alpha; its prior is replaced
     by each candidate). ``folds`` groups of models (:func:`model_folds`, ``seed``) are held out in
     turn, ``max_views`` evenly spaced views of each reconstructed by both candidates. ``work_dir``:
-    where the temporary networks go (default: the system's temporary folder); removed afterwards."""
+    where the temporary networks go (default: the system's temporary folder); removed afterwards.
+    ``workers`` > 1: the folds' networks are built and scored in that many worker processes
+    (:func:`vvn.parallel.process_pool`; the same choice as with one, about ``workers`` times sooner,
+    each worker holding one small network)."""
     from ..collection import load_collection, read_manifest, save_collection
-    from ..evaluate.reconstruction import evaluate_reconstruction
     from ..features import compute_collection_features
-    from ..reconstruct import ReconstructionSettings
-    from .align import Aligner
-    from .build import build_network
-    from .dock import DockSettings
 
     cpath = Path(collection)
     man = read_manifest(cpath)
@@ -142,10 +161,8 @@ def choose_prior(collection: str | os.PathLike, settings, *, work_dir: str | os.
     except OSError:  # a missing or read-only folder: the system's temporary folder
         tmp = Path(tempfile.mkdtemp(prefix="vvn-prior-check-"))
     groups = model_folds(col.source_ids, folds, seed)
-    scores: dict[str, list[float]] = {c: [] for c in CANDIDATES}  # per held-out view, both candidates
-    failed: dict[str, str] = {}
-    views = 0
-    held_all: list[str] = []
+    got: dict[tuple[int, str], dict | str] = {}  # (fold, candidate) -> {view: Chamfer} or the failure
+    plan: list[tuple[int, list[str], list[str], int]] = []  # (fold, held-out models, views, training views)
     try:
         for f, held in enumerate(groups):
             keep = set(held)
@@ -158,31 +175,55 @@ def choose_prior(collection: str | os.PathLike, settings, *, work_dir: str | os.
             inner = tmp / f"fold{f}"
             save_collection(col.subset(train, split="prior-check"), inner / "train")
             _link_features(cpath, inner / "train", {i.id for i in train})
-            got: dict[str, dict] = {}
-            for cand in CANDIDATES:
-                if cand in failed:
+            plan.append((f, held, test, len(train)))
+        jobs = [(f, cand, test, replace(settings, prior=cand, k=min(settings.k, 2 * ntrain - 1)))
+                for f, _, test, ntrain in plan for cand in CANDIDATES]
+
+        def args(f, cand, test, st):
+            inner = tmp / f"fold{f}"
+            return str(inner / "train"), str(inner / f"net-{cand}"), st, str(cpath), test
+
+        def say(f, cand, test, res):
+            if progress:
+                held = ", ".join(groups[f])
+                line = (f"{cand} failed ({res})" if isinstance(res, str) else
+                        f"{cand} edges, {len(test)} views of {held} held out: mean Chamfer/diag "
+                        f"{np.mean(list(res.values())) if res else float('nan'):.4f}")
+                print(f"[network] prior check, fold {f + 1}/{len(groups)}: {line}", file=sys.stderr, flush=True)
+
+        if int(workers) > 1 and len(jobs) > 1:
+            from ..parallel import process_pool
+
+            if progress:
+                print(f"[network] prior check: {len(jobs)} networks on {min(int(workers), len(jobs))} workers",
+                      file=sys.stderr, flush=True)
+            with process_pool(min(int(workers), len(jobs))) as pool:
+                futs = {pool.submit(_fold_job, *args(*j)): j for j in jobs}
+                for fut in futs:  # in submission order: the same messages as one worker gives
+                    f, cand, test, _ = futs[fut]
+                    got[(f, cand)] = fut.result()
+                    say(f, cand, test, got[(f, cand)])
+        else:
+            failed: set[str] = set()
+            for f, cand, test, st in jobs:
+                if cand in failed:  # a candidate that failed once is not tried again
                     continue
-                if progress:
-                    print(f"[network] prior check, fold {f + 1}/{len(groups)}: {cand} edges, {len(test)} views of "
-                          f"{', '.join(held)} held out", file=sys.stderr, flush=True)
-                try:
-                    st = replace(settings, prior=cand, k=min(settings.k, 2 * len(train) - 1))
-                    net_dir = build_network(inner / "train", inner / f"net-{cand}", st, progress=False)
-                    rep = evaluate_reconstruction(col, Aligner(net_dir, DockSettings(prior="depth")), split=test,
-                                                  methods=("full",), settings=ReconstructionSettings(),
-                                                  progress=False)
-                    got[cand] = {i: r["full"]["chamfer"] for i, r in rep["per_instance"].items()}
-                except VvnError as e:
-                    failed[cand] = str(e)
-                    if progress:
-                        print(f"[network] prior check: {cand} failed ({e})", file=sys.stderr, flush=True)
-            shutil.rmtree(inner, ignore_errors=True)
-            for c in CANDIDATES:
-                scores[c] += [float(got[c][i]) if i in got.get(c, {}) else np.nan for i in test]
-            views += len(test)
-            held_all += held
+                got[(f, cand)] = _fold_job(*args(f, cand, test, st))
+                say(f, cand, test, got[(f, cand)])
+                if isinstance(got[(f, cand)], str):
+                    failed.add(cand)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+    failed = {c for (_, c), r in got.items() if isinstance(r, str)}
+    scores: dict[str, list[float]] = {c: [] for c in CANDIDATES}  # per held-out view, both candidates
+    views = 0
+    held_all: list[str] = []
+    for f, held, test, _ in plan:
+        for c in CANDIDATES:
+            r = got.get((f, c))
+            scores[c] += [float(r[i]) if isinstance(r, dict) and i in r else np.nan for i in test]
+        views += len(test)
+        held_all += held
     mean: dict[str, float | None] = {}
     for c in CANDIDATES:
         v = np.asarray(scores[c], float)
