@@ -1,0 +1,114 @@
+"""Diagnostic (session 18): a learned depth from a CAD class's own TRAINING meshes, measured on a
+training mesh it did not see, with and without shape augmentation.
+
+Sessions 11 and 17 found that the learned depth (:mod:`vvn.reconstruct.learned_depth`) does not
+reach the CAD sets: a net on their four to eight meshes memorises them, nets on other shapes
+(procedural cars, other classes' meshes) correlate 0.57-0.76 with the CAD cars' depth. Untried:
+the class's own meshes *deformed*, so that the net sees more shapes of the class than there are
+meshes. Here each mesh is also rendered with its three axes scaled independently by
+``exp(U(-r, r))`` (a bilateral mirror stays a mirror; a long low sedan becomes a tall short one),
+every copy with its own albedo.
+
+Leave one model out: for every model of ``collection`` (a network's training collection: truth of
+TRAINING models only), a net is trained on renders of the others and scored on the held-out model's
+views in the collection, with the numbers the automatic gate reads (mean per-image correlation with
+the true depth, the MSE over the box height; gate: correlation 0.9). Both arms get the same number
+of training maps.
+
+Usage::
+
+    .venv/bin/python benchmarks/diag_depth_lomo.py out/s17/acc-sofa.auto/train --views 40 --shapes 1 8 --range 0.25
+
+Prints one JSON object: per arm (shapes per mesh), per held-out model and the mean.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import replace
+
+import numpy as np
+
+
+def renders(models: list, views: int, shapes: int, rng_range: float, meta: dict, seed: int) -> list:
+    """``views`` renders of each model spread over ``shapes`` copies (copy 0: the mesh as it is; the
+    others with the axes scaled by exp(U(-r, r)) each)."""
+    from vvn.sources.cad import _derived_seed, model_color, sample_surface
+    from vvn.sources.render import RenderSettings, Renderer, class_keypoint_names, sample_viewpoints
+
+    names = class_keypoint_names(models)
+    out = []
+    for i, model in enumerate(models):
+        per = [views // shapes + (1 if k < views % shapes else 0) for k in range(shapes)]
+        for k, nv in enumerate(per):
+            if nv == 0:
+                continue
+            rng = np.random.default_rng(_derived_seed(seed, 7, i, k))
+            a = np.ones(3) if k == 0 else np.exp(rng.uniform(-rng_range, rng_range, 3))
+            m = replace(model, vertices=model.vertices * a, keypoints={n: p * a for n, p in model.keypoints.items()},
+                        face_colors=np.tile(model_color(_derived_seed(seed, 8, i), k), (len(model.faces), 1)))
+            r = Renderer(m, RenderSettings())
+            samples = sample_surface(m, 500, _derived_seed(seed, 9, i, k))
+            vps = sample_viewpoints(nv, _derived_seed(seed, 10, i, k), tuple(meta["azimuth"]), tuple(meta["elevation"]),
+                                    meta["theta_sd"], meta["theta_max"])
+            for j, (az, el, th) in enumerate(vps):
+                out.append(r.render(float(az), float(el), float(th), instance_id=f"{model.model_id}_s{k}_v{j:03d}",
+                                    keypoint_names=names, surface_samples=samples))
+    return out
+
+
+def score(dn, instances) -> dict:
+    from vvn.reconstruct import learned_depth as ld
+
+    maps = ld.depth_maps(instances, dn.size)
+    sq, cor = [], []
+    for x, d, v in zip(maps.x, maps.depth, maps.valid):
+        p = ld.forward(dn, x)
+        e = (p - d)[v]
+        sq.append(float(np.mean((e - np.median(e)) ** 2)))
+        cor.append(float(np.corrcoef(p[v], d[v])[0, 1]) if v.sum() > 2 and np.std(d[v]) > 0 else float("nan"))
+    return {"mse": round(float(np.mean(sq)), 5), "correlation": round(float(np.nanmean(cor)), 4), "images": len(sq)}
+
+
+def main() -> None:
+    from vvn.collection import load_collection
+    from vvn.reconstruct import learned_depth as ld
+    from vvn.sources.cad import load_models
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("collection", help="a network's training collection of CAD renders (truth)")
+    ap.add_argument("--views", type=int, default=40, help="training renders per mesh")
+    ap.add_argument("--shapes", type=int, nargs="+", default=[1, 8], help="copies per mesh (1: no augmentation)")
+    ap.add_argument("--range", type=float, default=0.25, help="r: each axis scaled by exp(U(-r, r))")
+    ap.add_argument("--epochs", type=int, default=12)
+    ap.add_argument("--eval-views", type=int, default=16, help="held-out views scored per model")
+    ap.add_argument("--seed", type=int, default=11)
+    a = ap.parse_args()
+    col = load_collection(a.collection, with_truth=True)
+    meta = col.meta or {}
+    if meta.get("source") != "cad":
+        raise SystemExit(f"{a.collection}: not a collection of CAD renders")
+    models = {m.model_id: m for m in load_models(meta["mesh_path"], col.class_name) if m.model_id in set(col.source_ids)}
+    out = {"collection": a.collection, "models": sorted(models), "views": a.views, "range": a.range,
+           "epochs": a.epochs, "arms": {}}
+    for shapes in a.shapes:
+        arm = {}
+        for held in sorted(models):
+            t0 = time.perf_counter()
+            train = [models[m] for m in sorted(models) if m != held]
+            insts = renders(train, a.views, shapes, a.range, meta, a.seed)
+            dn = ld.train_depth_net(ld.depth_maps(insts), epochs=a.epochs, seed=a.seed)
+            test = [i for i in col.instances if i.source_id == held]
+            test = [test[int(j)] for j in np.linspace(0, len(test) - 1, min(a.eval_views, len(test))).round().astype(int)]
+            arm[held] = dict(score(dn, test), maps=len(insts), seconds=round(time.perf_counter() - t0, 1))
+            print(f"shapes {shapes}, {held} held out: {arm[held]}", file=sys.stderr, flush=True)
+        arm["mean_correlation"] = round(float(np.mean([v["correlation"] for v in arm.values()])), 4)
+        out["arms"][str(shapes)] = arm
+    print(json.dumps(out, indent=1))
+
+
+if __name__ == "__main__":
+    main()
