@@ -16,7 +16,9 @@ models only (a network's collection holds no test model):
    features are linked, not computed again), and up to :data:`MAX_VIEWS` views of the held-out
    group (evenly spaced) are reconstructed with the default
    :class:`vvn.reconstruct.ReconstructionSettings`, docked as the network would dock (the depth
-   prior's docking: the hull's or the keypoint-depth lift).
+   prior's docking: the hull's or the keypoint-depth lift). With the build's ``workers`` > 1 the
+   folds' networks are built and scored in that many worker processes, each fold and candidate one
+   job: the same scores, sooner.
 3. The candidate with the lower mean Chamfer / diagonal over all held-out views, scored against the
    held-out models' truth, wins (:class:`PriorChoice`); a tie, or a candidate that fails, keeps the
    depth prior.
