@@ -2,7 +2,8 @@
 process and on worker processes (session 18).
 
 The check builds two networks per fold of the collection's training models and reconstructs up to
-12 held-out views with each; with ``--workers`` it runs those eight jobs in worker processes. This
+12 held-out views with each, every job with one BLAS and numba thread; with ``--workers`` it runs
+those eight jobs in worker processes. This
 times :func:`vvn.network.prior_choice.choose_prior` ``--repeats`` times for each worker count on a
 network's training collection (truth of every instance, at least four models) and checks that every
 run makes the same choice from the same scores.

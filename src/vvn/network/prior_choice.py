@@ -18,7 +18,7 @@ models only (a network's collection holds no test model):
    :class:`vvn.reconstruct.ReconstructionSettings`, docked as the network would dock (the depth
    prior's docking: the hull's or the keypoint-depth lift). With the build's ``workers`` > 1 the
    folds' networks are built and scored in that many worker processes, each fold and candidate one
-   job: the same scores, sooner.
+   job: the same scores, sooner. Every job runs with one BLAS and numba thread.
 3. The candidate with the lower mean Chamfer / diagonal over all held-out views, scored against the
    held-out models' truth, wins (:class:`PriorChoice`); a tie, or a candidate that fails, keeps the
    depth prior.
@@ -38,6 +38,7 @@ import os
 import shutil
 import sys
 import tempfile
+from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -111,6 +112,37 @@ def model_folds(sources: list[str], folds: int = FOLDS, seed: int = 0) -> list[l
     order = [sources[i] for i in np.random.default_rng(seed).permutation(len(sources))]
     n = min(int(folds), len(order))
     return [sorted(order[j::n]) for j in range(n)]
+
+
+def _one_thread() -> None:
+    """Worker initializer: one BLAS and one numba thread per worker process (the check's jobs are
+    many small products, which the libraries' threads only slow down: on this 2-core machine one
+    process took 313 s with their default threads, 249 s with one, and two one-thread workers 129 s;
+    docs/fidelity.md section 2s)."""
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=1)
+    try:
+        import numba
+
+        numba.set_num_threads(1)
+    except (ImportError, ValueError):  # pragma: no cover - numba is a dependency
+        pass
+
+
+@contextmanager
+def _one_thread_here():
+    """:func:`_one_thread` in this process for the ``with`` block (the check on one process)."""
+    import numba
+    from threadpoolctl import threadpool_limits
+
+    old = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        with threadpool_limits(limits=1):
+            yield
+    finally:
+        numba.set_num_threads(old)
 
 
 def _fold_job(train_dir: str, net_dir: str, settings, collection: str, test: list[str]) -> dict | str:
@@ -199,7 +231,7 @@ def choose_prior(collection: str | os.PathLike, settings, *, work_dir: str | os.
             if progress:
                 print(f"[network] prior check: {len(jobs)} networks on {min(int(workers), len(jobs))} workers",
                       file=sys.stderr, flush=True)
-            with process_pool(min(int(workers), len(jobs))) as pool:
+            with process_pool(min(int(workers), len(jobs)), initializer=_one_thread) as pool:
                 futs = {pool.submit(_fold_job, *args(*j)): j for j in jobs}
                 for fut in futs:  # in submission order: the same messages as one worker gives
                     f, cand, test, _ = futs[fut]
@@ -207,13 +239,14 @@ def choose_prior(collection: str | os.PathLike, settings, *, work_dir: str | os.
                     say(f, cand, test, got[(f, cand)])
         else:
             failed: set[str] = set()
-            for f, cand, test, st in jobs:
-                if cand in failed:  # a candidate that failed once is not tried again
-                    continue
-                got[(f, cand)] = _fold_job(*args(f, cand, test, st))
-                say(f, cand, test, got[(f, cand)])
-                if isinstance(got[(f, cand)], str):
-                    failed.add(cand)
+            with _one_thread_here():
+                for f, cand, test, st in jobs:
+                    if cand in failed:  # a candidate that failed once is not tried again
+                        continue
+                    got[(f, cand)] = _fold_job(*args(f, cand, test, st))
+                    say(f, cand, test, got[(f, cand)])
+                    if isinstance(got[(f, cand)], str):
+                        failed.add(cand)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     failed = {c for (_, c), r in got.items() if isinstance(r, str)}
