@@ -90,16 +90,11 @@ def renders(models: list, views: int, shapes: int, rng_range: float, meta: dict,
 
 
 def score(dn, instances) -> dict:
+    """:func:`vvn.reconstruct.learned_depth.maps_depth_error` on ``instances`` (the gate's numbers), rounded."""
     from vvn.reconstruct import learned_depth as ld
 
-    maps = ld.depth_maps(instances, dn.size)
-    sq, cor = [], []
-    for x, d, v in zip(maps.x, maps.depth, maps.valid):
-        p = ld.forward(dn, x)
-        e = (p - d)[v]
-        sq.append(float(np.mean((e - np.median(e)) ** 2)))
-        cor.append(float(np.corrcoef(p[v], d[v])[0, 1]) if v.sum() > 2 and np.std(d[v]) > 0 else float("nan"))
-    return {"mse": round(float(np.mean(sq)), 5), "correlation": round(float(np.nanmean(cor)), 4), "images": len(sq)}
+    err = ld.maps_depth_error(dn, ld.depth_maps(instances, dn.size))
+    return {"mse": round(err["mse"], 5), "correlation": round(err["correlation"], 4), "images": err["images"]}
 
 
 def main() -> None:

@@ -119,15 +119,11 @@ def _one_thread() -> None:
     many small products, which the libraries' threads only slow down: on this 2-core machine one
     process took 313 s with their default threads, 249 s with one, and two one-thread workers 129 s;
     docs/fidelity.md section 2s)."""
+    import numba
     from threadpoolctl import threadpool_limits
 
     threadpool_limits(limits=1)
-    try:
-        import numba
-
-        numba.set_num_threads(1)
-    except (ImportError, ValueError):  # pragma: no cover - numba is a dependency
-        pass
+    numba.set_num_threads(1)
 
 
 @contextmanager
@@ -238,15 +234,15 @@ def choose_prior(collection: str | os.PathLike, settings, *, work_dir: str | os.
                     got[(f, cand)] = fut.result()
                     say(f, cand, test, got[(f, cand)])
         else:
-            failed: set[str] = set()
+            skip: set[str] = set()
             with _one_thread_here():
                 for f, cand, test, st in jobs:
-                    if cand in failed:  # a candidate that failed once is not tried again
+                    if cand in skip:  # a candidate that failed once is not tried again
                         continue
                     got[(f, cand)] = _fold_job(*args(f, cand, test, st))
                     say(f, cand, test, got[(f, cand)])
                     if isinstance(got[(f, cand)], str):
-                        failed.add(cand)
+                        skip.add(cand)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     failed = {c for (_, c), r in got.items() if isinstance(r, str)}

@@ -69,7 +69,7 @@ __all__ = ["NET_FILE", "ERROR_FILE", "AUTO_MIN_CORRELATION", "SIZE", "AutoDepth"
            "auto_depth_net", "auto_weight", "DepthMaps", "DepthNet", "box_input", "depth_maps", "training_views",
            "procedural_views", "train_depth_net", "forward", "predict_depth", "network_models", "learn_network_depth",
            "ensure_depth_net", "load_depth_net", "learn_procedural_depth", "prior_info", "packaged_prior", "install_depth_net", "depth_net_refusal",
-           "check_unseen", "collection_depth_error", "prior_serves_collection"]
+           "check_unseen", "collection_depth_error", "maps_depth_error", "prior_serves_collection"]
 
 #: the trained net's file in a network directory
 NET_FILE = "depth_net.npz"
@@ -691,7 +691,12 @@ def collection_depth_error(dn: DepthNet, collection: str | os.PathLike, sample: 
                        "models)")
     rng = np.random.default_rng(seed)
     pick = {ids[i] for i in rng.choice(len(ids), min(sample, len(ids)), replace=False)}
-    maps = depth_maps(load_collection(collection, with_truth=True, ids=pick).instances, dn.size)
+    return maps_depth_error(dn, depth_maps(load_collection(collection, with_truth=True, ids=pick).instances, dn.size))
+
+
+def maps_depth_error(dn: DepthNet, maps: DepthMaps) -> dict:
+    """The net's error on true depth ``maps``: per map, its depth against the truth over the valid
+    pixels, the error's median removed; ``{"mse", "rms", "correlation": mean per-map, "images"}``."""
     sq, cor = [], []
     for x, d, v in zip(maps.x, maps.depth, maps.valid):
         p = forward(dn, x)
