@@ -14,6 +14,7 @@ from vvn.cameras import run_cameras
 from vvn.collection import load_collection, save_collection
 from vvn.network import prior_choice as pc
 from vvn.network.build import BuildSettings, build_network
+from vvn.network.depth_prior import DepthPriorSettings
 from vvn.network.model import read_network_settings
 from vvn.sources.cad import make_cad_collection
 
@@ -85,26 +86,35 @@ def test_the_check_does_not_run_without_truth_or_with_few_models(cars, tmp_path)
                                           ({"depth": 0.02, "tps": 0.03}, "depth"),
                                           ({"depth": 0.02, "tps": 0.02}, "depth"),
                                           ({"depth": 0.02, "tps": None}, "depth"),
-                                          ({"depth": None, "tps": 0.02}, "tps")])
-def test_the_lower_held_out_chamfer_wins_and_a_tie_or_a_failure_keeps_the_depth_prior(cars, monkeypatch, scores, chose):
+                                          ({"depth": None, "tps": 0.02}, "tps"),
+                                          # the vote hull as a third candidate (benchmarks only)
+                                          ({"depth": 0.03, "tps": 0.02, "hull": 0.01}, "hull"),
+                                          ({"depth": 0.03, "tps": 0.02, "hull": 0.02}, "tps"),
+                                          ({"depth": 0.02, "tps": 0.03, "hull": 0.02}, "depth"),
+                                          ({"depth": 0.02, "tps": 0.03, "hull": None}, "depth")])
+def test_the_lowest_held_out_chamfer_wins_and_a_tie_or_a_failure_keeps_the_earlier_candidate(cars, monkeypatch, scores,
+                                                                                              chose):
     from vvn.errors import VvnError
     from vvn.evaluate import reconstruction as er
     from vvn.network import build as nb
 
     built = []
+    cands = tuple(scores)
 
     def fake_build(collection, out, settings, **kw):
-        built.append((Path(collection).parent.name, load_collection(collection).source_ids, settings.prior))
-        if scores[settings.prior] is None:
+        cand = pc.HULL if settings.depth_prior.surface == "hull" else settings.prior
+        assert settings.prior in ("depth", "tps") and settings.depth_prior.surface in ("auto", "hull")
+        built.append((Path(collection).parent.name, load_collection(collection).source_ids, cand))
+        if scores[cand] is None:
             raise VvnError("boom")
         Path(out).mkdir(parents=True)
-        (Path(out) / "prior").write_text(settings.prior)
+        (Path(out) / "prior").write_text(cand)
         return Path(out)
 
     class FakeAligner:
         def __init__(self, net_dir, dock):
             self.prior = (Path(net_dir) / "prior").read_text()
-            assert dock.prior == "depth"  # both candidates dock as the depth prior's networks do
+            assert dock.prior == "depth"  # every candidate docks as the depth prior's networks do
 
     def fake_eval(col, aligner, split, methods, settings, progress):
         return {"instances": len(split), "per_instance": {i: {"full": {"chamfer": scores[aligner.prior]}} for i in split}}
@@ -112,15 +122,32 @@ def test_the_lower_held_out_chamfer_wins_and_a_tie_or_a_failure_keeps_the_depth_
     monkeypatch.setattr(nb, "build_network", fake_build)
     monkeypatch.setattr(er, "evaluate_reconstruction", fake_eval)
     monkeypatch.setattr(sys.modules["vvn.network.align"], "Aligner", FakeAligner)  # the package re-exports align()
-    ch = pc.choose_prior(cars / "cars", BuildSettings(k=5), progress=False)
+    ch = pc.choose_prior(cars / "cars", BuildSettings(k=5), progress=False,
+                         **({} if cands == pc.CANDIDATES else {"candidates": cands}))
     assert ch.chose == chose
+    assert set(ch.chamfer) == set(scores)
     everything = load_collection(cars / "cars").source_ids
     groups = pc.model_folds(everything, pc.FOLDS, 0)
-    expect = [(f"fold{j}", c) for j in range(len(groups)) for c in pc.CANDIDATES if j == 0 or scores[c] is not None]
+    expect = [(f"fold{j}", c) for j in range(len(groups)) for c in cands if j == 0 or scores[c] is not None]
     assert [(fold, p) for fold, _, p in built] == expect  # a candidate that failed is not tried again
     for fold, models, _ in built:  # each fold's networks: the models it does not hold out
         assert set(models) == set(everything) - set(groups[int(fold[4:])])
     assert sorted(ch.held_out) == everything
+
+
+@pytest.mark.parametrize("cands", [(), ("tps", "depth"), ("depth", "box")])
+def test_the_check_refuses_candidates_it_does_not_know_or_without_the_depth_prior_first(cars, cands):
+    from vvn.errors import VvnError
+
+    with pytest.raises(VvnError, match="candidates must start with 'depth'"):
+        pc.choose_prior(cars / "cars", BuildSettings(k=5), candidates=cands, progress=False)
+
+
+def test_the_hull_candidate_builds_the_depth_prior_with_the_vote_hull():
+    st = BuildSettings(k=30, depth_prior=DepthPriorSettings(surface="auto", aspect_sd=0.2))
+    hull = pc.candidate_settings(st, pc.HULL, 10)
+    assert (hull.prior, hull.depth_prior.surface, hull.depth_prior.aspect_sd, hull.k) == ("depth", "hull", 0.2, 19)
+    assert pc.candidate_settings(st, "tps", 40) == replace(st, prior="tps")
 
 
 def test_the_build_records_the_choice_and_reuses_it(cars, tmp_path, monkeypatch):

@@ -12,16 +12,19 @@ models only (a network's collection holds no test model):
 1. The collection's models are dealt into :data:`FOLDS` groups (:func:`model_folds`, seeded);
    each group in turn plays the test objects.
 2. A network is built on the other models with each candidate (:data:`CANDIDATES`: the depth
-   prior, the TPS edges), in a temporary folder beside the network (the collection's cached
+   prior, the TPS edges; a caller may add :data:`HULL`, the depth prior with the vote hull, which
+   the build does not: on three splits of the CAD tuning chair, whose depth prior lifts through the
+   keypoints, the check never preferred it, docs/fidelity.md section 2t), in a temporary folder
+   beside the network (the collection's cached
    features are linked, not computed again), and up to :data:`MAX_VIEWS` views of the held-out
    group (evenly spaced) are reconstructed with the default
    :class:`vvn.reconstruct.ReconstructionSettings`, docked as the network would dock (the depth
    prior's docking: the hull's or the keypoint-depth lift). With the build's ``workers`` > 1 the
    folds' networks are built and scored in that many worker processes, each fold and candidate one
    job: the same scores, sooner. Every job runs with one BLAS and numba thread.
-3. The candidate with the lower mean Chamfer / diagonal over all held-out views, scored against the
-   held-out models' truth, wins (:class:`PriorChoice`); a tie, or a candidate that fails, keeps the
-   depth prior.
+3. The candidate with the lowest mean Chamfer / diagonal over all held-out views, scored against the
+   held-out models' truth, wins (:class:`PriorChoice`); a tie keeps the earlier candidate (the depth
+   prior first), and a candidate that fails is out (all failing: the depth prior).
 
 One held-out group is not enough: on the CAD tuning sofa and chair a single one (sofa05, chair08)
 preferred the TPS by 6-7% where the tuning sets' own test models preferred the depth prior by 5%
@@ -46,9 +49,13 @@ import numpy as np
 
 from ..errors import VvnError
 
-__all__ = ["CANDIDATES", "FOLDS", "MAX_VIEWS", "MIN_MODELS", "RULE", "PriorChoice", "choose_prior", "model_folds"]
+__all__ = ["CANDIDATES", "FOLDS", "HULL", "MAX_VIEWS", "MIN_MODELS", "RULE", "PriorChoice", "choose_prior", "model_folds"]
 
 CANDIDATES = ("depth", "tps")
+#: A candidate the build does not try (``choose_prior(candidates=...)``): the depth prior with the
+#: vote hull as its surface, different from "depth" where the automatic surface gives the hull up
+#: for the keypoints (:data:`vvn.network.depth_prior.HULL_MIN_HIT`: the chairs; section 2t).
+HULL = "hull"
 MIN_MODELS = 4  # at least 3 models left to build the held-out networks on
 FOLDS = 4  # groups of held-out models (every model is held out once)
 MAX_VIEWS = 12  # held-out views of a fold reconstructed per candidate
@@ -61,7 +68,7 @@ class PriorChoice:
 
     Attributes
     ----------
-    chose : "depth" or "tps".
+    chose : "depth", "tps" or "hull" (:data:`HULL`: the depth prior with the vote hull).
     chamfer : candidate -> mean Chamfer / diagonal over the held-out views (None: the candidate failed;
         a view one candidate could not reconstruct is left out of its mean).
     held_out : the held-out source models (every fold's).
@@ -79,6 +86,9 @@ class PriorChoice:
         return {"chose": self.chose, "why": self.why, "rule": RULE,
                 "chamfer": {k: (None if v is None else round(float(v), 6)) for k, v in self.chamfer.items()},
                 "held_out": list(self.held_out), "views": int(self.views)}
+
+
+_LABEL = {"depth": "depth edges", "tps": "tps edges", HULL: "depth edges with the vote hull"}
 
 
 def _link_features(src: Path, dst: Path, ids: set[str]) -> None:
@@ -141,6 +151,16 @@ def _one_thread_here():
         numba.set_num_threads(old)
 
 
+def candidate_settings(settings, cand: str, ntrain: int):
+    """The :class:`vvn.network.build.BuildSettings` a candidate builds with on ``ntrain`` training
+    views (``k`` clipped to them): ``prior`` set to the candidate, :data:`HULL` the depth prior with
+    ``surface="hull"``."""
+    k = min(settings.k, 2 * ntrain - 1)
+    if cand == HULL:
+        return replace(settings, prior="depth", k=k, depth_prior=replace(settings.depth_prior, surface="hull"))
+    return replace(settings, prior=cand, k=k)
+
+
 def _fold_job(train_dir: str, net_dir: str, settings, collection: str, test: list[str]) -> dict | str:
     """One candidate of one fold: build its network on ``train_dir`` into ``net_dir`` and reconstruct
     the held-out views ``test`` of ``collection``; {view id: Chamfer / diagonal}, or the error's
@@ -164,13 +184,14 @@ def _fold_job(train_dir: str, net_dir: str, settings, collection: str, test: lis
 
 def choose_prior(collection: str | os.PathLike, settings, *, work_dir: str | os.PathLike | None = None,
                  folds: int = FOLDS, seed: int = 0, max_views: int = MAX_VIEWS, workers: int = 1,
-                 progress: bool = True) -> PriorChoice | None:
+                 candidates: tuple[str, ...] = CANDIDATES, progress: bool = True) -> PriorChoice | None:
     """The warp prior of the network on ``collection`` (a network's training collection, truth of
     every instance) by the held-out check of the module docstring; None (and the depth prior) where
     it cannot run: no truth, fewer than :data:`MIN_MODELS` models. ``settings``: the
     :class:`vvn.network.build.BuildSettings` of the build (features, k, alpha; its prior is replaced
     by each candidate). ``folds`` groups of models (:func:`model_folds`, ``seed``) are held out in
-    turn, ``max_views`` evenly spaced views of each reconstructed by both candidates. ``work_dir``:
+    turn, ``max_views`` evenly spaced views of each reconstructed by every one of ``candidates``
+    (default :data:`CANDIDATES`; "depth", "tps" and :data:`HULL`, the depth prior first). ``work_dir``:
     where the temporary networks go (default: the system's temporary folder); removed afterwards.
     ``workers`` > 1: the folds' networks are built and scored in that many worker processes
     (:func:`vvn.parallel.process_pool`; the same choice as with one, about ``workers`` times sooner,
@@ -178,6 +199,10 @@ def choose_prior(collection: str | os.PathLike, settings, *, work_dir: str | os.
     from ..collection import load_collection, read_manifest, save_collection
     from ..features import compute_collection_features
 
+    cands = tuple(dict.fromkeys(candidates))
+    if not cands or cands[0] != "depth" or any(c not in _LABEL for c in cands):
+        raise VvnError(f"prior check candidates must start with 'depth' and be among {', '.join(_LABEL)}, "
+                       f"got {', '.join(candidates) or 'none'}")
     cpath = Path(collection)
     man = read_manifest(cpath)
     if not man["instances"] or not all(e.get("truth") for e in man["instances"]):
@@ -206,8 +231,8 @@ def choose_prior(collection: str | os.PathLike, settings, *, work_dir: str | os.
             save_collection(col.subset(train, split="prior-check"), inner / "train")
             _link_features(cpath, inner / "train", {i.id for i in train})
             plan.append((f, held, test, len(train)))
-        jobs = [(f, cand, test, replace(settings, prior=cand, k=min(settings.k, 2 * ntrain - 1)))
-                for f, _, test, ntrain in plan for cand in CANDIDATES]
+        jobs = [(f, cand, test, candidate_settings(settings, cand, ntrain))
+                for f, _, test, ntrain in plan for cand in cands]
 
         def args(f, cand, test, st):
             inner = tmp / f"fold{f}"
@@ -216,8 +241,8 @@ def choose_prior(collection: str | os.PathLike, settings, *, work_dir: str | os.
         def say(f, cand, test, res):
             if progress:
                 held = ", ".join(groups[f])
-                line = (f"{cand} failed ({res})" if isinstance(res, str) else
-                        f"{cand} edges, {len(test)} views of {held} held out: mean Chamfer/diag "
+                line = (f"{_LABEL[cand]} failed ({res})" if isinstance(res, str) else
+                        f"{_LABEL[cand]}, {len(test)} views of {held} held out: mean Chamfer/diag "
                         f"{np.mean(list(res.values())) if res else float('nan'):.4f}")
                 print(f"[network] prior check, fold {f + 1}/{len(groups)}: {line}", file=sys.stderr, flush=True)
 
@@ -246,20 +271,23 @@ def choose_prior(collection: str | os.PathLike, settings, *, work_dir: str | os.
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     failed = {c for (_, c), r in got.items() if isinstance(r, str)}
-    scores: dict[str, list[float]] = {c: [] for c in CANDIDATES}  # per held-out view, both candidates
+    scores: dict[str, list[float]] = {c: [] for c in cands}  # per held-out view, every candidate
     views = 0
     held_all: list[str] = []
     for f, held, test, _ in plan:
-        for c in CANDIDATES:
+        for c in cands:
             r = got.get((f, c))
             scores[c] += [float(r[i]) if isinstance(r, dict) and i in r else np.nan for i in test]
         views += len(test)
         held_all += held
     mean: dict[str, float | None] = {}
-    for c in CANDIDATES:
+    for c in cands:
         v = np.asarray(scores[c], float)
         mean[c] = None if c in failed or not len(v) or not np.isfinite(v).any() else float(np.nanmean(v))
-    chose = "tps" if mean["tps"] is not None and (mean["depth"] is None or mean["tps"] < mean["depth"]) else "depth"
+    chose = "depth"
+    for c in cands:  # the lowest wins; a tie keeps the earlier candidate
+        if mean[c] is not None and (mean[chose] is None or mean[c] < mean[chose]):
+            chose = c
     text = ", ".join(f"{k} {'failed' if v is None else f'{v:.4f}'}" for k, v in mean.items())
     why = f"{len(groups)} folds of held-out training models ({views} views): mean Chamfer/diag {text}"
     return PriorChoice(chose, mean, sorted(held_all), views, why)
