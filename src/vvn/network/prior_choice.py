@@ -49,7 +49,8 @@ import numpy as np
 
 from ..errors import VvnError
 
-__all__ = ["CANDIDATES", "FOLDS", "HULL", "MAX_VIEWS", "MIN_MODELS", "RULE", "PriorChoice", "choose_prior", "model_folds"]
+__all__ = ["CANDIDATES", "FOLDS", "HULL", "MAX_VIEWS", "MIN_MODELS", "RULE", "PriorChoice", "candidate_settings", "choose_prior",
+           "model_folds"]
 
 CANDIDATES = ("depth", "tps")
 #: A candidate the build does not try (``choose_prior(candidates=...)``): the depth prior with the
