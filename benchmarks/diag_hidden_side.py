@@ -7,7 +7,10 @@ depth prior's lift as the held-out check docks, and scores them against truth; t
 keypoint shape's symmetry plane, placed along the line of sight by the visible keypoints (the
 reconstruction's depth offset is fitted to the keypoint shape's depth at them; the plane is then
 the shape's, in the keypoint camera): "plane" replaces the mirror points by the reflections,
-"blend" moves each solved mirror point half way to the reflection of the target point it shows.
+"blend" moves each solved mirror point half way to the reflection of the target point it shows,
+"offset" keeps the solved mirror points and moves them together along the mirror view's line of
+sight (their mirrored pixels stay) until their midplane with the target points they show is the
+keypoint plane (only where ``|R[2, 0]|`` > 0.3: the width is not in the image).
 Also reports each view's ``|R[2, 0]|`` (1: the symmetry plane faces the camera, a side view).
 
 ``hull-dock COLL TPS_NET HULL_NET``: a network of TPS edges docked through the vote hull's lift
@@ -36,8 +39,13 @@ import sys
 import numpy as np
 
 
+#: "offset" moves the mirror points only where ``|R[2, 0]|`` (the line of sight along the symmetry
+#: plane's normal) exceeds this: elsewhere the image already fixes their distance from the plane.
+OFFSET_MIN = 0.3
+
+
 def keypoint_plane_mirror(rec, inst, prior, names, pairs):
-    """``(plane, blend)``: two (points, positions, mirror, target) sets for
+    """``(plane, blend, offset)``: three (points, positions, mirror, target) sets for
     :func:`vvn.evaluate.reconstruction.score_points`, or None when fewer than two visible
     keypoints have a reconstructed target point near them (see the module docstring)."""
     from scipy.spatial import cKDTree
@@ -91,7 +99,18 @@ def keypoint_plane_mirror(rec, inst, prior, names, pairs):
     Y[near] = 0.5 * (Y[near] + m[j[near]])
     flag = np.r_[np.zeros(len(pts), bool), np.ones(len(Y), bool)]
     blend = (np.concatenate([pts, Y]), np.concatenate([rec.positions[tgt], rec.positions[mir]]), flag, ~flag)
-    return plane, blend
+    # "offset": the solved mirror points kept, moved together along the mirror view's line of sight
+    # (which keeps their mirror-image pixels) until their midplane with the target points they show
+    # is the keypoint plane; only where that line has a component along the plane's normal
+    u = cam.R @ (np.diag([-1.0, 1.0, 1.0]) @ cam.R[2])  # camera frame: the mirror view's line of sight
+    nu = float(n @ u)  # = -R[2, 0]
+    Z = rec.points[mir].copy()
+    if abs(nu) > OFFSET_MIN and near.sum() >= 3:
+        o = offset + n[2] * delta  # the plane in the reconstruction's own depth offset
+        lam = float(np.median((2.0 * o - (Z[near] + pts[j[near]]) @ n) / nu))
+        Z = Z + lam * u
+    offset_set = (np.concatenate([pts, Z]), np.concatenate([rec.positions[tgt], rec.positions[mir]]), flag, ~flag)
+    return plane, blend, offset_set
 
 
 def _reconstruct(aligner, inst, class_name):
@@ -137,7 +156,7 @@ def main() -> None:
     else:
         als = [Aligner(n, DockSettings(prior="depth")) for n in a.nets]
     ids = network_test_ids(col, als[0].network)
-    cols = {"plane": ("solved", "plane", "blend"), "hull-dock": ("keypoint_lift", "hull_lift"),
+    cols = {"plane": ("solved", "plane", "blend", "offset"), "hull-dock": ("keypoint_lift", "hull_lift"),
             "ensemble": ("a", "b", "mean")}[a.lever]
     rows = []
     for iid in ids:
@@ -147,7 +166,7 @@ def main() -> None:
             rec = _reconstruct(als[0], inst, col.class_name)
             got = keypoint_plane_mirror(rec, inst, als[0].depth_prior, col.keypoint_names, col.mirror_pairs)
             base = _score(rec, inst.truth)
-            sc = [base] + ([score_points(*g, inst.truth) for g in got] if got else [base, base])
+            sc = [base] + ([score_points(*g, inst.truth) for g in got] if got else [base, base, base])
             row["side"] = abs(float(inst.camera.R[2, 0]))
         elif a.lever == "hull-dock":
             sc = [_score(_reconstruct(al, inst, col.class_name), inst.truth) for al in als]
