@@ -159,6 +159,7 @@ def main() -> None:
     ap.add_argument("collection")
     ap.add_argument("--out", required=True)
     ap.add_argument("--features", default="sift")
+    ap.add_argument("--stride", type=int, default=None, help="grid stride of the features (default: the backend's, 8)")
     ap.add_argument("--weights", default=None)
     ap.add_argument("--k", type=int, default=30)
     ap.add_argument("--alpha-scale", type=float, default=None, help="network build: the warp weight's constant")
@@ -191,7 +192,7 @@ def main() -> None:
     if a.depth_prior:
         bkw["depth_prior"] = depth_prior_settings(a.depth_prior)
     prep = prepare_network(a.collection, a.out,
-                           BuildSettings(k=a.k, features=make_config(a.features, weights=a.weights), **bkw),
+                           BuildSettings(k=a.k, features=make_config(a.features, weights=a.weights, **({} if a.stride is None else {"stride": a.stride})), **bkw),
                            seed=a.split_seed, progress=False)
     out = {"collection": a.collection, "features": a.features, "k": a.k, "alpha_scale": a.alpha_scale, "prior": a.prior,
            "variants": {}}
