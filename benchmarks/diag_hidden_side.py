@@ -55,7 +55,7 @@ def keypoint_plane_mirror(rec, inst, prior, names, pairs):
     cam = inst.camera
     S = prior.shape
     kp = inst.keypoints
-    aspect = fit_aspect(cam.R, cam.s, cam.t, kp, S)
+    aspect = fit_aspect(cam.R, cam.s, cam.t, kp, S, prior.settings)  # as the network's prior fits its views
     X = S * aspect
     P = cam.s * X @ cam.R.T  # the keypoint shape in the target camera frame (x, y pixels; z depth)
     P[:, :2] += cam.t
@@ -122,15 +122,9 @@ def _reconstruct(aligner, inst, class_name):
                                       descriptors=descs, class_name=class_name, method="full", mask=inst.mask)
 
 
-def _score(rec, truth):
-    from vvn.evaluate.reconstruction import score_points
-
-    return score_points(rec.points, rec.positions, rec.mirror, rec.target, truth)
-
-
 def main() -> None:
     from vvn.collection import load_collection
-    from vvn.evaluate.reconstruction import network_test_ids, score_points
+    from vvn.evaluate.reconstruction import network_test_ids, score_points, score_reconstruction
     from vvn.network.align import Aligner
     from vvn.network.depth_prior import network_depth_prior
     from vvn.network.dock import DockSettings
@@ -165,11 +159,11 @@ def main() -> None:
         if a.lever == "plane":
             rec = _reconstruct(als[0], inst, col.class_name)
             got = keypoint_plane_mirror(rec, inst, als[0].depth_prior, col.keypoint_names, col.mirror_pairs)
-            base = _score(rec, inst.truth)
+            base = score_reconstruction(rec, inst.truth)
             sc = [base] + ([score_points(*g, inst.truth) for g in got] if got else [base, base, base])
             row["side"] = abs(float(inst.camera.R[2, 0]))
         elif a.lever == "hull-dock":
-            sc = [_score(_reconstruct(al, inst, col.class_name), inst.truth) for al in als]
+            sc = [score_reconstruction(_reconstruct(al, inst, col.class_name), inst.truth) for al in als]
         else:
             A, B = (_reconstruct(al, inst, col.class_name) for al in als)
             at = {(int(v), int(i)): j for j, (v, i) in enumerate(zip(A.view, A.index))}
@@ -180,7 +174,7 @@ def main() -> None:
             ia, pa, pb = ia[ok], pa[ok], pb[ok]
             tg = A.target[ia]
             pb[:, 2] += pa[tg, 2].mean() - pb[tg, 2].mean()
-            sc = [_score(A, inst.truth), _score(B, inst.truth),
+            sc = [score_reconstruction(A, inst.truth), score_reconstruction(B, inst.truth),
                   score_points(0.5 * (pa + pb), A.positions[ia], A.mirror[ia], tg, inst.truth)]
         for c, s in zip(cols, sc):
             row[c] = {"chamfer": s.chamfer, "depth_scale": s.depth_scale, "rotation_deg": s.rotation_deg}
