@@ -4,7 +4,7 @@ several warp weights ``alpha_scale`` on one collection (issue 13's alpha lever).
 
 Usage: .venv/bin/python benchmarks/bench_alpha_align.py DIR --out OUT --alphas 4,1,0.25 [--dock-objects 10,5]
     [--dock-alpha 1,0.25] [--features sift] [--prior depth|tps] [--depth-prior KEY=VALUE,...] [--dock-prior depth|box]
-    [--depth-camera auto|off]
+    [--depth-camera auto|off] [--stride 6]
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ def main() -> None:
     from bench_levers import depth_prior_settings
 
     from vvn.evaluate.alignment import AlignEvalSettings, evaluate_alignment
-    from vvn.features import make_config
+    from vvn.features import default_stride, make_config
     from vvn.network.build import BuildSettings
 
     ap = argparse.ArgumentParser()
@@ -29,6 +29,8 @@ def main() -> None:
     ap.add_argument("--alphas", default="4,1,0.25")
     ap.add_argument("--features", default="sift")
     ap.add_argument("--weights", default=None)
+    ap.add_argument("--stride", type=int, default=None,
+                    help="grid stride of the features (default: the collection's, 6 for renders; 8 before session 20)")
     ap.add_argument("--dock-objects", default="10", help="comma-separated docking-object counts")
     ap.add_argument("--dock-alpha", default="default",
                     help="comma-separated docking prior weights (x the network's alpha); 'default': DockSettings'")
@@ -40,6 +42,7 @@ def main() -> None:
     ap.add_argument("--depth-camera", default=None,
                     help="auto: dock with the test cameras refitted with the learned depth (default AlignEvalSettings')")
     a = ap.parse_args()
+    stride = a.stride if a.stride is not None else default_stride(a.collection)
     res = {}
     runs = [(al, nd, da) for al in a.alphas.split(",") for nd in a.dock_objects.split(",")
             for da in a.dock_alpha.split(",")]
@@ -48,7 +51,7 @@ def main() -> None:
         if a.depth_prior:
             pkw["depth_prior"] = depth_prior_settings(a.depth_prior)
         st = AlignEvalSettings(build=BuildSettings(alpha_scale=float(al),
-                                                   features=make_config(a.features, weights=a.weights), **pkw),
+                                                   features=make_config(a.features, stride, a.weights), **pkw),
                                methods=("vvn",), examples=0, dock_objects=int(nd),
                                dock_alpha_scale=None if da == "default" else float(da),
                                **({} if a.dock_prior is None else {"dock_prior": a.dock_prior}),

@@ -149,7 +149,7 @@ def depth_prior_settings(text: str):
 def main() -> None:
     from vvn.evaluate.reconstruction import evaluate_reconstruction
     from vvn.evaluate.setup import prepare_network
-    from vvn.features import make_config
+    from vvn.features import default_stride, make_config
     from vvn.network.align import Aligner
     from vvn.network.build import BuildSettings
     from vvn.network.dock import DockSettings
@@ -159,7 +159,8 @@ def main() -> None:
     ap.add_argument("collection")
     ap.add_argument("--out", required=True)
     ap.add_argument("--features", default="sift")
-    ap.add_argument("--stride", type=int, default=None, help="grid stride of the features (default: the backend's, 8)")
+    ap.add_argument("--stride", type=int, default=None,
+                    help="grid stride of the features (default: the collection's, 6 for renders; 8 before session 20)")
     ap.add_argument("--weights", default=None)
     ap.add_argument("--k", type=int, default=30)
     ap.add_argument("--alpha-scale", type=float, default=None, help="network build: the warp weight's constant")
@@ -186,15 +187,17 @@ def main() -> None:
     if bad:
         raise SystemExit(f"unknown variants {bad} (choose from {', '.join(table)})")
     t0 = time.perf_counter()
+    stride = a.stride if a.stride is not None else default_stride(a.collection)
     bkw = {} if a.alpha_scale is None else {"alpha_scale": a.alpha_scale}
     if a.prior is not None:
         bkw["prior"] = a.prior
     if a.depth_prior:
         bkw["depth_prior"] = depth_prior_settings(a.depth_prior)
     prep = prepare_network(a.collection, a.out,
-                           BuildSettings(k=a.k, features=make_config(a.features, weights=a.weights, **({} if a.stride is None else {"stride": a.stride})), **bkw),
+                           BuildSettings(k=a.k, features=make_config(a.features, stride, a.weights), **bkw),
                            seed=a.split_seed, progress=False)
-    out = {"collection": a.collection, "features": a.features, "k": a.k, "alpha_scale": a.alpha_scale, "prior": a.prior,
+    out = {"collection": a.collection, "features": a.features, "stride": stride, "k": a.k, "alpha_scale": a.alpha_scale,
+           "prior": a.prior,
            "variants": {}}
     dense_done: dict[str, dict] = {}
     for v in names:

@@ -77,7 +77,8 @@ def main() -> None:
             else:
                 _run(["collection", "make", "procedural", cls, "--instances", str(a.procedural), "--seed", "0",
                       "--out", str(cdir)])
-        paper = ["--prior", "tps", "--dock-prior", "box", "--docking-objects", "10"] if a.paper_priors else []
+        paper = (["--prior", "tps", "--dock-prior", "box", "--docking-objects", "10", "--stride", "8"]
+                 if a.paper_priors else [])  # the paper's grid too (renders default to 6 since session 20)
         if not a.skip_align:
             for feat in a.features.split(","):
                 args = ["eval", "align", str(cdir), "--backend", feat, "--out", str(work / f"{name}.align-{feat}"),

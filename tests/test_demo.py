@@ -15,6 +15,8 @@ def test_demo_runs_the_whole_pipeline(tmp_path):
     assert r.exit_code == 0, r.output
     s = json.loads(r.stdout[r.stdout.index("{"):])
     assert s["network"]["objects"] == 2 * s["split"]["train_instances"] and s["network"]["edges"] > 0
+    # a collection of renders: the finer grid of session 20 (the paper's 8 stays a setting)
+    assert json.loads((out / "network" / "settings.json").read_text())["stride"] == 6
     assert len(s["reconstructions"]) == 2
     for rec in s["reconstructions"]:
         # the reconstruction beats the flat baseline against the true surface

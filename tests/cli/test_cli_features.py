@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 from click.testing import CliRunner
 
 from vvn.cli import main
@@ -25,6 +27,20 @@ def test_features_sift_then_cached(tmp_path):
     r = _run("features", d, "-q", "--sift-size", "7", "--no-mirrors")
     assert r.exit_code == 0 and "3 computed, 0 cached, 3 stale removed" in r.output
     assert load_features(d, "m0_v000").settings["settings"]["size"] == 7.0
+
+
+def test_features_default_stride_by_collection_kind(tmp_path):
+    # renders: stride 6 (session 20); photographs and unknown origin: the paper's 8; --stride always wins
+    col = make_toy_collection(2)
+    d = save_collection(replace(col, meta={"source": "procedural"}), tmp_path / "R")
+    r = _run("features", d, "-q", "--no-mirrors")
+    assert r.exit_code == 0 and "2 computed" in r.output and "sift-s6" in r.output, r.output
+    assert load_features(d, "m0_v000").stride == 6
+    r = _run("features", d, "-q", "--no-mirrors", "--stride", "8")
+    assert r.exit_code == 0 and "sift-s8" in r.output and "2 computed" in r.output, r.output
+    p = save_collection(replace(col, meta={"source": "coco"}), tmp_path / "P")
+    r = _run("features", p, "-q", "--no-mirrors")
+    assert r.exit_code == 0 and "sift-s8" in r.output, r.output
 
 
 def test_features_mobilenet_weights(tmp_path):

@@ -265,10 +265,11 @@ def test_eval_recon_writes_the_report(tmp_path):
 
     c = save_collection(make_procedural_collection("chair", 12, seed=2, progress=False), tmp_path / "C")
     out = tmp_path / "R"
-    rep = run_reconstruction_experiment(c, out, BuildSettings(k=4), test_fraction=0.25, workers=1,
+    rep = run_reconstruction_experiment(c, out, BuildSettings(k=4, prior="depth"), test_fraction=0.25, workers=1,
                                         methods=("full", "flat"), max_instances=2, examples=1, progress=False)
     assert json.loads((out / "report.json").read_text())["instances"] == rep["instances"] >= 1
-    # the network's warp prior as built: the depth prior, its surface ("auto" resolved) and the hull's fit
+    # the network's warp prior as built (the depth prior asked for: with "auto" the held-out check
+    # chooses, tests/network/test_prior_choice.py), its surface ("auto" resolved) and the hull's fit
     assert rep["prior"] == "depth" and rep["prior_surface"] in ("hull", "keypoints") and 0 <= rep["hull_hit"] <= 1
     first = next(iter(rep["per_instance"]))
     assert (out / "examples" / first / "reconstruction.ply").exists()

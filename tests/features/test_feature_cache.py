@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from PIL import Image
@@ -11,8 +13,12 @@ from vvn.collection import save_collection
 from vvn.errors import VvnError
 from vvn.features import (
     FeatureConfig,
+    DEFAULT_STRIDE,
+    RENDER_STRIDE,
     cached_config,
+    collection_stride,
     compute_collection_features,
+    default_stride,
     extract_features,
     features_dir,
     load_collection_features,
@@ -147,6 +153,28 @@ def test_mobilenet_and_workers(col_dir, weights, monkeypatch):
     two = load_collection_features(col_dir, "mobilenet", 8)
     for k in one:
         np.testing.assert_array_equal(one[k].descriptors, two[k].descriptors)
+
+
+@pytest.mark.parametrize("source, stride", [("procedural", RENDER_STRIDE), ("cad", RENDER_STRIDE), ("coco", DEFAULT_STRIDE),
+                                            ("pascal", DEFAULT_STRIDE), (None, DEFAULT_STRIDE)])
+def test_default_stride_follows_the_collection_kind(toy_collection, tmp_path, source, stride):
+    # renders get the finer grid (session 20), photographs and collections of unknown origin the paper's 8
+    assert (RENDER_STRIDE, DEFAULT_STRIDE) == (6, 8)
+    meta = {} if source is None else {"source": source}
+    assert collection_stride(meta) == stride
+    d = save_collection(replace(toy_collection, meta=meta), tmp_path / "col")
+    assert default_stride(d) == stride
+    # every stride-less entry point reads and writes that stride's cache
+    out = compute_collection_features(d, mirrors=False, progress=False)
+    assert out == features_dir(d) == d / "features" / f"sift-s{stride}"
+    assert cached_config(d) == make_config("sift", stride)
+    inst = toy_collection.instances[0]
+    f = load_features(d, inst.id)
+    assert f.stride == stride
+    np.testing.assert_array_equal(f.positions, extract_features(inst.image, inst.mask, "sift", stride).positions)
+    assert set(load_collection_features(d)) == {i.id for i in toy_collection.instances}
+    with pytest.raises(VvnError, match="not a collection directory"):
+        default_stride(tmp_path / "nowhere")
 
 
 def test_cached_config_and_from_record(col_dir):

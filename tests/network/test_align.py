@@ -323,6 +323,9 @@ def test_hull_vote_follows_the_collection_source(cad, tmp_path):
     (photos / "manifest.json").write_text(json.dumps(m))
     out = build_network(photos, tmp_path / "pnet", BuildSettings(k=2), progress=False)
     assert load_network(out).settings["prior"]["hull_vote"] == 0.5 and VoteHull.load(out / "hull.npz").threshold == 0.5
+    # the grid step follows the source too (BuildSettings.features None): renders 6, photographs the paper's 8
+    assert load_network(cad["net"]).settings["stride"] == 6 and load_network(out).settings["stride"] == 8
+    assert (cad["train"] / "features" / "sift-s6").is_dir() and (photos / "features" / "sift-s8").is_dir()
     # a vote given is the one used, whatever the source
     from vvn.network.depth_prior import DepthPriorSettings
 

@@ -29,6 +29,8 @@ import click
 __all__ = [
     "LibraryChoice",
     "backend_option",
+    "stride_option",
+    "resolve_stride",
     "learned_options",
     "learned_settings",
     "match_loss_options",
@@ -86,6 +88,24 @@ def backend_option(f: Callable) -> Callable:
 
     return click.option("--backend", type=LibraryChoice("vvn.features.extract", "BACKENDS"), default=DEFAULT_BACKEND,
                         show_default=True, help="Grid features.")(f)
+
+
+def stride_option(f: Callable) -> Callable:
+    """``--stride``: the grid step of the features (pixels of the 150-px frame). Its default, None, is
+    the collection's (:func:`vvn.features.default_stride`: 6 for renders, the paper's 8 for
+    photographs); a command resolves it with :func:`resolve_stride`."""
+    return click.option("--stride", type=click.IntRange(1, 64), default=None,
+                        help="Grid step (px of the 150-px frame) [default: 6 for renders, the paper's 8 for "
+                             "photographs].")(f)
+
+
+def resolve_stride(stride: int | None, collection) -> int:
+    """``--stride`` as given, else the collection's default (:func:`vvn.features.default_stride`)."""
+    if stride is not None:
+        return int(stride)
+    from ..features import default_stride
+
+    return default_stride(collection)
 
 
 def match_loss_options(f: Callable) -> Callable:

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from .common import (LibraryChoice, backend_option, dock_prior_option, emit, json_option, match_loss_options,
+from .common import (LibraryChoice, backend_option, resolve_stride, stride_option, dock_prior_option, emit, json_option, match_loss_options,
                      match_loss_settings, overwrite_option, prior_option, prior_settings, quiet_option,
                      depth_camera_option, depth_transfer_option, learned_depth_option, silhouette_option)
 
@@ -17,6 +17,7 @@ def experiment_options(f):
     """The options every evaluation shares: features, split, network size, workers and docking."""
     for opt in reversed((
         backend_option,
+        stride_option,
         click.option("--weights", type=click.Path(dir_okay=False), default=None, help="MobileNet weights (.tflite)."),
         click.option("--test-fraction", type=click.FloatRange(0, 1, min_open=True, max_open=True), default=0.2,
                      show_default=True),
@@ -70,7 +71,7 @@ def _table(report: dict) -> list[str]:
 @overwrite_option("the report in --out (its training split and network are reused when they match)")
 @json_option
 @quiet_option
-def align_cmd(path, backend, weights, methods, out, test_fraction, seed, k, siftflow_pairs, workers, dock_rule,
+def align_cmd(path, backend, stride, weights, methods, out, test_fraction, seed, k, siftflow_pairs, workers, dock_rule,
               docking_objects, prior, hull_vote, depth_surface, dock_prior, test, keypoints, rename, overwrite, as_json, quiet) -> None:
     """Keypoint-transfer error by viewpoint difference (paper eq. 5) for NN, SIFT flow and VVN.
 
@@ -83,7 +84,7 @@ def align_cmd(path, backend, weights, methods, out, test_fraction, seed, k, sift
     from ..features import make_config
     from ..network.build import BuildSettings
 
-    build = BuildSettings(k=k, features=make_config(backend, weights=weights), **prior_settings(prior, hull_vote, depth_surface))
+    build = BuildSettings(k=k, features=make_config(backend, resolve_stride(stride, path), weights), **prior_settings(prior, hull_vote, depth_surface))
     st = AlignEvalSettings(build=build, methods=tuple(m.strip() for m in methods.split(",") if m.strip()),
                            test_fraction=test_fraction, seed=seed, siftflow_pairs=siftflow_pairs, workers=workers,
                            dock_rule=dock_rule, dock_objects=docking_objects, dock_prior=dock_prior,
@@ -118,7 +119,7 @@ def register(group: click.Group) -> None:
 @overwrite_option("the report in --out (its training split and network are reused when they match)")
 @json_option
 @quiet_option
-def recon_cmd(path, backend, weights, out, methods, test_fraction, seed, k, max_instances, workers, docking_objects,
+def recon_cmd(path, backend, stride, weights, out, methods, test_fraction, seed, k, max_instances, workers, docking_objects,
               prior, hull_vote, depth_surface, dock_prior, test, pose, robust_scale, match_quantile, silhouette, depth_transfer,
               learned_depth, learned_depth_mirror, depth_camera, overwrite, as_json, quiet) -> None:
     """Shape error of single-image reconstructions against the true surface, with the ablations.
@@ -136,7 +137,7 @@ def recon_cmd(path, backend, weights, out, methods, test_fraction, seed, k, max_
     from ..reconstruct import ReconstructionSettings
 
     out = out or f"{Path(path).resolve()}.eval-recon-{backend}" + (f"-test-{Path(test).name}" if test else "")
-    build = BuildSettings(k=k, features=make_config(backend, weights=weights), **prior_settings(prior, hull_vote, depth_surface))
+    build = BuildSettings(k=k, features=make_config(backend, resolve_stride(stride, path), weights), **prior_settings(prior, hull_vote, depth_surface))
     rep = run_reconstruction_experiment(path, out, build, test_fraction=test_fraction, seed=seed, workers=workers, max_instances=max_instances,
                                         methods=[m.strip() for m in methods.split(",") if m.strip()], test=test,
                                         progress=not quiet, dock_objects=docking_objects, dock_prior=dock_prior,
@@ -183,7 +184,7 @@ def _recon_table(rep: dict) -> list[str]:
 @overwrite_option("dense.json in --out (its training split and network are reused when they match)")
 @json_option
 @quiet_option
-def dense_cmd(path, backend, weights, out, test_fraction, seed, k, max_instances, workers, docking_objects, prior,
+def dense_cmd(path, backend, stride, weights, out, test_fraction, seed, k, max_instances, workers, docking_objects, prior,
               hull_vote, depth_surface, dock_prior, overwrite, as_json, quiet) -> None:
     """Dense correspondence error of the network's matches against truth, by viewpoint difference.
 
@@ -198,7 +199,7 @@ def dense_cmd(path, backend, weights, out, test_fraction, seed, k, max_instances
 
     out = out or f"{Path(path).resolve()}.eval-recon-{backend}"
     check_output(Path(out) / "dense.json", overwrite)
-    build = BuildSettings(k=k, features=make_config(backend, weights=weights), **prior_settings(prior, hull_vote, depth_surface))
+    build = BuildSettings(k=k, features=make_config(backend, resolve_stride(stride, path), weights), **prior_settings(prior, hull_vote, depth_surface))
     rep = run_correspondence_experiment(path, out, build, test_fraction=test_fraction, seed=seed, workers=workers,
                                         max_instances=max_instances, progress=not quiet, dock_objects=docking_objects,
                                         dock_prior=dock_prior)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from .common import LibraryChoice, backend_option, emit, json_option, quiet_option
+from .common import LibraryChoice, backend_option, resolve_stride, stride_option, emit, json_option, quiet_option
 
 __all__ = ["register"]
 
@@ -12,7 +12,7 @@ __all__ = ["register"]
 @click.command("features")
 @click.argument("collection", metavar="DIR", type=click.Path(file_okay=False))
 @backend_option
-@click.option("--stride", type=click.IntRange(1, 64), default=8, show_default=True, help="Grid step (px of the 150-px frame).")
+@stride_option
 @click.option("--weights", type=click.Path(dir_okay=False), default=None,
               help="MobileNetV2 .tflite file (default: $VVN_MOBILENET_WEIGHTS).")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True, help="Worker processes.")
@@ -46,7 +46,7 @@ def features_command(collection, backend, stride, weights, workers, height, sift
         settings["sampling"] = sampling
     if weights is not None and backend != "mobilenet":
         raise click.UsageError("--weights applies to --backend mobilenet only")
-    config = make_config(backend, stride, weights, **settings)
+    config = make_config(backend, resolve_stride(stride, collection), weights, **settings)
     res = update_collection_features(collection, config, mirrors=mirrors, workers=workers, progress=not quiet)
     emit({"path": str(res.path), "computed": len(res.computed), "cached": res.reused, "stale_removed": res.removed},
          as_json, lambda r: [f"{r['path']}: {r['computed']} computed, {r['cached']} cached, {r['stale_removed']} stale removed"])

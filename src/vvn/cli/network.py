@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from .common import (backend_option, emit, json_option, learned_options, learned_settings, prior_option, prior_settings,
+from .common import (backend_option, stride_option, emit, json_option, learned_options, learned_settings, prior_option, prior_settings,
                      quiet_option)
 from ..errors import VvnError
 
@@ -28,7 +28,7 @@ def network_group() -> None:
 @click.option("--alpha-scale", type=click.FloatRange(min=0), default=4.0, show_default=True,
               help="The constant of the default alpha.")
 @backend_option
-@click.option("--stride", type=click.IntRange(1, 64), default=8, show_default=True, help="Grid step (px of the 150-px frame).")
+@stride_option
 @click.option("--weights", type=click.Path(dir_okay=False), default=None, help="MobileNetV2 .tflite file.")
 @learned_options
 @prior_option

@@ -12,12 +12,14 @@ from .cache import (
     FeatureUpdate,
     cached_config,
     compute_collection_features,
+    default_stride,
     features_dir,
     load_collection_features,
     load_features,
     update_collection_features,
 )
-from .extract import BACKENDS, DEFAULT_BACKEND, DEFAULT_STRIDE, FeatureConfig, extract_features, make_config
+from .extract import (BACKENDS, DEFAULT_BACKEND, DEFAULT_STRIDE, RENDER_STRIDE, FeatureConfig, collection_stride,
+                      extract_features, make_config)
 from .grid import GridFeatures, Preprocessed, grid_points, preprocess
 from .learned import LEARNED_FILE, LearnedProjection, LearnedSettings, learn_projection, load_projection
 from .mobilenet import WEIGHTS_ENV, MobileNetSettings
@@ -27,6 +29,7 @@ __all__ = [
     "BACKENDS",
     "DEFAULT_BACKEND",
     "DEFAULT_STRIDE",
+    "RENDER_STRIDE",
     "FeatureConfig",
     "FeatureUpdate",
     "GridFeatures",
@@ -38,6 +41,8 @@ __all__ = [
     "SiftSettings",
     "WEIGHTS_ENV",
     "cached_config",
+    "collection_stride",
+    "default_stride",
     "compute_collection_features",
     "extract_features",
     "features_dir",

@@ -31,11 +31,11 @@ from typing import Any, Iterator
 import numpy as np
 
 from .. import io as vio
-from ..collection import Collection, Instance, load_collection
+from ..collection import Collection, Instance, load_collection, read_manifest
 from ..errors import VvnError
 from ..parallel import process_pool
 from ..progress import bar as progress_bar
-from .extract import DEFAULT_BACKEND, DEFAULT_STRIDE, FeatureConfig, _extract, make_config
+from .extract import DEFAULT_BACKEND, FeatureConfig, _extract, collection_stride, make_config
 from .grid import GridFeatures
 
 __all__ = [
@@ -46,6 +46,7 @@ __all__ = [
     "load_features",
     "load_collection_features",
     "cached_config",
+    "default_stride",
 ]
 
 _SETTINGS_FILE = "settings.json"
@@ -69,8 +70,10 @@ class FeatureUpdate:
     removed: int
 
 
-def features_dir(path: str | os.PathLike, backend: str = DEFAULT_BACKEND, stride: int = DEFAULT_STRIDE) -> Path:
-    """``DIR/features/<backend>-s<stride>``."""
+def features_dir(path: str | os.PathLike, backend: str = DEFAULT_BACKEND, stride: int | None = None) -> Path:
+    """``DIR/features/<backend>-s<stride>`` (``stride`` None: the collection's default, :func:`default_stride`)."""
+    if stride is None:
+        stride = default_stride(path)
     return Path(path) / "features" / f"{backend}-s{int(stride)}"
 
 
@@ -151,7 +154,8 @@ def update_collection_features(
     Parameters
     ----------
     path : collection directory.
-    config : the feature configuration (:func:`vvn.features.make_config`; default: the defaults).
+    config : the feature configuration (:func:`vvn.features.make_config`; default: the defaults at the
+        collection's stride, :func:`default_stride`).
     mirrors : also compute the mirrored copies (ids ``<id>~m``).
     workers : worker processes (1 = in this process). Each builds its own backend once.
     progress : show a progress bar on stderr (only when it is a terminal).
@@ -161,7 +165,7 @@ def update_collection_features(
     FeatureUpdate
     """
     if config is None:
-        config = make_config()
+        config = make_config(stride=default_stride(path))
     if not isinstance(config, FeatureConfig):
         raise TypeError(f"config must be a FeatureConfig (vvn.features.make_config), got {type(config).__name__}")
     if config.learned is not None:
@@ -238,17 +242,26 @@ def compute_collection_features(
     return update_collection_features(path, config, mirrors=mirrors, workers=workers, progress=progress).path
 
 
+def default_stride(path: str | os.PathLike) -> int:
+    """The default grid step for the collection at ``path``: :func:`vvn.features.extract.collection_stride`
+    of its manifest (6 for renders, the paper's 8 for photographs)."""
+    return collection_stride(read_manifest(path).get("meta"))
+
+
 def cached_config(
     path: str | os.PathLike,
     backend: str = DEFAULT_BACKEND,
-    stride: int = DEFAULT_STRIDE,
+    stride: int | None = None,
     weights: str | os.PathLike | None = None,
 ) -> FeatureConfig:
     """The configuration the collection's cached ``backend`` stride-``stride`` features were made with.
 
     The backend's default settings when nothing is cached there (so that a build after
-    ``vvn features DIR --sift-size 7`` reuses those features instead of recomputing them).
+    ``vvn features DIR --sift-size 7`` reuses those features instead of recomputing them). ``stride``
+    None is the collection's default (:func:`default_stride`).
     """
+    if stride is None:
+        stride = default_stride(path)
     fdir = features_dir(path, backend, stride)
     if not (fdir / _SETTINGS_FILE).exists():
         return make_config(backend, stride, weights)
@@ -301,20 +314,26 @@ def _load_one(fpath: Path, iid: str, meta: dict[str, Any], backend: str, stride:
 
 
 def load_features(
-    path: str | os.PathLike, instance_id: str, backend: str = DEFAULT_BACKEND, stride: int = DEFAULT_STRIDE
+    path: str | os.PathLike, instance_id: str, backend: str = DEFAULT_BACKEND, stride: int | None = None
 ) -> GridFeatures:
-    """Cached features of one instance (``instance_id`` may end in ``~m`` for a mirrored copy)."""
+    """Cached features of one instance (``instance_id`` may end in ``~m`` for a mirrored copy; ``stride``
+    None: the collection's default, :func:`default_stride`)."""
     if not instance_id or "/" in instance_id or instance_id.startswith("."):
         raise VvnError(f"bad instance id {instance_id!r}")
+    if stride is None:
+        stride = default_stride(path)
     fdir = features_dir(path, backend, stride)
     meta = _read_settings(fdir, Path(path), backend, int(stride))
     return _load_one(fdir / f"{instance_id}.npz", instance_id, meta, backend, int(stride), Path(path))
 
 
 def load_collection_features(
-    path: str | os.PathLike, backend: str = DEFAULT_BACKEND, stride: int = DEFAULT_STRIDE, ids: list[str] | None = None
+    path: str | os.PathLike, backend: str = DEFAULT_BACKEND, stride: int | None = None, ids: list[str] | None = None
 ) -> dict[str, GridFeatures]:
-    """Cached features of many instances: ``ids`` (default: every cached file), by id."""
+    """Cached features of many instances: ``ids`` (default: every cached file), by id (``stride`` None:
+    the collection's default, :func:`default_stride`)."""
+    if stride is None:
+        stride = default_stride(path)
     fdir = features_dir(path, backend, stride)
     meta = _read_settings(fdir, Path(path), backend, int(stride))
     if ids is None:

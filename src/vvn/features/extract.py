@@ -35,6 +35,8 @@ __all__ = [
     "BACKENDS",
     "DEFAULT_BACKEND",
     "DEFAULT_STRIDE",
+    "RENDER_STRIDE",
+    "collection_stride",
     "FeatureConfig",
     "make_config",
     "extract_features",
@@ -45,11 +47,34 @@ __all__ = [
 BACKENDS = ("sift", "mobilenet")
 #: The default descriptor backend (the paper's SIFT).
 DEFAULT_BACKEND = "sift"
-#: The default grid step of the network, pixels of the resized frame (the paper's 8).
+#: The paper's grid step, pixels of the resized frame: the default for photographs, for collections
+#: of unknown origin and for lone images (:func:`collection_stride`).
 DEFAULT_STRIDE = 8
+#: The grid step for collections of renders (CAD, procedural; session 20, docs/fidelity.md section 2u).
+RENDER_STRIDE = 6
 #: Bumped whenever the descriptors of unchanged settings would change (invalidates caches).
 FORMAT_VERSION = 1
 _SETTINGS = {"sift": SiftSettings, "mobilenet": MobileNetSettings}
+
+
+def collection_stride(meta: Any) -> int:
+    """The default grid step for a collection (its manifest's ``meta``): :data:`RENDER_STRIDE` for
+    renders (:func:`vvn.collection.is_rendered`), :data:`DEFAULT_STRIDE` (the paper's 8) otherwise.
+
+    Why two (session 20, docs/fidelity.md section 2u): a finer grid covers more of a rendered
+    object's surface, and the reconstructions' Chamfer fell on every CAD tuning split at stride 6
+    (chairs -3% to -12%, sofas and cars 0% to -4%; the training models of the acceptance sets, split
+    again by model) and then on every acceptance set; on the tuning split of the car photos'
+    training images (no test photo) keypoint transfer was worse in every viewpoint bin at stride 6
+    (mean 31.7 px against 28.0), so photographs keep the paper's 8. An explicit stride (``vvn
+    network build --stride``, :func:`make_config`) always wins.
+
+    >>> collection_stride({"source": "cad"}), collection_stride({"source": "coco"}), collection_stride(None)
+    (6, 8, 8)
+    """
+    from ..collection import is_rendered
+
+    return RENDER_STRIDE if is_rendered(meta) else DEFAULT_STRIDE
 
 
 @dataclass(frozen=True)
