@@ -338,3 +338,18 @@ def test_debug_shows_the_traceback(tmp_path):
 ])
 def test_usage_errors_are_one_line(args, words):
     one_error_line(run(*args), *words)
+
+
+def test_a_reader_that_goes_away_ends_the_command_quietly(tmp_path):
+    """`vvn ... | head`: when stdout's reader has closed the pipe, the command stops with the shell's
+    broken-pipe status (141) and says nothing: no "vvn: error", no traceback."""
+    import subprocess
+    import sys
+
+    p = subprocess.Popen([sys.executable, "-m", "vvn", "collection", "make", "procedural", "car", "--instances", "12",
+                          "--out", str(tmp_path / "C"), "-q"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    p.stdout.close()  # the reader is gone before the command prints its summary
+    err = p.stderr.read().decode()
+    assert p.wait(timeout=300) == 141, err
+    assert "error" not in err and "Traceback" not in err, err
+    assert (tmp_path / "C" / "manifest.json").exists()  # the work itself was done and kept

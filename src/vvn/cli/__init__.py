@@ -13,6 +13,7 @@ traceback of any error instead. An unexpected exception (a bug) is one line too,
 from __future__ import annotations
 
 import importlib
+import io
 import os
 import sys
 
@@ -34,6 +35,15 @@ def _one_line(text: str) -> str:
 def _fail(message: str, code: int) -> None:
     click.echo(f"vvn: error: {_one_line(message)}", err=True)
     sys.exit(code)
+
+
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null, so that the interpreter's last flush does not fail again."""
+    try:
+        fd = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(fd, sys.stdout.fileno())
+    except (OSError, ValueError, AttributeError, io.UnsupportedOperation):
+        pass  # no real file descriptor (an in-process runner): nothing to flush there
 
 
 class _Group(click.Group):
@@ -61,6 +71,9 @@ class _Group(click.Group):
                 raise
             if isinstance(exc, VvnError):
                 _fail(str(exc), 2)
+            if isinstance(exc, BrokenPipeError):  # the reader went away (`vvn ... | head`): stop quietly
+                _silence_stdout()
+                sys.exit(141)  # 128 + SIGPIPE, as a shell reports a process its pipe ended
             if isinstance(exc, OSError):  # permission, read-only, disk full... not caught nearer
                 _fail(str(user_error(exc)), 2)
             _fail(f"internal error: {type(exc).__name__}: {exc} (rerun with `vvn --debug` for the traceback)", 1)
