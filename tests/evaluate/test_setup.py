@@ -21,6 +21,17 @@ def test_prepare_network_refuses_a_different_split(tmp_path):
     assert again.split == prep.split
     with pytest.raises(VvnError, match="another split"):
         prepare_network(c, tmp_path / "R", BuildSettings(k=4), workers=1, seed=1, test_fraction=0.25, progress=False)
+    # a network of other settings (another --stride, --k, ...) is refused naming the evaluation's
+    # --overwrite, and rebuilt in place when overwrite is given; the split is kept
+    with pytest.raises(VvnError, match="other settings.*rerun with --overwrite"):
+        prepare_network(c, tmp_path / "R", BuildSettings(k=3), workers=1, seed=0, test_fraction=0.25, progress=False)
+    from vvn.network.model import read_network_settings
+
+    assert read_network_settings(prep.net_dir)["k"] == 4
+    rebuilt = prepare_network(c, tmp_path / "R", BuildSettings(k=3), workers=1, seed=0, test_fraction=0.25,
+                              progress=False, overwrite=True)
+    assert rebuilt.net_dir == prep.net_dir and read_network_settings(rebuilt.net_dir)["k"] == 3
+    assert rebuilt.split == prep.split
 
 
 def test_require_truth(tmp_path):

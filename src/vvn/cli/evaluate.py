@@ -68,7 +68,8 @@ def _table(report: dict) -> list[str]:
 @click.option("--keypoints", default=None, metavar="NAMES", help="Score only these comma-separated keypoint names.")
 @click.option("--rename", default=None, metavar="OLD=NEW,...",
               help="Rename TEST's keypoints to DIR's names first (applied at once: a=b,b=a swaps two).")
-@overwrite_option("the report in --out (its training split and network are reused when they match)")
+@overwrite_option("the report in --out, and its network when built with other settings (the training split and "
+                  "network are reused when they match)")
 @json_option
 @quiet_option
 def align_cmd(path, backend, stride, weights, methods, out, test_fraction, seed, k, siftflow_pairs, workers, dock_rule,
@@ -116,7 +117,8 @@ def register(group: click.Group) -> None:
 @depth_transfer_option
 @learned_depth_option
 @depth_camera_option
-@overwrite_option("the report in --out (its training split and network are reused when they match)")
+@overwrite_option("the report in --out, and its network when built with other settings (the training split and "
+                  "network are reused when they match)")
 @json_option
 @quiet_option
 def recon_cmd(path, backend, stride, weights, out, methods, test_fraction, seed, k, max_instances, workers, docking_objects,
@@ -181,7 +183,8 @@ def _recon_table(rep: dict) -> list[str]:
 @click.option("--out", "out", type=click.Path(file_okay=False), default=None,
               help="Report folder [default: DIR.eval-recon-<backend>, shared with eval recon].")
 @click.option("--max-instances", type=click.IntRange(min=1), default=None, help="Score only the first N test objects.")
-@overwrite_option("dense.json in --out (its training split and network are reused when they match)")
+@overwrite_option("dense.json in --out, and its network when built with other settings (the training split and "
+                  "network are reused when they match)")
 @json_option
 @quiet_option
 def dense_cmd(path, backend, stride, weights, out, test_fraction, seed, k, max_instances, workers, docking_objects, prior,
@@ -202,7 +205,7 @@ def dense_cmd(path, backend, stride, weights, out, test_fraction, seed, k, max_i
     build = BuildSettings(k=k, features=make_config(backend, resolve_stride(stride, path), weights), **prior_settings(prior, hull_vote, depth_surface))
     rep = run_correspondence_experiment(path, out, build, test_fraction=test_fraction, seed=seed, workers=workers,
                                         max_instances=max_instances, progress=not quiet, dock_objects=docking_objects,
-                                        dock_prior=dock_prior)
+                                        dock_prior=dock_prior, overwrite=overwrite)
     emit(rep, as_json, lambda r: [*_dense_table(r), f"report in {Path(out) / 'dense.json'}"])
 
 

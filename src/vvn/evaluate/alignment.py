@@ -168,14 +168,16 @@ def evaluate_alignment(
     and example figures to ``out/report.html``): ``bins_deg``, ``methods``
     (one mean error per bin per method, None for an empty bin; the collection is one class), ``pairs``, ``pose_accuracy`` (top1/top2/top4), the split, counts and timings.
     An existing report is refused unless ``overwrite``; the training split and network in ``out``
-    are reused when their settings match. A folder ``out`` made by a failing run is removed again.
+    are reused when their settings match (a network of other settings is rebuilt with ``overwrite``,
+    else refused). A folder ``out`` made by a failing run is removed again.
     """
     vio.check_output(Path(out) / "report.json", overwrite)
     with vio.work_dir(out):
-        return _evaluate_alignment(collection, out, settings, test=test, progress=progress)
+        return _evaluate_alignment(collection, out, settings, test=test, progress=progress, overwrite=overwrite)
 
 
-def _evaluate_alignment(collection, out, settings: AlignEvalSettings, *, test=None, progress: bool) -> dict[str, Any]:
+def _evaluate_alignment(collection, out, settings: AlignEvalSettings, *, test=None, progress: bool,
+                        overwrite: bool = False) -> dict[str, Any]:
     t0 = time.perf_counter()
     cpath = Path(collection)
     out = Path(out)
@@ -183,13 +185,13 @@ def _evaluate_alignment(collection, out, settings: AlignEvalSettings, *, test=No
     test_info: dict[str, Any] = {}
     if test is None:
         prep = prepare_network(cpath, out, st.build, test_fraction=st.test_fraction, seed=st.seed,
-                               workers=st.workers, progress=progress)
+                               workers=st.workers, progress=progress, overwrite=overwrite)
         col, split, train_col, net_dir = prep.collection, prep.split, prep.train, prep.net_dir
         by_id = {i.id: i for i in col.instances}
         test_insts = [by_id[i] for i in split.test]
         bins_from = "truth" if col.has_truth else "estimated cameras"
     else:
-        prep = prepare_full_network(cpath, out, st.build, workers=st.workers, progress=progress)
+        prep = prepare_full_network(cpath, out, st.build, workers=st.workers, progress=progress, overwrite=overwrite)
         col, split, train_col, net_dir = prep.collection, prep.split, prep.train, prep.net_dir
         by_id = {i.id: i for i in col.instances}
         tcol_raw = rename_keypoints(load_collection(test), st.rename)

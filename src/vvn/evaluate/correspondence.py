@@ -366,11 +366,13 @@ def run_correspondence_experiment(
     progress: bool = True,
     dock_objects: int | None = None,
     dock_prior: str | None = None,
+    overwrite: bool = False,
 ) -> dict:
     """``vvn eval dense``: cameras, split by model and training network as in ``vvn eval recon``
     (:func:`vvn.evaluate.setup.prepare_network`, ``build`` a :class:`vvn.network.build.BuildSettings`,
     default the paper's), then :func:`evaluate_correspondence` of every test object docked with its
-    keypoint-estimated camera. The report is written to ``out/dense.json``."""
+    keypoint-estimated camera. The report is written to ``out/dense.json``; a network of other
+    settings in ``out/net`` is rebuilt when ``overwrite``, else refused."""
     from ..io import write_json
     from ..network.build import BuildSettings
     from ..network.model import read_network_settings
@@ -378,7 +380,8 @@ def run_correspondence_experiment(
 
     require_truth(collection, "dense correspondence evaluation")
     prep = prepare_network(collection, out, build if build is not None else BuildSettings(),
-                           test_fraction=test_fraction, seed=seed, workers=workers, progress=progress)
+                           test_fraction=test_fraction, seed=seed, workers=workers, progress=progress,
+                           overwrite=overwrite)
     from ..network.align import Aligner
     from ..network.depth_prior import network_prior_summary
     from ..network.dock import dock_settings

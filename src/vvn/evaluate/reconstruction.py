@@ -60,6 +60,7 @@ Metrics (all lengths divided by the diagonal of the reference surface's bounding
 
 from __future__ import annotations
 
+import functools
 import os
 import sys
 from dataclasses import asdict, dataclass, replace
@@ -573,7 +574,8 @@ def run_reconstruction_experiment(
     method and scored against its true surface. The report is written to ``out/report.json`` and,
     with the first ``examples`` reconstructions (``out/examples/<id>/``), to ``out/report.html``; an
     existing report is refused unless ``overwrite`` (the training split and network in ``out`` are
-    reused when their settings match). A folder ``out`` made by a failing run is removed again.
+    reused when their settings match; a network of other settings is rebuilt with ``overwrite``, else
+    refused). A folder ``out`` made by a failing run is removed again.
     ``dock_objects``, ``dock_prior``: docking objects and prior (default :class:`vvn.network.dock.DockSettings`'s;
     the paper's are 10 and "box"). ``pose``: "estimated" (default, the paper's setting) or "truth" (an
     oracle: every test object docked with its TRUE camera, to measure how much of the error is the
@@ -586,13 +588,14 @@ def run_reconstruction_experiment(
                        "network's: --pose truth needs the test objects in DIR")
     vio.check_output(Path(out) / "report.json", overwrite)
     with vio.work_dir(out):
-        return _run_experiment(collection, out, prepare_network, build, test_fraction, seed, workers, methods,
-                               max_instances, examples, progress, dock_settings(dock_objects, dock_prior), test,
-                               pose, settings)
+        return _run_experiment(collection, out, functools.partial(prepare_network, overwrite=overwrite),
+                               functools.partial(prepare_full_network, overwrite=overwrite), build, test_fraction,
+                               seed, workers, methods, max_instances, examples, progress,
+                               dock_settings(dock_objects, dock_prior), test, pose, settings)
 
 
-def _run_experiment(collection, out, prepare_network, build, test_fraction, seed, workers, methods, max_instances,
-                    examples, progress, dock, test=None, pose="estimated", settings=None) -> dict:
+def _run_experiment(collection, out, prepare_network, prepare_full_network, build, test_fraction, seed, workers, methods,
+                    max_instances, examples, progress, dock, test=None, pose="estimated", settings=None) -> dict:
     if test is None:
         prep = prepare_network(collection, out, build, test_fraction=test_fraction, seed=seed, workers=workers,
                                progress=progress)

@@ -11,7 +11,7 @@ from ..cameras import run_cameras
 from ..collection import Collection, load_collection, read_manifest, save_collection
 from ..errors import VvnError
 from ..io import os_errors
-from ..network.build import BuildSettings, build_network
+from ..network.build import BuildSettings, NetworkMismatch, build_network
 from ..parallel import DEFAULT_WORKERS
 from .protocol import DEFAULT_SPLIT_SEED, DEFAULT_TEST_FRACTION, Split, split_by_source
 
@@ -52,13 +52,16 @@ def prepare_network(
     seed: int = DEFAULT_SPLIT_SEED,
     workers: int = DEFAULT_WORKERS,
     progress: bool = True,
+    overwrite: bool = False,
 ) -> Prepared:
     """Estimate cameras when absent (``vvn cameras``), split by model, build the training network.
 
     The test objects' keypoint cameras come from the same estimation (the paper's setting); the
     true cameras are not used here. Re-running with the same settings reuses ``out/train`` and the
-    network (the build resumes its precompute). ``build.k`` is clipped to the training objects
-    (``2 * instances - 1`` with mirrors).
+    network (the build resumes its precompute); a network of other settings in ``out/net`` (another
+    ``--stride``, ``--k``, prior or features) is rebuilt when ``overwrite`` (the evaluations'
+    ``--overwrite``), else refused. ``build.k`` is clipped to the training objects (``2 * instances
+    - 1`` with mirrors).
     """
 
     cpath = Path(collection)
@@ -88,8 +91,22 @@ def prepare_network(
     else:
         save_collection(train, train_dir)
     build = replace(build, k=min(build.k, 2 * len(train_ids) - 1))
-    net_dir = build_network(train_dir, out / "net", build, workers=workers, progress=progress)
+    net_dir = _build_or_rebuild(train_dir, out / "net", build, workers, progress, overwrite)
     return Prepared(col, split, train, Path(net_dir))
+
+
+def _build_or_rebuild(train_dir: Path, net: Path, build: BuildSettings, workers: int, progress: bool,
+                      overwrite: bool) -> Path:
+    """The build, reusing a network of the same settings; one of other settings is rebuilt only when
+    ``overwrite``, else refused naming the evaluation's own ``--overwrite``."""
+    try:
+        return build_network(train_dir, net, build, workers=workers, progress=progress)
+    except NetworkMismatch:
+        if not overwrite:
+            raise VvnError(f"{net}: holds a network built with other settings or for another collection state "
+                           "(another --stride, --k, --prior or features?); rerun with --overwrite to rebuild it, "
+                           "or use another --out") from None
+        return build_network(train_dir, net, build, workers=workers, progress=progress, overwrite=True)
 
 
 def prepare_full_network(
@@ -99,6 +116,7 @@ def prepare_full_network(
     *,
     workers: int = DEFAULT_WORKERS,
     progress: bool = True,
+    overwrite: bool = False,
 ) -> Prepared:
     """The network on a WHOLE training collection (``--test`` evaluations: the test objects come from
     another collection). Cameras are estimated when absent; the network goes to ``out/net``."""
@@ -118,5 +136,5 @@ def prepare_full_network(
         raise VvnError(f"{cpath}: fewer than 2 training instances with a camera")
     split = Split(ids, [], sorted({i.source_id for i in col.instances if i.camera is not None}), [])
     build = replace(build, k=min(build.k, 2 * len(ids) - 1))
-    net_dir = build_network(cpath, out / "net", build, workers=workers, progress=progress)
+    net_dir = _build_or_rebuild(cpath, out / "net", build, workers, progress, overwrite)
     return Prepared(col, split, col, Path(net_dir))

@@ -60,11 +60,17 @@ from .precompute import precompute_table
 
 __all__ = [
     "BuildSettings",
+    "NetworkMismatch",
     "build_graph",
     "collection_objects",
     "build_network",
     "precompute_network",
 ]
+
+
+class NetworkMismatch(VvnError):
+    """``out`` already holds a network of another collection state or other settings (and the build
+    was not asked to overwrite it)."""
 
 
 @dataclass(frozen=True)
@@ -547,8 +553,8 @@ def build_network(
     if out.exists() and not overwrite and (out / "settings.json").exists():
         old = read_network_settings(out)
         if _settings_key(json.loads(json.dumps(old))) != json.loads(json.dumps(key)) and not _auto_keeps_hull(old, key, out):
-            raise VvnError(f"{out}: holds a network of another collection state or other settings "
-                           "(use --overwrite to replace it)")
+            raise NetworkMismatch(f"{out}: holds a network of another collection state or other settings "
+                                  "(use --overwrite to replace it)")
         reuse = True
         if prior_rec is not None and old.get("prior_choice") != prior_rec:  # made again by today's rule
             try:
