@@ -60,7 +60,6 @@ Metrics (all lengths divided by the diagonal of the reference surface's bounding
 
 from __future__ import annotations
 
-import functools
 import os
 import sys
 from dataclasses import asdict, dataclass, replace
@@ -588,20 +587,18 @@ def run_reconstruction_experiment(
                        "network's: --pose truth needs the test objects in DIR")
     vio.check_output(Path(out) / "report.json", overwrite)
     with vio.work_dir(out):
-        return _run_experiment(collection, out, functools.partial(prepare_network, overwrite=overwrite),
-                               functools.partial(prepare_full_network, overwrite=overwrite), build, test_fraction,
-                               seed, workers, methods, max_instances, examples, progress,
-                               dock_settings(dock_objects, dock_prior), test, pose, settings)
+        return _run_experiment(collection, out, build, test_fraction, seed, workers, methods, max_instances, examples,
+                               progress, dock_settings(dock_objects, dock_prior), test, pose, settings, overwrite)
 
 
-def _run_experiment(collection, out, prepare_network, prepare_full_network, build, test_fraction, seed, workers, methods,
-                    max_instances, examples, progress, dock, test=None, pose="estimated", settings=None) -> dict:
+def _run_experiment(collection, out, build, test_fraction, seed, workers, methods, max_instances, examples, progress,
+                    dock, test=None, pose="estimated", settings=None, overwrite=False) -> dict:
     if test is None:
         prep = prepare_network(collection, out, build, test_fraction=test_fraction, seed=seed, workers=workers,
-                               progress=progress)
+                               progress=progress, overwrite=overwrite)
         tcol, split = prep.collection, prep.split
     else:
-        prep = prepare_full_network(collection, out, build, workers=workers, progress=progress)
+        prep = prepare_full_network(collection, out, build, workers=workers, progress=progress, overwrite=overwrite)
         traw = load_collection(test)
         tcol = remap_keypoints(traw, prep.collection.keypoint_names)
         cams = cameras_in_frame(tcol, training_shape(prep.collection, seed=seed))["cameras"]

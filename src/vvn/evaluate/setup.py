@@ -119,7 +119,8 @@ def prepare_full_network(
     overwrite: bool = False,
 ) -> Prepared:
     """The network on a WHOLE training collection (``--test`` evaluations: the test objects come from
-    another collection). Cameras are estimated when absent; the network goes to ``out/net``."""
+    another collection). Cameras are estimated when absent; the network goes to ``out/net`` (one of
+    other settings there is rebuilt when ``overwrite``, else refused, as in :func:`prepare_network`)."""
     cpath = Path(collection)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
