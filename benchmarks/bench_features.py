@@ -1,4 +1,4 @@
-"""Benchmark: dense grid features per instance (targets: sift <= 40 ms, mobilenet <= 60 ms at stride 8).
+"""Benchmark: dense grid features per instance (targets: sift <= 40 ms, mobilenet <= 60 ms at strides 6 and 8).
 
 Run: ``.venv/bin/python benchmarks/bench_features.py [--repeat 5] [--figure matches.png]``
 
@@ -112,7 +112,8 @@ def main() -> None:
             {"id": iid, "image": list(img.shape[:2]), "frame": list(preprocess(img, mask).size)} for iid, img, mask in items
         ],
     }
-    for backend, stride in (("sift", 8), ("mobilenet", 8), ("sift", 2), ("mobilenet", 2)):
+    # stride 6: the default for renders since session 20 (these are renders); 8: the paper's and photographs'
+    for backend, stride in (("sift", 6), ("mobilenet", 6), ("sift", 8), ("mobilenet", 8), ("sift", 2), ("mobilenet", 2)):
         kw = {"weights": WEIGHTS} if backend == "mobilenet" else {}
         per, points = [], []
         for iid, img, mask in items:
@@ -126,7 +127,7 @@ def main() -> None:
             "median_points": int(np.median(points)),
             "descriptor_dim": int(extract_features(items[0][1], items[0][2], backend, stride, **kw).dim),
         }
-        if stride == 8:
+        if stride in (6, 8):
             result[key]["target_ms"] = TARGETS_MS[backend]
             result[key]["meets_target"] = bool(result[key]["median_ms"] <= TARGETS_MS[backend])
     result["machine"]["loadavg_1min_end"] = round(os.getloadavg()[0], 2)
