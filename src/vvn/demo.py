@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Callable
 
@@ -22,6 +22,7 @@ from . import io as vio
 from .errors import VvnError
 from .evaluate.protocol import split_by_source, transfer_error
 from .evaluate.reconstruction import score_reconstruction
+from .features import cached_config
 from .features.extract import DEFAULT_BACKEND
 from .geometry.rotations import rotation_angle_deg
 from .network.align import Aligner
@@ -50,7 +51,9 @@ class DemoSettings:
     test_models : held-out models; reconstructions : how many of them are aligned and reconstructed.
     build : the network build (k, features, warp prior); dock : the docking settings (number of
         objects, prior); reconstruction : the reconstruction settings; workers : precompute
-        processes. The paper's priors:
+        processes. backend : the descriptors when ``build.features`` is None (the default), at the
+        demo collection's stride (:func:`vvn.features.default_stride`: 6 for the cars, 4 for thin
+        classes such as the chair); a ``build.features`` given wins. The paper's priors:
         ``DemoSettings(build=BuildSettings(prior="tps"), dock=DockSettings(prior="box"),
         reconstruction=ReconstructionSettings())``.
 
@@ -72,6 +75,7 @@ class DemoSettings:
     dock: DockSettings = DockSettings()
     reconstruction: ReconstructionSettings = ReconstructionSettings()
     workers: int = DEFAULT_WORKERS
+    backend: str = DEFAULT_BACKEND
 
 
 def run_demo(out: str | os.PathLike, settings: DemoSettings = DemoSettings(), *, overwrite: bool = False,
@@ -112,9 +116,10 @@ def _run(out: Path, st: DemoSettings, log: Callable[[str], None], progress: bool
     tdir = save_collection(train, out / "train", overwrite=True)
     summary["split"] = {"train_instances": len(train), "test_models": split.test_sources}
 
-    backend = st.build.features.backend if st.build.features is not None else DEFAULT_BACKEND
-    log(f"[3/6] network on {len(train)} training images and their mirrors ({backend} features, k={st.build.k})")
-    net_dir = build_network(tdir, out / "network", st.build, workers=st.workers, overwrite=True, progress=progress)
+    build = st.build if st.build.features is not None else replace(st.build, features=cached_config(tdir, st.backend))
+    log(f"[3/6] network on {len(train)} training images and their mirrors ({build.features.backend} features, "
+        f"stride {build.features.stride}, k={build.k})")
+    net_dir = build_network(tdir, out / "network", build, workers=st.workers, overwrite=True, progress=progress)
 
     rec_settings = _install_depth_prior(net_dir, st, summary, log)
     net = load_network(net_dir, mmap=True, edges=True)

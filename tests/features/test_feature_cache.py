@@ -9,23 +9,28 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from vvn.collection import save_collection
+from vvn.collection import read_manifest, save_collection
 from vvn.errors import VvnError
 from vvn.features import (
     FeatureConfig,
     DEFAULT_STRIDE,
     RENDER_STRIDE,
+    THIN_POINTS,
+    THIN_STRIDE,
     cached_config,
     collection_stride,
     compute_collection_features,
     default_stride,
     extract_features,
     features_dir,
+    grid_size,
     load_collection_features,
     load_features,
     make_config,
+    object_points,
     update_collection_features,
 )
+from vvn.sources.procedural import make_procedural_collection
 
 from feature_synth import weights  # noqa: F401 (pytest fixtures)
 
@@ -175,6 +180,37 @@ def test_default_stride_follows_the_collection_kind(toy_collection, tmp_path, so
     assert set(load_collection_features(d)) == {i.id for i in toy_collection.instances}
     with pytest.raises(VvnError, match="not a collection directory"):
         default_stride(tmp_path / "nowhere")
+
+
+def test_thin_renders_get_the_finer_grid(tmp_path):
+    # session 21: renders whose objects hold fewer than THIN_POINTS grid points at stride 6 (chairs)
+    # get stride 4; cars keep 6; photographs keep the paper's 8 whatever their shape
+    assert (THIN_STRIDE, THIN_POINTS) == (4, 300)
+    chairs = make_procedural_collection("chair", 4, seed=3, progress=False)
+    cars = make_procedural_collection("car", 4, seed=3, progress=False)
+    d = save_collection(chairs, tmp_path / "chairs")
+    n = object_points(d)
+    counts = [grid_size(i.mask, RENDER_STRIDE) for i in chairs.instances]
+    assert n == float(np.median(counts)) < THIN_POINTS  # all 4 instances read
+    assert object_points(d, sample=1) == counts[0]
+    assert default_stride(d) == THIN_STRIDE
+    assert compute_collection_features(d, mirrors=False, progress=False) == d / "features" / "sift-s4"
+    assert load_features(d, chairs.instances[0].id).stride == 4
+    c = save_collection(cars, tmp_path / "cars")
+    assert object_points(c) >= THIN_POINTS and default_stride(c) == RENDER_STRIDE
+    p = save_collection(replace(chairs, meta={"source": "pascal"}), tmp_path / "photos")
+    assert default_stride(p) == DEFAULT_STRIDE
+    assert collection_stride({"source": "cad"}, THIN_POINTS - 1) == THIN_STRIDE
+    assert collection_stride({"source": "cad"}, THIN_POINTS) == collection_stride({"source": "cad"}) == RENDER_STRIDE
+    # a rewritten manifest is read again (the count is remembered per manifest, not per path)
+    save_collection(cars, tmp_path / "chairs", overwrite=True)
+    assert default_stride(d) == RENDER_STRIDE
+    # a missing mask is named
+    e = read_manifest(c)["instances"][0]
+    (c / e["mask"]).unlink()
+    (c / "manifest.json").write_text((c / "manifest.json").read_text() + " ")  # a new manifest: counted again
+    with pytest.raises(VvnError, match=e["mask"].split("/")[-1]):
+        default_stride(c)
 
 
 def test_cached_config_and_from_record(col_dir):

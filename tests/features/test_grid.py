@@ -11,7 +11,7 @@ from hypothesis import given, settings, strategies as st
 
 import vvn
 from vvn.errors import VvnError
-from vvn.features import GridFeatures, extract_features, grid_points, make_config, preprocess
+from vvn.features import GridFeatures, extract_features, grid_points, grid_size, make_config, preprocess
 from vvn.features import extract as extract_mod
 from vvn.features import grid as grid_mod
 
@@ -111,6 +111,7 @@ def test_grid_inside_resized_mask_random_shapes(h, w, seed, stride):
     except VvnError:  # a sliver too thin to resize: a user error, fine
         return
     pos = grid_points(pre.mask, stride)
+    assert grid_size(mask, stride) == len(pos)  # the same count from the mask alone
     assert pre.size[0] == 150
     xi, yi = pos[:, 0].astype(int), pos[:, 1].astype(int)
     assert np.all(pre.mask[yi, xi])
@@ -137,6 +138,8 @@ def test_bad_inputs_raise_vvn_error():
     mask[5:30, 5:30] = True
     with pytest.raises(VvnError, match="empty"):
         preprocess(img, np.zeros((40, 40), bool))
+    with pytest.raises(VvnError, match="non-empty"):
+        grid_size(np.zeros((40, 40), bool), 6)
     with pytest.raises(VvnError, match="mask shape"):
         preprocess(img, mask[:30])
     with pytest.raises(VvnError, match="uint8"):

@@ -28,12 +28,9 @@ def demo(out, class_name, instances, seed, backend, learned_depth, depth_camera,
          quiet) -> None:
     """Make a procedural collection, build its network, reconstruct held-out objects, score them."""
     from ..demo import DemoSettings, run_demo
-    from ..features import RENDER_STRIDE, make_config
-    from ..network.build import BuildSettings
     from ..reconstruct import ReconstructionSettings
 
-    st = DemoSettings(class_name=class_name, instances=instances, seed=seed,
-                      build=BuildSettings(features=make_config(backend, RENDER_STRIDE)), workers=workers,  # renders
+    st = DemoSettings(class_name=class_name, instances=instances, seed=seed, backend=backend, workers=workers,
                       reconstruction=ReconstructionSettings(learned_depth=learned_depth, depth_camera=depth_camera))
     summary = run_demo(out, st, overwrite=overwrite, progress=not quiet, log=lambda m: click.echo(m, err=as_json))
     if as_json:

@@ -14,13 +14,14 @@ from .cache import (
     compute_collection_features,
     default_stride,
     features_dir,
+    object_points,
     load_collection_features,
     load_features,
     update_collection_features,
 )
-from .extract import (BACKENDS, DEFAULT_BACKEND, DEFAULT_STRIDE, RENDER_STRIDE, FeatureConfig, collection_stride,
-                      extract_features, make_config)
-from .grid import GridFeatures, Preprocessed, grid_points, preprocess
+from .extract import (BACKENDS, DEFAULT_BACKEND, DEFAULT_STRIDE, RENDER_STRIDE, THIN_POINTS, THIN_STRIDE, FeatureConfig,
+                      collection_stride, extract_features, make_config)
+from .grid import GridFeatures, Preprocessed, grid_points, grid_size, preprocess
 from .learned import LEARNED_FILE, LearnedProjection, LearnedSettings, learn_projection, load_projection
 from .mobilenet import WEIGHTS_ENV, MobileNetSettings
 from .sift import SiftSettings
@@ -30,6 +31,8 @@ __all__ = [
     "DEFAULT_BACKEND",
     "DEFAULT_STRIDE",
     "RENDER_STRIDE",
+    "THIN_POINTS",
+    "THIN_STRIDE",
     "FeatureConfig",
     "FeatureUpdate",
     "GridFeatures",
@@ -47,11 +50,13 @@ __all__ = [
     "extract_features",
     "features_dir",
     "grid_points",
+    "grid_size",
     "learn_projection",
     "load_projection",
     "load_collection_features",
     "load_features",
     "make_config",
+    "object_points",
     "preprocess",
     "update_collection_features",
 ]

@@ -31,12 +31,12 @@ from typing import Any, Iterator
 import numpy as np
 
 from .. import io as vio
-from ..collection import Collection, Instance, load_collection, read_manifest
+from ..collection import Collection, Instance, is_rendered, load_collection, read_image, read_manifest
 from ..errors import VvnError
 from ..parallel import process_pool
 from ..progress import bar as progress_bar
-from .extract import DEFAULT_BACKEND, FeatureConfig, _extract, collection_stride, make_config
-from .grid import GridFeatures
+from .extract import DEFAULT_BACKEND, RENDER_STRIDE, FeatureConfig, _extract, collection_stride, make_config
+from .grid import GridFeatures, grid_size
 
 __all__ = [
     "FeatureUpdate",
@@ -47,6 +47,7 @@ __all__ = [
     "load_collection_features",
     "cached_config",
     "default_stride",
+    "object_points",
 ]
 
 _SETTINGS_FILE = "settings.json"
@@ -242,10 +243,54 @@ def compute_collection_features(
     return update_collection_features(path, config, mirrors=mirrors, workers=workers, progress=progress).path
 
 
+#: Instances whose masks :func:`object_points` reads (evenly spaced over the manifest).
+POINT_SAMPLE = 48
+
+
+def object_points(path: str | os.PathLike, stride: int = RENDER_STRIDE, sample: int = POINT_SAMPLE) -> float | None:
+    """The median number of grid points of step ``stride`` per object of the collection at ``path``,
+    over ``sample`` instances evenly spaced in its manifest (their masks only; all when fewer); None
+    for a collection without instances. Remembered per manifest (path, size and modification time)."""
+    mpath = Path(path) / "manifest.json"
+    try:
+        st = mpath.stat()
+    except OSError:
+        st = None
+    key = (str(Path(path).resolve()), None if st is None else (st.st_size, st.st_mtime_ns), int(stride), int(sample))
+    if key not in _POINTS:
+        _POINTS[key] = _object_points(Path(path), int(stride), int(sample))
+    return _POINTS[key]
+
+
+_POINTS: dict[tuple, float | None] = {}
+
+
+def _object_points(root: Path, stride: int, sample: int) -> float | None:
+    entries = read_manifest(root)["instances"]
+    if not entries:
+        return None
+    picks = np.unique(np.linspace(0, len(entries) - 1, min(len(entries), max(1, sample))).round().astype(int))
+    counts = []
+    for n in picks:
+        e = entries[int(n)]
+        where = f"{root / 'manifest.json'}: instance #{int(n)}"
+        if not isinstance(e, dict) or not isinstance(e.get("mask"), str):
+            raise VvnError(f"{where}: missing or bad 'mask'")
+        mask = read_image(root / e["mask"], "L") > 127
+        if not mask.any():
+            raise VvnError(f"{root / e['mask']}: the mask is empty")
+        counts.append(grid_size(mask, stride))
+    return float(np.median(counts))
+
+
 def default_stride(path: str | os.PathLike) -> int:
     """The default grid step for the collection at ``path``: :func:`vvn.features.extract.collection_stride`
-    of its manifest (6 for renders, the paper's 8 for photographs)."""
-    return collection_stride(read_manifest(path).get("meta"))
+    of its manifest (the paper's 8 for photographs; 6 for renders, 4 for renders of thin objects,
+    whose masks hold few grid points: :func:`object_points`, read only for renders)."""
+    meta = read_manifest(path).get("meta")
+    if not is_rendered(meta):
+        return collection_stride(meta)
+    return collection_stride(meta, object_points(path))
 
 
 def cached_config(

@@ -36,6 +36,8 @@ __all__ = [
     "DEFAULT_BACKEND",
     "DEFAULT_STRIDE",
     "RENDER_STRIDE",
+    "THIN_STRIDE",
+    "THIN_POINTS",
     "collection_stride",
     "FeatureConfig",
     "make_config",
@@ -52,29 +54,46 @@ DEFAULT_BACKEND = "sift"
 DEFAULT_STRIDE = 8
 #: The grid step for collections of renders (CAD, procedural; session 20, docs/fidelity.md section 2u).
 RENDER_STRIDE = 6
+#: The grid step for renders of thin objects, whose objects hold fewer than :data:`THIN_POINTS`
+#: grid points at :data:`RENDER_STRIDE` (chairs, bicycles; session 21, docs/fidelity.md section 2v).
+THIN_STRIDE = 4
+#: Grid points per object (the median over the collection, at :data:`RENDER_STRIDE`) below which a
+#: collection of renders gets :data:`THIN_STRIDE`.
+THIN_POINTS = 300
 #: Bumped whenever the descriptors of unchanged settings would change (invalidates caches).
 FORMAT_VERSION = 1
 _SETTINGS = {"sift": SiftSettings, "mobilenet": MobileNetSettings}
 
 
-def collection_stride(meta: Any) -> int:
-    """The default grid step for a collection (its manifest's ``meta``): :data:`RENDER_STRIDE` for
-    renders (:func:`vvn.collection.is_rendered`), :data:`DEFAULT_STRIDE` (the paper's 8) otherwise.
+def collection_stride(meta: Any, points: float | None = None) -> int:
+    """The default grid step for a collection (its manifest's ``meta``) whose objects hold ``points``
+    grid points at :data:`RENDER_STRIDE` (the median over the collection; None: not known).
 
-    Why two (session 20, docs/fidelity.md section 2u): a finer grid covers more of a rendered
-    object's surface, and the reconstructions' Chamfer fell on every CAD tuning split at stride 6
-    (chairs -3% to -12%, sofas and cars 0% to -4%; the training models of the acceptance sets, split
-    again by model) and then on every acceptance set; on the tuning split of the car photos'
-    training images (no test photo) keypoint transfer was worse in every viewpoint bin at stride 6
-    (mean 31.7 px against 28.0), so photographs keep the paper's 8. An explicit stride (``vvn
-    network build --stride``, :func:`make_config`) always wins.
+    - Photographs and collections of unknown origin: :data:`DEFAULT_STRIDE`, the paper's 8.
+    - Renders (:func:`vvn.collection.is_rendered`): :data:`RENDER_STRIDE` (6), or
+      :data:`THIN_STRIDE` (4) when ``points`` is below :data:`THIN_POINTS`.
+
+    Why (docs/fidelity.md sections 2u and 2v): a finer grid covers more of a rendered object's
+    surface, and the reconstructions' Chamfer fell on every CAD tuning split at stride 6 (chairs -3%
+    to -12%, sofas and cars 0% to -4%; the training models of the acceptance sets, split again by
+    model) and then on every acceptance set; on the tuning split of the car photos' training images
+    (no test photo) keypoint transfer was worse in every viewpoint bin at stride 6 (mean 31.7 px
+    against 28.0), so photographs keep the paper's 8. Stride 4 lowered Chamfer again on every chair
+    tuning split, by 5-9% against stride 6, but costs 2.2 times the grid points. The grid of a chair
+    or a bicycle is sparse (about 170 points per object at stride 6, against 480-840 for cars, sofas,
+    aeroplanes and monitors), so there stride 4 keeps the network smaller than a car's at 6. An
+    explicit stride (``vvn network build --stride``, :func:`make_config`) always wins.
 
     >>> collection_stride({"source": "cad"}), collection_stride({"source": "coco"}), collection_stride(None)
     (6, 8, 8)
+    >>> collection_stride({"source": "cad"}, 170), collection_stride({"source": "coco"}, 170)
+    (4, 8)
     """
     from ..collection import is_rendered
 
-    return RENDER_STRIDE if is_rendered(meta) else DEFAULT_STRIDE
+    if not is_rendered(meta):
+        return DEFAULT_STRIDE
+    return THIN_STRIDE if points is not None and points < THIN_POINTS else RENDER_STRIDE
 
 
 @dataclass(frozen=True)

@@ -38,6 +38,7 @@ __all__ = [
     "Preprocessed",
     "preprocess",
     "grid_points",
+    "grid_size",
     "INTENSITY_RANGE",
     "DEFAULT_HEIGHT",
 ]
@@ -173,6 +174,29 @@ def preprocess(image: np.ndarray, mask: np.ndarray, height: int = DEFAULT_HEIGHT
     ((150, 300), 118, 0)
     """
     image, mask = _check_inputs(image, mask)
+    (y0, y1, x0, x1), scale, width, small_mask = _resize_mask(mask, height)
+    height = int(height)
+    grey = image[y0:y1, x0:x1]
+    if grey.ndim == 3:
+        grey = cv2.cvtColor(np.ascontiguousarray(grey), cv2.COLOR_RGB2GRAY)
+    small = cv2.resize(np.ascontiguousarray(grey), None, fx=scale, fy=scale, interpolation=_interpolation(scale))
+    if small.shape != (height, width):  # float rounding of box * scale; never seen, but be exact
+        raise RuntimeError(f"resize produced {small.shape}, expected {(height, width)}")
+    lo, hi = INTENSITY_RANGE
+    out = np.rint(lo + small.astype(np.float32) * ((hi - lo) / 255.0))
+    out = np.clip(out, lo, hi).astype(np.uint8)
+    out[~small_mask] = 0
+    offset = np.array([x0 - 0.5 + 0.5 / scale, y0 - 0.5 + 0.5 / scale], dtype=np.float64)
+    return Preprocessed(image=out, mask=small_mask, scale=float(scale), offset=offset)
+
+
+def _interpolation(scale: float) -> int:
+    return cv2.INTER_AREA if scale < 1.0 else cv2.INTER_LINEAR
+
+
+def _resize_mask(mask: np.ndarray, height: int) -> tuple[tuple[int, int, int, int], float, int, np.ndarray]:
+    """The mask's box (y0, y1, x0, x1), the scale, the resized width and the resized (height, W') bool
+    mask of :func:`preprocess` (``mask`` a non-empty (H, W) bool)."""
     height = int(height)
     if height < 16:
         raise VvnError(f"height setting must be >= 16 pixels, got {height}")
@@ -184,24 +208,27 @@ def preprocess(image: np.ndarray, mask: np.ndarray, height: int = DEFAULT_HEIGHT
     width = int(round(box_w * scale))
     if width < 1:
         raise VvnError(f"mask box {box_h}x{box_w} px is too thin to resize to {height} px tall")
-    grey = image[y0:y1, x0:x1]
-    if grey.ndim == 3:
-        grey = cv2.cvtColor(np.ascontiguousarray(grey), cv2.COLOR_RGB2GRAY)
     crop_mask = mask[y0:y1, x0:x1].astype(np.float32)
-    interp = cv2.INTER_AREA if scale < 1.0 else cv2.INTER_LINEAR
     # dsize=None with fx = fy = scale: OpenCV then uses exactly this factor in both axes for its
     # coordinate map src = (dst + 0.5) / scale - 0.5 (an explicit dsize would make the x factor
     # width / box_w, slightly anisotropic) and sizes the output round(box * scale).
-    small = cv2.resize(np.ascontiguousarray(grey), None, fx=scale, fy=scale, interpolation=interp)
-    small_mask = cv2.resize(crop_mask, None, fx=scale, fy=scale, interpolation=interp) >= 0.5
-    if small.shape != (height, width):  # float rounding of box * scale; never seen, but be exact
-        raise RuntimeError(f"resize produced {small.shape}, expected {(height, width)}")
-    lo, hi = INTENSITY_RANGE
-    out = np.rint(lo + small.astype(np.float32) * ((hi - lo) / 255.0))
-    out = np.clip(out, lo, hi).astype(np.uint8)
-    out[~small_mask] = 0
-    offset = np.array([x0 - 0.5 + 0.5 / scale, y0 - 0.5 + 0.5 / scale], dtype=np.float64)
-    return Preprocessed(image=out, mask=small_mask, scale=float(scale), offset=offset)
+    small_mask = cv2.resize(crop_mask, None, fx=scale, fy=scale, interpolation=_interpolation(scale)) >= 0.5
+    return (y0, y1, x0, x1), float(scale), width, small_mask
+
+
+def grid_size(mask: np.ndarray, stride: int, height: int = DEFAULT_HEIGHT) -> int:
+    """How many grid points of step ``stride`` the object of ``mask`` ((H, W) bool, not empty) has once
+    preprocessed to ``height`` px tall: ``len(grid_points(preprocess(image, mask, height).mask, stride))``
+    without the image.
+
+    >>> m = np.zeros((40, 60), bool); m[10:30, 5:45] = True
+    >>> grid_size(m, 6), grid_size(m, 8)
+    (1250, 703)
+    """
+    mask = np.asarray(mask, dtype=bool)
+    if mask.ndim != 2 or not mask.any():
+        raise VvnError(f"mask must be a non-empty (H, W) array, got shape {mask.shape}")
+    return int(len(grid_points(_resize_mask(mask, height)[3], stride)))
 
 
 def grid_points(mask: np.ndarray, stride: int) -> np.ndarray:
