@@ -78,10 +78,11 @@ def collection_stride(meta: Any, points: float | None = None) -> int:
     to -12%, sofas and cars 0% to -4%; the training models of the acceptance sets, split again by
     model) and then on every acceptance set; on the tuning split of the car photos' training images
     (no test photo) keypoint transfer was worse in every viewpoint bin at stride 6 (mean 31.7 px
-    against 28.0), so photographs keep the paper's 8. Stride 4 lowered Chamfer again on every chair
-    tuning split, by 5-9% against stride 6, but costs 2.2 times the grid points. The grid of a chair
+    against 28.0), so photographs keep the paper's 8. Stride 4 lowered Chamfer again, against stride
+    6, on all six tuning sets of thin objects (three CAD chair splits, two procedural chair sets, the
+    CAD bicycle: -2% to -12%), but costs 2.2 times the grid points. The grid of a chair
     or a bicycle is sparse (about 170 points per object at stride 6, against 480-840 for cars, sofas,
-    aeroplanes and monitors), so there stride 4 keeps the network smaller than a car's at 6. An
+    aeroplanes and monitors), so there stride 4 keeps each object's grid smaller than a car's at 6. An
     explicit stride (``vvn network build --stride``, :func:`make_config`) always wins.
 
     >>> collection_stride({"source": "cad"}), collection_stride({"source": "coco"}), collection_stride(None)
