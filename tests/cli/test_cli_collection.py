@@ -23,6 +23,19 @@ def test_info_json(tmp_path):
     s = json.loads(r.output)
     assert s["class"] == "toy" and s["instances"] == 4 and s["models"] == 2
     assert s["keypoint_names"][0] == "left_a" and s["has_truth"] is True and s["has_cameras"] is False
+    assert s["grid"] == {"stride": 8, "kind": "photographs or unknown origin", "points_per_object": None}
+
+
+def test_info_names_the_default_grid(tmp_path):
+    # renders: the median grid points per object at stride 6 choose 6 or, for thin objects, 4
+    from vvn.sources.procedural import make_procedural_collection
+
+    for cls, stride in (("car", 6), ("chair", 4)):
+        out = save_collection(make_procedural_collection(cls, 3, seed=1, progress=False), tmp_path / cls)
+        g = json.loads(_run("collection", "info", out, "--json").output)["grid"]
+        assert g["stride"] == stride and g["kind"] == "renders" and (g["points_per_object"] < 300) == (cls == "chair")
+        r = _run("collection", "info", out)
+        assert f"grid: every {stride} px by default (renders; {g['points_per_object']:.0f} grid points per object" in r.output
 
 
 def test_show_writes_a_contact_sheet(tmp_path):

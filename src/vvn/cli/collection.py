@@ -129,11 +129,17 @@ def make_coco(annotations: str, images: str, class_name: str, margin: float, max
 
 
 def collection_summary(path: str) -> dict:
-    """Summary dict of a collection (class, counts, keypoint names, truth, cameras)."""
-    from ..collection import read_manifest
+    """Summary dict of a collection (class, counts, keypoint names, truth, cameras, the default grid
+    step: ``stride``, and for renders ``points_per_object``, the median grid points per object at
+    :data:`vvn.features.RENDER_STRIDE` that chooses between it and :data:`vvn.features.THIN_STRIDE`)."""
+    from ..collection import is_rendered, read_manifest
+    from ..features import RENDER_STRIDE, default_stride, object_points
 
     m = read_manifest(path)
     inst = m["instances"]
+    rendered = is_rendered(m.get("meta"))
+    grid = {"stride": default_stride(path), "kind": "renders" if rendered else "photographs or unknown origin",
+            "points_per_object": object_points(path, RENDER_STRIDE) if rendered else None}
     return {
         "class": m["class"],
         "instances": len(inst),
@@ -144,7 +150,17 @@ def collection_summary(path: str) -> dict:
         "has_cameras": bool(inst) and all(e.get("camera") for e in inst),
         "mean_visible_keypoints": (sum(sum(k is not None for k in e["keypoints"]) for e in inst) / len(inst)) if inst else 0.0,
         "meta": m.get("meta", {}),
+        "grid": grid,
     }
+
+
+def _grid_line(g: dict) -> str:
+    from ..features import RENDER_STRIDE, THIN_POINTS
+
+    if g["points_per_object"] is None:
+        return f"  grid: every {g['stride']} px by default ({g['kind']})"
+    return (f"  grid: every {g['stride']} px by default ({g['kind']}; {g['points_per_object']:.0f} grid points per "
+            f"object at {RENDER_STRIDE} px, finer below {THIN_POINTS})")
 
 
 @collection_group.command("info")
@@ -157,6 +173,7 @@ def info(path: str, as_json: bool) -> None:
         f"  keypoints ({len(s['keypoint_names'])}): {', '.join(s['keypoint_names'])}",
         f"  mean visible keypoints: {s['mean_visible_keypoints']:.1f}",
         f"  truth: {'yes' if s['has_truth'] else 'no'}, cameras: {'yes' if s['has_cameras'] else 'no'}",
+        _grid_line(s["grid"]),
     ])
 
 
