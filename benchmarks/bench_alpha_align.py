@@ -30,7 +30,7 @@ def main() -> None:
     ap.add_argument("--features", default="sift")
     ap.add_argument("--weights", default=None)
     ap.add_argument("--stride", type=int, default=None,
-                    help="grid stride of the features (default: the collection's: 6 for renders, 4 for thin ones, 8 for photographs; 8 before session 20)")
+                    help="grid stride of the features (default: the collection's: 6 for renders, 3 for thin ones, 8 for photographs; 8 before session 20)")
     ap.add_argument("--dock-objects", default="10", help="comma-separated docking-object counts")
     ap.add_argument("--dock-alpha", default="default",
                     help="comma-separated docking prior weights (x the network's alpha); 'default': DockSettings'")

@@ -160,7 +160,7 @@ def main() -> None:
     ap.add_argument("--out", required=True)
     ap.add_argument("--features", default="sift")
     ap.add_argument("--stride", type=int, default=None,
-                    help="grid stride of the features (default: the collection's: 6 for renders, 4 for thin ones, 8 for photographs; 8 before session 20)")
+                    help="grid stride of the features (default: the collection's: 6 for renders, 3 for thin ones, 8 for photographs; 8 before session 20)")
     ap.add_argument("--weights", default=None)
     ap.add_argument("--k", type=int, default=30)
     ap.add_argument("--alpha-scale", type=float, default=None, help="network build: the warp weight's constant")

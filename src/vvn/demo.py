@@ -52,7 +52,7 @@ class DemoSettings:
     build : the network build (k, features, warp prior); dock : the docking settings (number of
         objects, prior); reconstruction : the reconstruction settings; workers : precompute
         processes. backend : the descriptors when ``build.features`` is None (the default), at the
-        demo collection's stride (:func:`vvn.features.default_stride`: 6 for the cars, 4 for thin
+        demo collection's stride (:func:`vvn.features.default_stride`: 6 for the cars, 3 for thin
         classes such as the chair); a ``build.features`` given wins. The paper's priors:
         ``DemoSettings(build=BuildSettings(prior="tps"), dock=DockSettings(prior="box"),
         reconstruction=ReconstructionSettings())``.

@@ -30,7 +30,7 @@ def test_info_names_the_default_grid(tmp_path):
     # renders: the median grid points per object at stride 6 choose 6 or, for thin objects, 4
     from vvn.sources.procedural import make_procedural_collection
 
-    for cls, stride in (("car", 6), ("chair", 4)):
+    for cls, stride in (("car", 6), ("chair", 3)):
         out = save_collection(make_procedural_collection(cls, 3, seed=1, progress=False), tmp_path / cls)
         g = json.loads(_run("collection", "info", out, "--json").output)["grid"]
         assert g["stride"] == stride and g["kind"] == "renders" and (g["points_per_object"] < 300) == (cls == "chair")

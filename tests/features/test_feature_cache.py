@@ -185,7 +185,7 @@ def test_default_stride_follows_the_collection_kind(toy_collection, tmp_path, so
 def test_thin_renders_get_the_finer_grid(tmp_path):
     # session 21: renders whose objects hold fewer than THIN_POINTS grid points at stride 6 (chairs)
     # get stride 4; cars keep 6; photographs keep the paper's 8 whatever their shape
-    assert (THIN_STRIDE, THIN_POINTS) == (4, 300)
+    assert (THIN_STRIDE, THIN_POINTS) == (3, 300)
     chairs = make_procedural_collection("chair", 4, seed=3, progress=False)
     cars = make_procedural_collection("car", 4, seed=3, progress=False)
     d = save_collection(chairs, tmp_path / "chairs")
@@ -194,8 +194,8 @@ def test_thin_renders_get_the_finer_grid(tmp_path):
     assert n == float(np.median(counts)) < THIN_POINTS  # all 4 instances read
     assert object_points(d, sample=1) == counts[0]
     assert default_stride(d) == THIN_STRIDE
-    assert compute_collection_features(d, mirrors=False, progress=False) == d / "features" / "sift-s4"
-    assert load_features(d, chairs.instances[0].id).stride == 4
+    assert compute_collection_features(d, mirrors=False, progress=False) == d / "features" / "sift-s3"
+    assert load_features(d, chairs.instances[0].id).stride == 3
     c = save_collection(cars, tmp_path / "cars")
     assert object_points(c) >= THIN_POINTS and default_stride(c) == RENDER_STRIDE
     p = save_collection(replace(chairs, meta={"source": "pascal"}), tmp_path / "photos")

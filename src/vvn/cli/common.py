@@ -92,11 +92,11 @@ def backend_option(f: Callable) -> Callable:
 
 def stride_option(f: Callable) -> Callable:
     """``--stride``: the grid step of the features (pixels of the 150-px frame). Its default, None, is
-    the collection's (:func:`vvn.features.default_stride`: 6 for renders, 4 for renders of thin
+    the collection's (:func:`vvn.features.default_stride`: 6 for renders, 3 for renders of thin
     objects such as chairs, the paper's 8 for photographs); a command resolves it with
     :func:`resolve_stride`."""
     return click.option("--stride", type=click.IntRange(1, 64), default=None,
-                        help="Grid step (px of the 150-px frame) [default: 6 for renders, 4 for renders of thin "
+                        help="Grid step (px of the 150-px frame) [default: 6 for renders, 3 for renders of thin "
                              "objects (under 300 grid points each at 6), the paper's 8 for photographs].")(f)
 
 

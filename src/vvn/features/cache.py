@@ -285,7 +285,7 @@ def _object_points(root: Path, stride: int, sample: int) -> float | None:
 
 def default_stride(path: str | os.PathLike) -> int:
     """The default grid step for the collection at ``path``: :func:`vvn.features.extract.collection_stride`
-    of its manifest (the paper's 8 for photographs; 6 for renders, 4 for renders of thin objects,
+    of its manifest (the paper's 8 for photographs; 6 for renders, 3 for renders of thin objects,
     whose masks hold few grid points: :func:`object_points`, read only for renders)."""
     meta = read_manifest(path).get("meta")
     if not is_rendered(meta):

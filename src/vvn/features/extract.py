@@ -56,7 +56,7 @@ DEFAULT_STRIDE = 8
 RENDER_STRIDE = 6
 #: The grid step for renders of thin objects, whose objects hold fewer than :data:`THIN_POINTS`
 #: grid points at :data:`RENDER_STRIDE` (chairs, bicycles; session 21, docs/fidelity.md section 2v).
-THIN_STRIDE = 4
+THIN_STRIDE = 3
 #: Grid points per object (the median over the collection, at :data:`RENDER_STRIDE`) below which a
 #: collection of renders gets :data:`THIN_STRIDE`.
 THIN_POINTS = 300
@@ -71,24 +71,26 @@ def collection_stride(meta: Any, points: float | None = None) -> int:
 
     - Photographs and collections of unknown origin: :data:`DEFAULT_STRIDE`, the paper's 8.
     - Renders (:func:`vvn.collection.is_rendered`): :data:`RENDER_STRIDE` (6), or
-      :data:`THIN_STRIDE` (4) when ``points`` is below :data:`THIN_POINTS`.
+      :data:`THIN_STRIDE` (3) when ``points`` is below :data:`THIN_POINTS`.
 
     Why (docs/fidelity.md sections 2u and 2v): a finer grid covers more of a rendered object's
     surface, and the reconstructions' Chamfer fell on every CAD tuning split at stride 6 (chairs -3%
     to -12%, sofas and cars 0% to -4%; the training models of the acceptance sets, split again by
     model) and then on every acceptance set; on the tuning split of the car photos' training images
     (no test photo) keypoint transfer was worse in every viewpoint bin at stride 6 (mean 31.7 px
-    against 28.0), so photographs keep the paper's 8. Stride 4 lowered Chamfer again, against stride
-    6, on all six tuning sets of thin objects (three CAD chair splits, two procedural chair sets, the
-    CAD bicycle: -2% to -12%), but costs 2.2 times the grid points. The grid of a chair
-    or a bicycle is sparse (about 170 points per object at stride 6, against 480-840 for cars, sofas,
-    aeroplanes and monitors), so there stride 4 keeps each object's grid smaller than a car's at 6. An
+    against 28.0), so photographs keep the paper's 8. The grid of a chair or a bicycle is sparse
+    (about 160-180 points per object at stride 6, against 480-840 for cars, sofas, aeroplanes and
+    monitors), and on all six tuning sets of thin objects (three CAD chair splits, two procedural
+    chair sets, the CAD bicycle) Chamfer fell from stride 6 to 4 (-2% to -12%) and again from 4 to
+    3 (-0.4% to -5%). At 3 such an object holds about 680 points, as many as the solid classes at
+    6, so the networks stay within the sizes the renders' default already makes (the CAD chair's
+    about 310k nodes, against 430k for the CAD car at 60 views). An
     explicit stride (``vvn network build --stride``, :func:`make_config`) always wins.
 
     >>> collection_stride({"source": "cad"}), collection_stride({"source": "coco"}), collection_stride(None)
     (6, 8, 8)
     >>> collection_stride({"source": "cad"}, 170), collection_stride({"source": "coco"}, 170)
-    (4, 8)
+    (3, 8)
     """
     from ..collection import is_rendered
 

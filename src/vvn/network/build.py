@@ -85,7 +85,7 @@ class BuildSettings:
     features : the grid features' configuration (:func:`vvn.features.make_config`); None: the one
         the collection's cached default-backend features at its default stride were made with, else
         the defaults at that stride (:func:`vvn.features.cached_config`; the stride is 6 for renders,
-        4 for renders of thin objects and the paper's 8 for photographs,
+        3 for renders of thin objects and the paper's 8 for photographs,
         :func:`vvn.features.collection_stride`).
     median_samples : random node pairs for the median descriptor distance.
     seed : seed of that sample.
