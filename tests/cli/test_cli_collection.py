@@ -27,7 +27,7 @@ def test_info_json(tmp_path):
 
 
 def test_info_names_the_default_grid(tmp_path):
-    # renders: the median grid points per object at stride 6 choose 6 or, for thin objects, 4
+    # renders: the median grid points per object at stride 6 choose 6 or, for thin objects, 3
     from vvn.sources.procedural import make_procedural_collection
 
     for cls, stride in (("car", 6), ("chair", 3)):

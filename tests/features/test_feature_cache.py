@@ -184,7 +184,7 @@ def test_default_stride_follows_the_collection_kind(toy_collection, tmp_path, so
 
 def test_thin_renders_get_the_finer_grid(tmp_path):
     # session 21: renders whose objects hold fewer than THIN_POINTS grid points at stride 6 (chairs)
-    # get stride 4; cars keep 6; photographs keep the paper's 8 whatever their shape
+    # get stride 3; cars keep 6; photographs keep the paper's 8 whatever their shape
     assert (THIN_STRIDE, THIN_POINTS) == (3, 300)
     chairs = make_procedural_collection("chair", 4, seed=3, progress=False)
     cars = make_procedural_collection("car", 4, seed=3, progress=False)
