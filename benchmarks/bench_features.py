@@ -1,10 +1,11 @@
-"""Benchmark: dense grid features per instance (targets: sift <= 40 ms, mobilenet <= 60 ms at strides 6 and 8).
+"""Benchmark: dense grid features per instance (targets: sift <= 40 ms, mobilenet <= 60 ms at strides 6 and 8, and at 3 on thin objects).
 
 Run: ``.venv/bin/python benchmarks/bench_features.py [--repeat 5] [--figure matches.png]``
 
 Instances: renders of the shared PASCAL3D+ car CAD models (5 models x 4 views, 150 px tall, 155-520
 px wide: the width decides how many 224-px tiles the network needs) and one synthetic textured object
-(300 x 450 px, frame 150 x 223). Each instance is extracted ``--repeat`` times after a warm-up (the
+(300 x 450 px, frame 150 x 223); and, at stride 3 (the default for renders of thin objects since
+session 21), renders of the shared chair CAD models (10 models x 2 views). Each instance is extracted ``--repeat`` times after a warm-up (the
 MobileNetV2 interpreter is built once, outside the timing); the per-instance time is the median of its
 repeats and the reported figure is the median over instances. Prints one JSON object.
 
@@ -52,6 +53,13 @@ def _instances():
     img, mask = _synthetic()
     items.append(("synthetic_300x450", img, mask))
     return col, items
+
+
+def _chairs():
+    from vvn.sources.cad import make_cad_collection
+
+    col = make_cad_collection(SHARED / "data" / "pascal3d_cad", "chair", views=2, seed=0, progress=False)
+    return [(i.id, i.image, i.mask) for i in col.instances]
 
 
 def _time(fn, repeat: int) -> float:
@@ -112,22 +120,27 @@ def main() -> None:
             {"id": iid, "image": list(img.shape[:2]), "frame": list(preprocess(img, mask).size)} for iid, img, mask in items
         ],
     }
-    # stride 6: the default for renders since session 20 (these are renders); 8: the paper's and photographs'
-    for backend, stride in (("sift", 6), ("mobilenet", 6), ("sift", 8), ("mobilenet", 8), ("sift", 2), ("mobilenet", 2)):
+    chairs = _chairs()
+    # stride 6: the default for renders since session 20 (these are renders); 8: the paper's and photographs';
+    # 3 on the chairs: the default for renders of thin objects since session 21
+    runs = [(b, st, "", items) for b, st in (("sift", 6), ("mobilenet", 6), ("sift", 8), ("mobilenet", 8), ("sift", 2),
+                                              ("mobilenet", 2))]
+    runs += [(b, 3, "_chair", chairs) for b in ("sift", "mobilenet")]
+    for backend, stride, tag, insts in runs:
         kw = {"weights": WEIGHTS} if backend == "mobilenet" else {}
         per, points = [], []
-        for iid, img, mask in items:
+        for iid, img, mask in insts:
             per.append(_time(lambda: extract_features(img, mask, backend, stride, **kw), args.repeat))
             points.append(len(extract_features(img, mask, backend, stride, **kw)))
-        key = f"{backend}_s{stride}"
+        key = f"{backend}_s{stride}{tag}"
         result[key] = {
             "median_ms": round(1000 * float(np.median(per)), 2),
             "max_ms": round(1000 * float(np.max(per)), 2),
             "min_ms": round(1000 * float(np.min(per)), 2),
             "median_points": int(np.median(points)),
-            "descriptor_dim": int(extract_features(items[0][1], items[0][2], backend, stride, **kw).dim),
+            "descriptor_dim": int(extract_features(insts[0][1], insts[0][2], backend, stride, **kw).dim),
         }
-        if stride in (6, 8):
+        if stride in (6, 8) or tag:
             result[key]["target_ms"] = TARGETS_MS[backend]
             result[key]["meets_target"] = bool(result[key]["median_ms"] <= TARGETS_MS[backend])
     result["machine"]["loadavg_1min_end"] = round(os.getloadavg()[0], 2)
