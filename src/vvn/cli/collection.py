@@ -133,13 +133,14 @@ def collection_summary(path: str) -> dict:
     step: ``stride``, and for renders ``points_per_object``, the median grid points per object at
     :data:`vvn.features.RENDER_STRIDE` that chooses between it and :data:`vvn.features.THIN_STRIDE`)."""
     from ..collection import is_rendered, read_manifest
-    from ..features import RENDER_STRIDE, default_stride, object_points
+    from ..features import RENDER_STRIDE, collection_stride, object_points
 
     m = read_manifest(path)
     inst = m["instances"]
     rendered = is_rendered(m.get("meta"))
-    grid = {"stride": default_stride(path), "kind": "renders" if rendered else "photographs or unknown origin",
-            "points_per_object": object_points(path, RENDER_STRIDE) if rendered else None}
+    points = object_points(path, RENDER_STRIDE) if rendered else None  # as default_stride, on this manifest
+    grid = {"stride": collection_stride(m.get("meta"), points),
+            "kind": "renders" if rendered else "photographs or unknown origin", "points_per_object": points}
     return {
         "class": m["class"],
         "instances": len(inst),
