@@ -179,3 +179,43 @@ def test_the_build_records_the_choice_and_reuses_it(cars, tmp_path, monkeypatch)
     monkeypatch.setattr(pc, "choose_prior", lambda *a, **k: pytest.fail("checked"))
     st2, rec2 = nb.resolve_prior(BuildSettings(prior="depth"), cars / "cars", "car")
     assert st2.prior == "depth" and rec2 is None
+
+
+def test_a_failed_candidate_is_named_and_a_full_disk_stops_the_check(cars, monkeypatch):
+    # a candidate's own failure drops it and the record says why; a failure to write files (session
+    # 22: a full disk failed every fold of both candidates, and the build took the depth prior
+    # silently) is raised instead, so that the build stops with the disk's message
+    import errno
+
+    from vvn import io as vio
+    from vvn.errors import VvnError
+    from vvn.evaluate import reconstruction as er
+    from vvn.network import build as nb
+
+    def fake_eval(col, aligner, split, methods, settings, progress):
+        return {"instances": len(split), "per_instance": {i: {"full": {"chamfer": 0.02}} for i in split}}
+
+    def data_failure(collection, out, settings, **kw):
+        if settings.prior == "tps":
+            raise VvnError("fold too small for a thin-plate spline")
+        Path(out).mkdir(parents=True)
+        return Path(out)
+
+    class FakeAligner:
+        def __init__(self, net_dir, dock):
+            pass
+
+    monkeypatch.setattr(er, "evaluate_reconstruction", fake_eval)
+    monkeypatch.setattr(sys.modules["vvn.network.align"], "Aligner", FakeAligner)
+    monkeypatch.setattr(nb, "build_network", data_failure)
+    ch = pc.choose_prior(cars / "cars", BuildSettings(k=5), progress=False)
+    assert ch.chose == "depth" and ch.chamfer["tps"] is None
+    assert "tps failed (fold too small for a thin-plate spline)" in ch.why
+
+    def disk_full(collection, out, settings, **kw):
+        with vio.os_errors(out):
+            raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(nb, "build_network", disk_full)
+    with pytest.raises(VvnError, match="no space left on device"):
+        pc.choose_prior(cars / "cars", BuildSettings(k=5), progress=False)

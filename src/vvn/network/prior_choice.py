@@ -24,7 +24,10 @@ models only (a network's collection holds no test model):
    job: the same scores, sooner. Every job runs with one BLAS and numba thread.
 3. The candidate with the lowest mean Chamfer / diagonal over all held-out views, scored against the
    held-out models' truth, wins (:class:`PriorChoice`); a tie keeps the earlier candidate (the depth
-   prior first), and a candidate that fails is out (all failing: the depth prior).
+   prior first), and a candidate that fails is out (all failing: the depth prior; the record names
+   each failure). A failure to read or write files (a full disk) is not a candidate's and stops the
+   build with its message: in session 22 a full disk failed every fold of both candidates and the
+   build went on with the depth prior without saying why.
 
 One held-out group is not enough: on the CAD tuning sofa and chair a single one (sofa05, chair08)
 preferred the TPS by 6-7% where the tuning sets' own test models preferred the depth prior by 5%
@@ -165,7 +168,9 @@ def candidate_settings(settings, cand: str, ntrain: int):
 def _fold_job(train_dir: str, net_dir: str, settings, collection: str, test: list[str]) -> dict | str:
     """One candidate of one fold: build its network on ``train_dir`` into ``net_dir`` and reconstruct
     the held-out views ``test`` of ``collection``; {view id: Chamfer / diagonal}, or the error's
-    message when the candidate fails. Runs in a worker process when the check has several."""
+    message when the candidate fails. A failure to read or write files (a full disk, a folder
+    without permission) is not the candidate's: it is raised, and stops the check and the build,
+    instead of dropping the candidate. Runs in a worker process when the check has several."""
     from ..collection import load_collection
     from ..evaluate.reconstruction import evaluate_reconstruction
     from ..reconstruct import ReconstructionSettings
@@ -179,8 +184,18 @@ def _fold_job(train_dir: str, net_dir: str, settings, collection: str, test: lis
                                       Aligner(net, DockSettings(prior="depth")), split=test, methods=("full",),
                                       settings=ReconstructionSettings(), progress=False)
     except VvnError as e:
+        if isinstance(e.__cause__ or e.__context__, OSError):  # the disk or a file, not the candidate
+            raise
         return str(e)
     return {i: float(r["full"]["chamfer"]) for i, r in rep["per_instance"].items()}
+
+
+def _failure(message: str | None, width: int = 120) -> str:
+    """How the check's record names a failed candidate: ``failed (its first error, shortened)``."""
+    if not message:
+        return "failed"
+    one = " ".join(str(message).split())
+    return f"failed ({one if len(one) <= width else one[:width - 3] + '...'})"
 
 
 def choose_prior(collection: str | os.PathLike, settings, *, work_dir: str | os.PathLike | None = None,
@@ -271,7 +286,10 @@ def choose_prior(collection: str | os.PathLike, settings, *, work_dir: str | os.
                         skip.add(cand)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    failed = {c for (_, c), r in got.items() if isinstance(r, str)}
+    failed: dict[str, str] = {}  # candidate -> its first failure's message
+    for (_, c), r in got.items():
+        if isinstance(r, str):
+            failed.setdefault(c, r)
     scores: dict[str, list[float]] = {c: [] for c in cands}  # per held-out view, every candidate
     views = 0
     held_all: list[str] = []
@@ -289,6 +307,6 @@ def choose_prior(collection: str | os.PathLike, settings, *, work_dir: str | os.
     for c in cands:  # the lowest wins; a tie keeps the earlier candidate
         if mean[c] is not None and (mean[chose] is None or mean[c] < mean[chose]):
             chose = c
-    text = ", ".join(f"{k} {'failed' if v is None else f'{v:.4f}'}" for k, v in mean.items())
+    text = ", ".join(f"{k} {_failure(failed.get(k)) if v is None else f'{v:.4f}'}" for k, v in mean.items())
     why = f"{len(groups)} folds of held-out training models ({views} views): mean Chamfer/diag {text}"
     return PriorChoice(chose, mean, sorted(held_all), views, why)
