@@ -93,6 +93,7 @@ VARIANTS = {
     "dock_depth": {"anchor_targets": True, "_prior": "depth"},
     "dock_depth_alpha0.5": {"anchor_targets": True, "_prior": "depth", "_alpha_scale": 0.5},
     "dock_depth_alpha0.25": {"anchor_targets": True, "_prior": "depth", "_alpha_scale": 0.25},
+    "dock_depth_alpha0.125": {"anchor_targets": True, "_prior": "depth", "_alpha_scale": 0.125},
     "dock_depth_alpha1": {"anchor_targets": True, "_prior": "depth", "_alpha_scale": 1.0},
     "dock_depth_alpha2": {"anchor_targets": True, "_prior": "depth", "_alpha_scale": 2.0},
     "dock_depth_objects3": {"anchor_targets": True, "_prior": "depth", "_objects": 3},
@@ -211,6 +212,7 @@ def main() -> None:
         per = [r["full"] for r in rep["per_instance"].values()]
         out["variants"][v] = dict(rep["methods"]["full"], instances=rep["instances"], failures=len(rep["failures"]),
                                   seconds=round(time.perf_counter() - t1, 1), settings=table[v],
+                                  dock_prior=aligner.dock_settings.prior, dock_weight=aligner.dock_settings.weight,
                                   median_depth_scale=float(np.median([r["depth_scale"] for r in per])),
                                   median_rotation_deg=float(np.median([r["rotation_deg"] for r in per])),
                                   per_instance={i: {k: r["full"][k] for k in ("chamfer", "rotation_deg", "depth_scale")}

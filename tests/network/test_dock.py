@@ -204,6 +204,41 @@ def test_auto_docking_prior_follows_the_network():
                                   dock(net, x, d, box, R, DockSettings(objects=3, rule="all", prior="box")).dst)
 
 
+def test_networks_on_the_thin_objects_grid_dock_with_the_lower_weight():
+    # session 22: the depth prior docks with 0.25 alpha on networks of stride 3 or finer (renders of
+    # thin objects), 0.5 elsewhere; the box prior keeps the paper's 1; a given weight always wins
+    from vvn.features import THIN_STRIDE
+    from vvn.network.dock import DEPTH_DOCK_ALPHA_SCALE, THIN_DOCK_ALPHA_SCALE, resolve_dock_settings
+
+    assert (THIN_DOCK_ALPHA_SCALE, DEPTH_DOCK_ALPHA_SCALE, THIN_STRIDE) == (0.25, 0.5, 3)
+    thin = {"prior": {"kind": "depth", "surface": "keypoints"}, "stride": 3}
+    solid = dict(thin, stride=6)
+    tps_auto = {"prior": {"kind": "tps", "auto": True}, "stride": 3}  # TPS edges chosen by the check
+    assert resolve_dock_settings(DockSettings(), thin).weight == 0.25
+    assert resolve_dock_settings(DockSettings(), dict(thin, stride=2)).weight == 0.25
+    assert resolve_dock_settings(DockSettings(), tps_auto).weight == 0.25  # docks with the keypoint lift
+    assert resolve_dock_settings(DockSettings(), solid).weight == 0.5
+    assert resolve_dock_settings(DockSettings(), {"prior": {"kind": "depth"}}).weight == 0.5  # no stride recorded
+    assert resolve_dock_settings(DockSettings(prior="depth"), thin).weight == 0.25
+    assert resolve_dock_settings(DockSettings(prior="box"), thin).weight == 1.0
+    assert resolve_dock_settings(DockSettings(alpha_scale=0.5), thin).weight == 0.5
+    # and dock() uses it: the thin network's docking costs are those of an explicit 0.25
+    objs = _objs_for_auto()
+    from vvn.network.depth_prior import DepthPriorSettings
+
+    net = build_graph(objs, BuildSettings(k=3, prior="depth", depth_prior=DepthPriorSettings(surface="keypoints")),
+                      progress=False)
+    x, d, box = _test_object(dim=16)
+    R = random_rotations(1, 8)[0]
+    net.settings["stride"] = 3
+    a = dock(net, x, d, box, R, DockSettings(objects=3, rule="all"))
+    b = dock(net, x, d, box, R, DockSettings(objects=3, rule="all", alpha_scale=0.25))
+    np.testing.assert_array_equal(a.cost, b.cost)
+    net.settings["stride"] = 6
+    c = dock(net, x, d, box, R, DockSettings(objects=3, rule="all"))
+    assert not np.array_equal(a.cost, c.cost)
+
+
 def _objs_for_auto():
     from net_objects import synthetic_objects
 

@@ -24,7 +24,8 @@ All costs are computed in float64 and floored at :data:`vvn.network.edges.MIN_CO
 With ``DockSettings.prior = "depth"`` (beyond the paper) ``h(x_t)`` is not the box map but the test
 grid lifted to 3D through the class's keypoint shape and vote hull, seen with the test rotation, and
 projected into the docking object (:func:`vvn.network.depth_prior.lift_test_view`), with weight
-``0.5 alpha`` (:data:`DEPTH_DOCK_ALPHA_SCALE`). ``DockSettings(prior="box")`` is the paper's. The
+``0.5 alpha`` (:data:`DEPTH_DOCK_ALPHA_SCALE`; ``0.25 alpha``, :data:`THIN_DOCK_ALPHA_SCALE`, on
+networks of the thin objects' 3-px grid). ``DockSettings(prior="box")`` is the paper's. The
 default ``"auto"`` follows the network: ``"depth"`` on a network built with the depth prior,
 ``"box"`` on one built with the paper's (:func:`resolve_dock_settings`).
 """
@@ -38,6 +39,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from ..errors import VvnError
+from ..features.extract import THIN_STRIDE
 from ..geometry.rotations import pairwise_pose_distance
 from ..geometry.warps import box_affine
 from .depth_prior import network_prior_auto, network_prior_kind
@@ -51,6 +53,11 @@ DOCK_RULES = ("cheapest_incoming", "all")
 DOCK_PRIORS = ("auto", "box", "depth")
 #: The depth docking prior's default weight (x the network's alpha), chosen on the tuning collections.
 DEPTH_DOCK_ALPHA_SCALE = 0.5
+#: Its weight on networks built on the thin objects' grid (stride :data:`vvn.features.THIN_STRIDE`
+#: or finer; session 22, docs/fidelity.md section 2w): on all six tuning sets of thin objects the
+#: reconstructions' Chamfer was 2-10% lower at 0.25 than at 0.5, and the procedural tuning chairs'
+#: keypoint transfer stayed 23-53% below the paper's method in every bin.
+THIN_DOCK_ALPHA_SCALE = 0.25
 
 
 @dataclass(frozen=True)
@@ -68,7 +75,8 @@ class DockSettings:
     alpha_scale : beyond the paper: the docking prior's weight is ``alpha_scale`` times the
         network's alpha (1 = the paper: the network's alpha); lower trusts the descriptors more at
         docking. None (default): 1 with the box prior, :data:`DEPTH_DOCK_ALPHA_SCALE` with the
-        depth prior.
+        depth prior, :data:`THIN_DOCK_ALPHA_SCALE` with the depth prior on a network whose grid is
+        the thin objects' (resolved against the network, :func:`resolve_dock_settings`).
     prior : ``"depth"`` (beyond the paper: the test grid lifted through the class's keypoint shape
         and vote hull seen with the test rotation and projected into each docking object,
         :func:`vvn.network.depth_prior.lift_test_view`), ``"box"`` (the paper: the affine map
@@ -111,11 +119,17 @@ def resolve_dock_settings(settings: DockSettings, net_settings: dict) -> DockSet
     """``settings`` with ``prior="auto"`` replaced by the network's own kind (``net_settings`` is a
     network's ``settings.json``): ``"depth"`` when its edges used the depth prior or when
     ``BuildSettings.prior = "auto"`` chose TPS edges (the keypoint lift then docks: session 16), else
-    ``"box"`` (the paper's TPS network)."""
-    if settings.prior != "auto":
-        return settings
-    depth = network_prior_kind(net_settings) == "depth" or network_prior_auto(net_settings)
-    return replace(settings, prior="depth" if depth else "box")
+    ``"box"`` (the paper's TPS network); and the depth prior's weight left None set to
+    :data:`THIN_DOCK_ALPHA_SCALE` on a network whose grid step is :data:`vvn.features.THIN_STRIDE`
+    or finer (the renders of thin objects: their descriptors should have more say at docking;
+    session 22), else left to :attr:`DockSettings.weight` (0.5)."""
+    if settings.prior == "auto":
+        depth = network_prior_kind(net_settings) == "depth" or network_prior_auto(net_settings)
+        settings = replace(settings, prior="depth" if depth else "box")
+    stride = net_settings.get("stride")
+    if settings.alpha_scale is None and settings.prior == "depth" and stride is not None and stride <= THIN_STRIDE:
+        settings = replace(settings, alpha_scale=THIN_DOCK_ALPHA_SCALE)
+    return settings
 
 
 def dock_settings(objects: int | None = None, prior: str | None = None) -> DockSettings:
