@@ -208,6 +208,7 @@ def test_networks_on_the_thin_objects_grid_dock_with_the_lower_weight():
     # session 22: the depth prior docks with 0.25 alpha on networks of stride 3 or finer (renders of
     # thin objects), 0.5 elsewhere; the box prior keeps the paper's 1; a given weight always wins
     from vvn.features import THIN_STRIDE
+    from vvn.network.depth_prior import DepthPriorSettings
     from vvn.network.dock import DEPTH_DOCK_ALPHA_SCALE, THIN_DOCK_ALPHA_SCALE, resolve_dock_settings
 
     assert (THIN_DOCK_ALPHA_SCALE, DEPTH_DOCK_ALPHA_SCALE, THIN_STRIDE) == (0.25, 0.5, 3)
@@ -224,8 +225,6 @@ def test_networks_on_the_thin_objects_grid_dock_with_the_lower_weight():
     assert resolve_dock_settings(DockSettings(alpha_scale=0.5), thin).weight == 0.5
     # and dock() uses it: the thin network's docking costs are those of an explicit 0.25
     objs = _objs_for_auto()
-    from vvn.network.depth_prior import DepthPriorSettings
-
     net = build_graph(objs, BuildSettings(k=3, prior="depth", depth_prior=DepthPriorSettings(surface="keypoints")),
                       progress=False)
     x, d, box = _test_object(dim=16)
