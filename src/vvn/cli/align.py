@@ -7,7 +7,7 @@ import time
 import click
 import numpy as np
 
-from .common import LibraryChoice, dock_prior_option, emit, json_option, overwrite_option, pose_choice_options
+from .common import LibraryChoice, dock_prior_option, dock_weight_option, emit, json_option, overwrite_option, pose_choice_options
 
 from ..geometry.rotations import parse_viewpoint
 
@@ -34,13 +34,14 @@ __all__ = ["register"]
 @click.option("--dock-rule", type=LibraryChoice("vvn.network.dock", "DOCK_RULES"), default="cheapest_incoming",
               show_default=True, help="Keep only each docking point's cheapest incoming edge, or all edges.")
 @dock_prior_option
+@dock_weight_option
 @click.option("--mirror/--no-mirror", default=True, show_default=True, help="Also align the mirrored test image.")
 @click.option("--out", "out", type=click.Path(dir_okay=False), required=True, help="Output .npz of matches.")
 @click.option("--figure", type=click.Path(dir_okay=False), default=None, help="Also draw the alignment figure (PNG).")
 @overwrite_option("--out / --figure")
 @json_option
 def align_command(net, collection, instance, pose, image, mask, box, viewpoint, hypotheses, choice, docking_objects,
-                  dock_rule, dock_prior, mirror, out, figure, overwrite, as_json):
+                  dock_rule, dock_prior, dock_weight, mirror, out, figure, overwrite, as_json):
     """Align a test object to every object of network NET by network geodesics.
 
     Either --collection DIR --instance I, or --image IMG [--mask MASK] [--box X,Y,W,H]
@@ -63,7 +64,7 @@ def align_command(net, collection, instance, pose, image, mask, box, viewpoint, 
                                "--viewpoint)")
     t0 = time.perf_counter()
     photo_report = None
-    aligner = Aligner(net, DockSettings(objects=docking_objects, rule=dock_rule, prior=dock_prior))
+    aligner = Aligner(net, DockSettings(objects=docking_objects, rule=dock_rule, prior=dock_prior, alpha_scale=dock_weight))
     if by_instance:
         if collection is None or instance is None:
             raise click.UsageError("--collection and --instance go together")
@@ -103,6 +104,8 @@ def align_command(net, collection, instance, pose, image, mask, box, viewpoint, 
         "points": a.num_points,
         "unmatched_points": int(a.unmatched().sum()),
         "mirror": res.mirror is not None,
+        "dock_prior": aligner.dock_settings.prior,
+        "dock_weight": aligner.dock_settings.weight,
         "median_cost": float(np.median(a.cost[finite])) if finite.any() else None,
         "figure": figure,
         "seconds": round(time.perf_counter() - t0, 3),

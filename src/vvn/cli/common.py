@@ -295,6 +295,14 @@ def prior_settings(prior: str, hull_vote: float | None, depth_surface: str = "au
     return {"prior": prior, "depth_prior": DepthPriorSettings(hull_vote=hull_vote, surface=depth_surface)}
 
 
+def dock_weight_option(f: Callable) -> Callable:
+    """``--dock-weight``: the docking prior's weight (:class:`vvn.network.dock.DockSettings` ``alpha_scale``)."""
+    return click.option("--dock-weight", type=click.FloatRange(min=0), default=None, metavar="W",
+                        help="Weight of the docking prior, times the network's alpha (1: the paper's) "
+                             "[default: 1 with the box prior; with the depth prior 0.5, or 0.25 on a network "
+                             "of the thin objects' 3-px grid].")(f)
+
+
 def dock_prior_option(f: Callable) -> Callable:
     """``--dock-prior``: the docking prior (:class:`vvn.network.dock.DockSettings` ``prior``)."""
     return click.option("--dock-prior", type=LibraryChoice("vvn.network.dock", "DOCK_PRIORS"), default="auto",

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from .common import (LibraryChoice, backend_option, resolve_stride, stride_option, dock_prior_option, emit, json_option, match_loss_options,
+from .common import (LibraryChoice, backend_option, resolve_stride, stride_option, dock_prior_option, dock_weight_option, emit, json_option, match_loss_options,
                      match_loss_settings, overwrite_option, prior_option, prior_settings, quiet_option,
                      depth_camera_option, depth_transfer_option, learned_depth_option, silhouette_option)
 
@@ -28,6 +28,7 @@ def experiment_options(f):
                      help="Docking objects nearest in pose (the paper's 10 is a setting)."),
         prior_option,
         dock_prior_option,
+        dock_weight_option,
     )):
         f = opt(f)
     return f
@@ -73,7 +74,8 @@ def _table(report: dict) -> list[str]:
 @json_option
 @quiet_option
 def align_cmd(path, backend, stride, weights, methods, out, test_fraction, seed, k, siftflow_pairs, workers, dock_rule,
-              docking_objects, prior, hull_vote, depth_surface, dock_prior, test, keypoints, rename, overwrite, as_json, quiet) -> None:
+              docking_objects, prior, hull_vote, depth_surface, dock_prior, dock_weight, test, keypoints, rename, overwrite,
+              as_json, quiet) -> None:
     """Keypoint-transfer error by viewpoint difference (paper eq. 5) for NN, SIFT flow and VVN.
 
     DIR is split by model, or, with --test TEST, is the training collection and TEST the test one.
@@ -89,6 +91,7 @@ def align_cmd(path, backend, stride, weights, methods, out, test_fraction, seed,
     st = AlignEvalSettings(build=build, methods=tuple(m.strip() for m in methods.split(",") if m.strip()),
                            test_fraction=test_fraction, seed=seed, siftflow_pairs=siftflow_pairs, workers=workers,
                            dock_rule=dock_rule, dock_objects=docking_objects, dock_prior=dock_prior,
+                           dock_alpha_scale=dock_weight,
                            keypoints=tuple(n.strip() for n in keypoints.split(",") if n.strip()) if keypoints else None,
                            rename=parse_rename(rename))
     out = out or f"{Path(path).resolve()}.eval-align-{backend}" + (f"-test-{Path(test).name}" if test else "")
@@ -122,7 +125,7 @@ def register(group: click.Group) -> None:
 @json_option
 @quiet_option
 def recon_cmd(path, backend, stride, weights, out, methods, test_fraction, seed, k, max_instances, workers, docking_objects,
-              prior, hull_vote, depth_surface, dock_prior, test, pose, robust_scale, match_quantile, silhouette, depth_transfer,
+              prior, hull_vote, depth_surface, dock_prior, dock_weight, test, pose, robust_scale, match_quantile, silhouette, depth_transfer,
               learned_depth, learned_depth_mirror, depth_camera, overwrite, as_json, quiet) -> None:
     """Shape error of single-image reconstructions against the true surface, with the ablations.
 
@@ -143,7 +146,7 @@ def recon_cmd(path, backend, stride, weights, out, methods, test_fraction, seed,
     rep = run_reconstruction_experiment(path, out, build, test_fraction=test_fraction, seed=seed, workers=workers, max_instances=max_instances,
                                         methods=[m.strip() for m in methods.split(",") if m.strip()], test=test,
                                         progress=not quiet, dock_objects=docking_objects, dock_prior=dock_prior,
-                                        overwrite=overwrite, pose=pose,
+                                        dock_weight=dock_weight, overwrite=overwrite, pose=pose,
                                         settings=ReconstructionSettings(silhouette=silhouette, depth_transfer=depth_transfer,
                                                                         learned_depth=learned_depth, learned_depth_mirror=learned_depth_mirror,
                                                                         depth_camera=depth_camera,
@@ -188,7 +191,7 @@ def _recon_table(rep: dict) -> list[str]:
 @json_option
 @quiet_option
 def dense_cmd(path, backend, stride, weights, out, test_fraction, seed, k, max_instances, workers, docking_objects, prior,
-              hull_vote, depth_surface, dock_prior, overwrite, as_json, quiet) -> None:
+              hull_vote, depth_surface, dock_prior, dock_weight, overwrite, as_json, quiet) -> None:
     """Dense correspondence error of the network's matches against truth, by viewpoint difference.
 
     Every grid point of every test object, against a truth correspondence in each network object
@@ -205,7 +208,7 @@ def dense_cmd(path, backend, stride, weights, out, test_fraction, seed, k, max_i
     build = BuildSettings(k=k, features=make_config(backend, resolve_stride(stride, path), weights), **prior_settings(prior, hull_vote, depth_surface))
     rep = run_correspondence_experiment(path, out, build, test_fraction=test_fraction, seed=seed, workers=workers,
                                         max_instances=max_instances, progress=not quiet, dock_objects=docking_objects,
-                                        dock_prior=dock_prior, overwrite=overwrite)
+                                        dock_prior=dock_prior, dock_weight=dock_weight, overwrite=overwrite)
     emit(rep, as_json, lambda r: [*_dense_table(r), f"report in {Path(out) / 'dense.json'}"])
 
 

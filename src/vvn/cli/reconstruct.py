@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from .common import (LibraryChoice, depth_transfer_option, dock_prior_option, emit, json_option, learned_depth_option,
+from .common import (LibraryChoice, depth_transfer_option, dock_prior_option, dock_weight_option, emit, json_option, learned_depth_option,
                      match_loss_options, match_loss_settings, overwrite_option, pose_choice_options, silhouette_option)
 
 from ..geometry.rotations import parse_viewpoint
@@ -22,6 +22,7 @@ __all__ = ["register"]
               help="AZ,EL,THETA of the object in degrees (PASCAL3D+ convention) [default: the network's pose classifier].")
 @pose_choice_options
 @dock_prior_option
+@dock_weight_option
 @click.option("--out", "out", type=click.Path(file_okay=False), required=True, help="Output directory.")
 @click.option("--mirror/--no-mirror", default=True, show_default=True, help="Use the mirrored image as a second view.")
 @click.option("--inliers/--no-inliers", default=True, show_default=True, help="Synthetic inlier extrapolation.")
@@ -38,7 +39,7 @@ __all__ = ["register"]
 @click.option("--ascii-ply", is_flag=True, help="Write the PLY as ASCII instead of binary.")
 @overwrite_option("--out")
 @json_option
-def reconstruct_cmd(net, image_path, mask_path, box, viewpoint, hypotheses, choice, dock_prior, out, mirror, inliers,
+def reconstruct_cmd(net, image_path, mask_path, box, viewpoint, hypotheses, choice, dock_prior, dock_weight, out, mirror, inliers,
                     resampling, snapping, solver, robust_scale, match_quantile, silhouette, depth_transfer, learned_depth,
                     learned_depth_mirror, class_name, ascii_ply, overwrite, as_json):
     """Reconstruct the object in IMAGE using the network NET.
@@ -69,8 +70,8 @@ def reconstruct_cmd(net, image_path, mask_path, box, viewpoint, hypotheses, choi
                                 snapping=None if snapping == "auto" else snapping == "on", silhouette=silhouette,
                                 depth_transfer=depth_transfer, learned_depth=learned_depth, learned_depth_mirror=learned_depth_mirror,
                                 **match_loss_settings(robust_scale, match_quantile))
-    res = run_photo(Aligner(net, DockSettings(prior=dock_prior)), photo, viewpoint=vp, hypotheses=hypotheses, settings=st, class_name=class_name,
-                    choice=choice)
+    aligner = Aligner(net, DockSettings(prior=dock_prior, alpha_scale=dock_weight))
+    res = run_photo(aligner, photo, viewpoint=vp, hypotheses=hypotheses, settings=st, class_name=class_name, choice=choice)
     rec = res.reconstruction
     paths = save_reconstruction(rec, out, image=photo.image, binary_ply=not ascii_ply, overwrite=overwrite)
     report = res.report()
@@ -78,6 +79,7 @@ def reconstruct_cmd(net, image_path, mask_path, box, viewpoint, hypotheses, choi
     paths["mask"] = write_png(Path(out) / "mask.png", photo.mask.astype("uint8") * 255, "L")
     summary = rec.summary()
     summary.update(report)
+    summary["docking"] = {"prior": aligner.dock_settings.prior, "weight": aligner.dock_settings.weight}
     summary["files"] = {k: str(v) for k, v in paths.items()}
     emit(summary, as_json, lambda s: [
         f"reconstructed {s['points']} points ({s['target_points']} from the image, "

@@ -317,6 +317,7 @@ def _evaluate_alignment(collection, out, settings: AlignEvalSettings, *, test=No
         "network": {"objects": net.num_objects, "nodes": net.num_nodes, "k": int(net.settings["k"]),
                     "dock_rule": st.dock_rule, "dock_objects": st.dock_objects,
                     "dock_alpha_scale": st.dock_alpha_scale, "dock_prior": aligner.dock_settings.prior,
+                    "dock_weight": aligner.dock_settings.weight,
                     **network_prior_summary(net.settings)},
         "timings_s": {"cameras_network": round(t_build, 2), "methods": round(t_methods, 2)},
     }

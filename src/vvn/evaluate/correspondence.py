@@ -367,12 +367,16 @@ def run_correspondence_experiment(
     dock_objects: int | None = None,
     dock_prior: str | None = None,
     overwrite: bool = False,
+    dock_weight: float | None = None,
 ) -> dict:
     """``vvn eval dense``: cameras, split by model and training network as in ``vvn eval recon``
     (:func:`vvn.evaluate.setup.prepare_network`, ``build`` a :class:`vvn.network.build.BuildSettings`,
     default the paper's), then :func:`evaluate_correspondence` of every test object docked with its
     keypoint-estimated camera. The report is written to ``out/dense.json``; a network of other
-    settings in ``out/net`` is rebuilt when ``overwrite``, else refused."""
+    settings in ``out/net`` is rebuilt when ``overwrite``, else refused. ``dock_objects``,
+    ``dock_prior``, ``dock_weight``: :class:`vvn.network.dock.DockSettings` ``objects``, ``prior``,
+    ``alpha_scale`` (None: its defaults); the report records the prior and the weight resolved
+    against the network."""
     from ..io import write_json
     from ..network.build import BuildSettings
     from ..network.model import read_network_settings
@@ -386,12 +390,13 @@ def run_correspondence_experiment(
     from ..network.depth_prior import network_prior_summary
     from ..network.dock import dock_settings
 
-    dock = dock_settings(dock_objects, dock_prior)
+    dock = dock_settings(dock_objects, dock_prior, dock_weight)
     aligner = Aligner(prep.net_dir, dock)
     rep = evaluate_correspondence(prep.collection, aligner, prep.split, pose="estimated",
                                   max_instances=max_instances, progress=progress)
     rep["dock_objects"] = dock.objects
     rep["dock_prior"] = aligner.dock_settings.prior  # "auto" resolved against the network
+    rep["dock_weight"] = aligner.dock_settings.weight
     rep.update(network_prior_summary(aligner.network.settings))
     rep["class"] = prep.collection.class_name
     rep["backend"] = read_network_settings(prep.net_dir)["backend"]

@@ -559,6 +559,7 @@ def run_reconstruction_experiment(
     dock_prior: str | None = None,
     pose: str = "estimated",
     settings: ReconstructionSettings | None = None,
+    dock_weight: float | None = None,
 ) -> dict:
     """``vvn eval recon``: the paper's section 5.2 protocol on a collection with truth.
 
@@ -575,8 +576,9 @@ def run_reconstruction_experiment(
     existing report is refused unless ``overwrite`` (the training split and network in ``out`` are
     reused when their settings match; a network of other settings is rebuilt with ``overwrite``, else
     refused). A folder ``out`` made by a failing run is removed again.
-    ``dock_objects``, ``dock_prior``: docking objects and prior (default :class:`vvn.network.dock.DockSettings`'s;
-    the paper's are 10 and "box"). ``pose``: "estimated" (default, the paper's setting) or "truth" (an
+    ``dock_objects``, ``dock_prior``, ``dock_weight``: docking objects, prior and the prior's weight
+    (:class:`vvn.network.dock.DockSettings` ``objects``, ``prior``, ``alpha_scale``; None: its defaults;
+    the paper's are 10, "box" and 1; the report records the prior and weight resolved against the network). ``pose``: "estimated" (default, the paper's setting) or "truth" (an
     oracle: every test object docked with its TRUE camera, to measure how much of the error is the
     camera's; recorded in the report). ``settings``: the base reconstruction settings of every method
     (default :class:`vvn.reconstruct.ReconstructionSettings`).
@@ -588,7 +590,8 @@ def run_reconstruction_experiment(
     vio.check_output(Path(out) / "report.json", overwrite)
     with vio.work_dir(out):
         return _run_experiment(collection, out, build, test_fraction, seed, workers, methods, max_instances, examples,
-                               progress, dock_settings(dock_objects, dock_prior), test, pose, settings, overwrite)
+                               progress, dock_settings(dock_objects, dock_prior, dock_weight), test, pose, settings,
+                               overwrite)
 
 
 def _run_experiment(collection, out, build, test_fraction, seed, workers, methods, max_instances, examples, progress,
@@ -636,6 +639,7 @@ def _run_experiment(collection, out, build, test_fraction, seed, workers, method
     rep["pose"] = pose
     rep["dock_objects"] = dock.objects
     rep["dock_prior"] = aligner.dock_settings.prior  # "auto" resolved against the network
+    rep["dock_weight"] = aligner.dock_settings.weight
     rep.update(network_prior_summary(aligner.network.settings))
     rep["split"] = ({"train_models": prep.split.train_sources, "test_models": prep.split.test_sources} if test is None
                     else {"train_collection": str(collection), "test_collection": str(test),

@@ -132,9 +132,10 @@ def resolve_dock_settings(settings: DockSettings, net_settings: dict) -> DockSet
     return settings
 
 
-def dock_settings(objects: int | None = None, prior: str | None = None) -> DockSettings:
-    """:class:`DockSettings` with the given number of objects and prior, the defaults for None."""
-    kw = {k: v for k, v in (("objects", objects), ("prior", prior)) if v is not None}
+def dock_settings(objects: int | None = None, prior: str | None = None, weight: float | None = None) -> DockSettings:
+    """:class:`DockSettings` with the given number of objects, prior and prior weight (``alpha_scale``),
+    the defaults for None."""
+    kw = {k: v for k, v in (("objects", objects), ("prior", prior), ("alpha_scale", weight)) if v is not None}
     return DockSettings(**kw)
 
 
