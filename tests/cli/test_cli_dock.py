@@ -43,6 +43,10 @@ def test_dock_weight_reaches_the_docking_and_the_reports(cars, tmp_path):
     assert r.exit_code == 0, r.output
     assert json.loads((out / "dense.json").read_text())["dock_weight"] == 2.0
 
+    r = CliRunner().invoke(main, ["network", "info", str(out / "net"), "--json"])
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.output)["docking"] == {"prior": "depth", "weight": DEPTH_DOCK_ALPHA_SCALE, "objects": 5}
+
     inst = next(iter(lower["per_instance"]))
     base = ["align", str(out / "net"), "--collection", str(cars), "--instance", inst, "--json"]
     r = CliRunner().invoke(main, base + ["--out", str(tmp_path / "a.npz")])

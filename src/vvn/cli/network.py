@@ -158,11 +158,15 @@ def learn_depth_command(net, views, epochs, seed, channels, procedural, threads,
 @click.argument("net", metavar="NET", type=click.Path(file_okay=False))
 @json_option
 def info_command(net, as_json):
-    """Print the settings and sizes of network NET."""
+    """Print the settings and sizes of network NET, and how it docks by default (the docking prior
+    and its weight resolved against it; --dock-prior / --dock-weight change them at test time)."""
+    from ..network.dock import DockSettings, resolve_dock_settings
     from ..network.model import read_network_settings
 
     st = read_network_settings(net)
+    dock = resolve_dock_settings(DockSettings(), st)
     st = {k: v for k, v in st.items() if k not in ("keypoint_names", "mirror_pairs", "sha256")}
+    st["docking"] = {"prior": dock.prior, "weight": dock.weight, "objects": dock.objects}
     emit(st, as_json)
 
 
