@@ -43,6 +43,12 @@ def test_dock_weight_reaches_the_docking_and_the_reports(cars, tmp_path):
     assert r.exit_code == 0, r.output
     assert json.loads((out / "dense.json").read_text())["dock_weight"] == 2.0
 
+    r = CliRunner().invoke(main, ["eval", "align", str(cars), "--out", str(out), "--k", "4", "--methods", "vvn",
+                                  "--workers", "1", "-q", "--json", "--dock-weight", "0.25", "--overwrite"])
+    assert r.exit_code == 0, r.output
+    net = json.loads(r.output.strip().splitlines()[-1])["network"]
+    assert (net["dock_prior"], net["dock_weight"]) == ("depth", 0.25)
+
     r = CliRunner().invoke(main, ["network", "info", str(out / "net"), "--json"])
     assert r.exit_code == 0, r.output
     assert json.loads(r.output)["docking"] == {"prior": "depth", "weight": DEPTH_DOCK_ALPHA_SCALE, "objects": 5}
