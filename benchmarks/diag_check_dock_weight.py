@@ -34,7 +34,7 @@ import numpy as np
 
 
 def main() -> None:
-    from vvn.collection import load_collection, save_collection
+    from vvn.collection import load_collection
     from vvn.evaluate.alignment import _network_objects
     from vvn.evaluate.correspondence import evaluate_correspondence
     from vvn.evaluate.protocol import bin_index, bin_means, transfer_error
@@ -44,7 +44,7 @@ def main() -> None:
     from vvn.network.align import Aligner
     from vvn.network.build import BuildSettings, build_network
     from vvn.network.dock import DockSettings
-    from vvn.network.prior_choice import FOLDS, MAX_VIEWS, _link_features, candidate_settings, model_folds
+    from vvn.network.prior_choice import FOLDS, MAX_VIEWS, candidate_settings, fold_collection, model_folds
     from vvn.reconstruct import ReconstructionSettings
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -74,19 +74,16 @@ def main() -> None:
     chamfer = {w: [] for w in weights}
     dense = {w: [] for w in weights}  # (fold summaries)
     kp = {w: ([], []) for w in weights}  # (errors, bins) of every (held-out view, network object) pair
+    by_id = {i.id: i for i in col.instances}
     try:
         for f, held in enumerate(groups):
-            keep = set(held)
-            train = [i for i in col.instances if i.source_id not in keep and i.camera is not None]
-            test = [i.id for i in col.instances if i.source_id in keep and i.camera is not None]
-            if len(test) > a.max_views:
-                test = [test[int(j)] for j in np.linspace(0, len(test) - 1, a.max_views).round().astype(int)]
             inner = tmp / f"fold{f}"
-            save_collection(col.subset(train, split="prior-check"), inner / "train")
-            _link_features(cpath, inner / "train", {i.id for i in train})
+            train, test = fold_collection(col, cpath, held, a.max_views, inner / "train")
+            if not test:
+                continue
             net = build_network(inner / "train", inner / "net", candidate_settings(settings, a.prior, len(train)),
                                 progress=False)
-            by_id = {i.id: i for i in col.instances}
+            views = {}  # held-out view id -> (its grid features, their box): the same at every weight
             for w in weights:
                 aligner = Aligner(net, DockSettings(prior="depth", alpha_scale=w))
                 line = []
@@ -106,9 +103,11 @@ def main() -> None:
                     e, b = [], []
                     for iid in test:
                         inst = by_id[iid]
-                        g = aligner.features(inst.image, inst.mask)
-                        al = aligner.align_features(g.positions, g.descriptors, feature_box(g, inst.mask), inst.camera.R,
-                                                    test_id=iid)
+                        if iid not in views:
+                            g = aligner.features(inst.image, inst.mask)
+                            views[iid] = (g, feature_box(g, inst.mask))
+                        g, box = views[iid]
+                        al = aligner.align_features(g.positions, g.descriptors, box, inst.camera.R, test_id=iid)
                         tk = g.to_resized(inst.keypoints)
                         for oid, r in objs.items():
                             e.append(transfer_error(g.positions, tk, al.location[rows[oid]], r.keypoints))

@@ -53,6 +53,7 @@ import numpy as np
 from ..errors import VvnError
 
 __all__ = ["CANDIDATES", "FOLDS", "HULL", "MAX_VIEWS", "MIN_MODELS", "RULE", "PriorChoice", "candidate_settings", "choose_prior",
+           "fold_collection",
            "model_folds"]
 
 CANDIDATES = ("depth", "tps")
@@ -126,6 +127,26 @@ def model_folds(sources: list[str], folds: int = FOLDS, seed: int = 0) -> list[l
     order = [sources[i] for i in np.random.default_rng(seed).permutation(len(sources))]
     n = min(int(folds), len(order))
     return [sorted(order[j::n]) for j in range(n)]
+
+
+def fold_collection(col, cpath: Path, held: list[str], max_views: int, out: Path):
+    """One fold of the check: the instances of the models not in ``held`` (with a camera) saved as
+    the collection ``out`` with ``cpath``'s cached features linked (:func:`_link_features`), and up
+    to ``max_views`` evenly spaced views of the ``held`` models to reconstruct; ``(training
+    instances, held-out view ids)``. Nothing is written when either side is empty (fewer than 2
+    training instances, or no held-out view)."""
+    from ..collection import save_collection
+
+    keep = set(held)
+    train = [i for i in col.instances if i.source_id not in keep and i.camera is not None]
+    test = [i.id for i in col.instances if i.source_id in keep and i.camera is not None]
+    if len(train) < 2 or not test:
+        return train, []
+    if len(test) > max_views:
+        test = [test[int(j)] for j in np.linspace(0, len(test) - 1, max_views).round().astype(int)]
+    save_collection(col.subset(train, split="prior-check"), out)
+    _link_features(cpath, out, {i.id for i in train})
+    return train, test
 
 
 def _one_thread() -> None:
@@ -212,7 +233,7 @@ def choose_prior(collection: str | os.PathLike, settings, *, work_dir: str | os.
     ``workers`` > 1: the folds' networks are built and scored in that many worker processes
     (:func:`vvn.parallel.process_pool`; the same choice as with one, about ``workers`` times sooner,
     each worker holding one small network)."""
-    from ..collection import load_collection, read_manifest, save_collection
+    from ..collection import load_collection, read_manifest
     from ..features import compute_collection_features
 
     cands = tuple(dict.fromkeys(candidates))
@@ -236,17 +257,9 @@ def choose_prior(collection: str | os.PathLike, settings, *, work_dir: str | os.
     plan: list[tuple[int, list[str], list[str], int]] = []  # (fold, held-out models, views, training views)
     try:
         for f, held in enumerate(groups):
-            keep = set(held)
-            train = [i for i in col.instances if i.source_id not in keep and i.camera is not None]
-            test = [i.id for i in col.instances if i.source_id in keep and i.camera is not None]
-            if len(train) < 2 or not test:
-                continue
-            if len(test) > max_views:
-                test = [test[int(j)] for j in np.linspace(0, len(test) - 1, max_views).round().astype(int)]
-            inner = tmp / f"fold{f}"
-            save_collection(col.subset(train, split="prior-check"), inner / "train")
-            _link_features(cpath, inner / "train", {i.id for i in train})
-            plan.append((f, held, test, len(train)))
+            train, test = fold_collection(col, cpath, held, max_views, tmp / f"fold{f}" / "train")
+            if test:
+                plan.append((f, held, test, len(train)))
         jobs = [(f, cand, test, candidate_settings(settings, cand, ntrain))
                 for f, _, test, ntrain in plan for cand in cands]
 
