@@ -12,7 +12,8 @@ estimated from keypoints when absent; test models are only ever scored):
   projection trained on the TRAINING split's truth (or loaded with ``--learned-from``); with
   ``--learned`` also the separation on held-out pairs among the TEST models: the share of
   (matching, non-matching) pairs whose match is the closer one in descriptor space, for random and
-  for hard (nearest in base descriptor) negatives. Minutes.
+  for hard (nearest in base descriptor) negatives; with ``--cnn PT`` also the CNN descriptor trained
+  by ``diag_cnn_descriptor.py``, alone and concatenated to the base one. Minutes.
 * default: the network of ``vvn eval`` built with the given feature settings (``--learned``: the
   projection trained at build time on the training split), then ``vvn eval dense`` (dense error
   by bin), ``vvn eval align`` (keypoint-transfer error by bin, method vvn) and ``vvn eval recon``
@@ -21,7 +22,7 @@ estimated from keypoints when absent; test models are only ever scored):
 Usage::
 
     .venv/bin/python benchmarks/bench_descriptor.py DIR --out OUT [--features sift|mobilenet]
-        [--weights W] [--layers s8+s16] [--learned] [--learned-from NET] [--dim 64] [--quick]
+        [--weights W] [--layers s8+s16] [--stride S] [--learned] [--learned-from NET] [--dim 64] [--quick] [--cnn PT]
         [--max-instances N]
 
 Prints one JSON object.
@@ -53,6 +54,8 @@ def _config(a):
         kw["layers"] = a.layers
     if a.sift_size:
         kw["size"] = a.sift_size
+    if a.stride:
+        return make_config(a.features, a.stride, weights=a.weights, **kw)
     return make_config(a.features, weights=a.weights, **kw)
 
 
@@ -113,6 +116,17 @@ def quick(a) -> dict:
         variants["learned"] = learn_projection(tcol, feats, config.record(), _learned(a))
     if a.learned_from:
         variants["learned_from"] = load_projection(a.learned_from)
+    cnn = {}
+    if a.cnn:  # the CNN descriptor of diag_cnn_descriptor.py at the same grid points, alone and beside the base
+        from diag_cnn_descriptor import describe, frame, load_model
+
+        model, _ = load_model(a.cnn)
+        objs_all = {o.id: o for o in train_objs + tests}
+        ids = list(objs_all)
+        descs = describe(model, [frame(objs_all[i])[:2] for i in ids], [feats[i].positions for i in ids])
+        cnn = dict(zip(ids, descs))
+        variants["cnn"] = "cnn"
+        variants["base+cnn"] = "base+cnn"
     surfaces = {o.id: VisibleSurface(o) for o in train_objs}
     separation = {}
     if a.learned:  # held-out separation: pairs among the TEST models (scored only, never trained on)
@@ -140,15 +154,25 @@ def quick(a) -> dict:
            "train_objects": len(train_objs), "separation": separation, "variants": {}}
     for name, proj in variants.items():
         t0 = time.perf_counter()
-        tf = (lambda d: d) if proj is None else proj.apply
-        objs = {o.id: nobj(o, feats[o.id], tf(feats[o.id].descriptors)) for o in train_objs}
+        if proj == "cnn":
+            def desc(oid):
+                return cnn[oid]
+        elif proj == "base+cnn":
+            def desc(oid):
+                return np.concatenate([feats[oid].descriptors, cnn[oid]], 1) / np.sqrt(2.0)
+        else:
+            tf = (lambda d: d) if proj is None else proj.apply
+
+            def desc(oid, tf=tf):
+                return tf(feats[oid].descriptors)
+        objs = {o.id: nobj(o, feats[o.id], desc(o.id)) for o in train_objs}
         allD = np.concatenate([o.descriptors for o in objs.values()])
         offs = np.concatenate([[0], np.cumsum([len(o.descriptors) for o in objs.values()])])
         alpha = default_alpha(median_descriptor_distance(allD, offs), 150.0, a.alpha_scale)
         pairs = []
         for t in tests:
             ft = feats[t.id]
-            to = nobj(t, ft, tf(ft.descriptors))
+            to = nobj(t, ft, desc(t.id))
             X = _surface_at(np.asarray(t.truth.visible_points, np.float64), ft.to_original(ft.positions))
             for o in train_objs:
                 j = objs[o.id]
@@ -229,6 +253,7 @@ def main() -> None:
     ap.add_argument("--weights", default=None)
     ap.add_argument("--layers", default=None, help="mobilenet layers preset")
     ap.add_argument("--sift-size", type=float, default=None)
+    ap.add_argument("--stride", type=int, default=None, help="grid step [default: the library's for the backend]")
     ap.add_argument("--k", type=int, default=30)
     ap.add_argument("--alpha-scale", type=float, default=4.0, help="the warp weight's constant (network build; --quick: the edges')")
     ap.add_argument("--learned", action="store_true")
@@ -244,6 +269,8 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--concat", default=None, help="(--quick) extra descriptors concatenated to the base one: "
                     "comma-separated from sift6, sift18, sift24, mnet16, mnet8")
+    ap.add_argument("--cnn", default=None, help="(--quick) also the CNN descriptor of diag_cnn_descriptor.py "
+                    "(its cnn_descriptor.pt), alone and concatenated to the base one")
     ap.add_argument("--prior", choices=("tps", "box"), default="tps",
                     help="(--quick) the 2D prior: the network edges' keypoint TPS, or docking's box map")
     ap.add_argument("--skip-recon", action="store_true")
