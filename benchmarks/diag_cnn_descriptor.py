@@ -12,7 +12,8 @@ viewpoint, drawn from the training split of ``--train`` collections only (the sp
 read; ``--all-models`` takes every model of a collection that no evaluation uses, e.g. a
 procedural collection of an unused seed); their truth matches are those of ``vvn eval dense`` (the
 3D keypoint fit and the nearest visible surface point); the loss is the cross-entropy of each
-matched point of A over all the grid points of B (temperature ``--tau``).
+matched point of A over all the grid points of B (temperature ``--tau``; soft targets, a Gaussian of
+``--sigma`` grid steps about the truth match, ``--sigma 0``: the nearest grid point alone).
 Input: the preprocessed grey frame (150 px tall) and its mask; output: a ``--dim``-d unit
 descriptor map at a quarter of the frame's resolution, sampled bilinearly at the grid points.
 
@@ -111,8 +112,11 @@ def sample(fmap, xy, size):
     return F.normalize(out.T, dim=1)
 
 
-def describe(model, insts_frames, positions, chunk=16):
-    """``[descriptors (M_i, D) float32]`` for each (frame, positions) pair, in chunks."""
+def describe(model, insts_frames, positions, chunk=1):
+    """``[descriptors (M_i, D) float32]`` for each (frame, positions) pair, ``chunk`` frames per pass.
+
+    One frame per pass by default: the group norms see the padding of a batch, so a frame's
+    descriptors would otherwise depend on the frames it is padded with."""
     torch, _, _ = _torch()
     out = []
     model.eval()
