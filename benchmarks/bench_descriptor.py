@@ -253,7 +253,7 @@ def main() -> None:
     ap.add_argument("--weights", default=None)
     ap.add_argument("--layers", default=None, help="mobilenet layers preset")
     ap.add_argument("--sift-size", type=float, default=None)
-    ap.add_argument("--stride", type=int, default=None, help="grid step [default: the library's for the backend]")
+    ap.add_argument("--stride", type=int, default=None, help="grid step [default: the paper's 8; the library's default for renders is 6]")
     ap.add_argument("--k", type=int, default=30)
     ap.add_argument("--alpha-scale", type=float, default=4.0, help="the warp weight's constant (network build; --quick: the edges')")
     ap.add_argument("--learned", action="store_true")
@@ -276,6 +276,8 @@ def main() -> None:
     ap.add_argument("--skip-recon", action="store_true")
     ap.add_argument("--max-instances", type=int, default=None)
     a = _diag.add_loss_arguments(ap).parse_args()
+    if a.cnn and not a.quick:
+        ap.error("--cnn scores edges only: use it with --quick")
     Path(a.out).mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     res = quick(a) if a.quick else full(a)

@@ -135,10 +135,7 @@ def truth_pairs(objs, frames, rng, max_angle, pairs_per_object, points_per_pair,
     from vvn.evaluate.correspondence import VisibleSurface, fit_keypoints_3d
     from vvn.evaluate.reconstruction import _surface_at
     from vvn.features.grid import grid_points
-
-    def angle(Ra, Rb):
-        c = (np.trace(Ra @ Rb.T) - 1) / 2
-        return float(np.degrees(np.arccos(np.clip(c, -1, 1))))
+    from vvn.features.learned import _angle_deg as angle
 
     grids = [grid_points(f[1], stride) for f in frames]
     surf = {}
