@@ -186,6 +186,9 @@ def train(a) -> dict:
             split = split_by_source(col, 0.2, a.split_seed)
             ids = set(split.train)
             keep = [i for i in col.instances if i.id in ids]
+        if any(i.truth is None for i in keep):
+            raise SystemExit(f"{path}: instance {next(i.id for i in keep if i.truth is None)} has no ground truth "
+                             "(the CNN descriptor trains on renders with truth: a procedural or CAD collection)")
         used.append({"collection": path, "models": sorted({i.source_id for i in keep}), "instances": len(keep)})
         for i in keep:
             objs.append(i)
@@ -199,7 +202,6 @@ def train(a) -> dict:
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=a.lr, total_steps=steps, pct_start=0.1)
     log = []
     t0 = time.perf_counter()
-    step = 0
     for ep in range(a.epochs):
         order = rng.permutation(len(pairs))
         tot, acc, n = 0.0, 0.0, 0
@@ -234,7 +236,6 @@ def train(a) -> dict:
             loss.backward()
             opt.step()
             sched.step()
-            step += 1
             tot += float(loss.detach()) * len(chunk)
             n += len(chunk)
         log.append({"epoch": ep + 1, "loss": round(tot / n, 4), "top1": round(acc / n, 4),
